@@ -1,0 +1,119 @@
+"""The ``ajcli`` command line: parse options, call the pipeline, print, set exit codes.
+
+Domain errors become ``Error: ...`` with exit code 1 (click.ClickException);
+usage errors exit with 2 (click's own).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import wraps
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .design import GearStructure, gear_structure, select_gears, vehicle_header
+from .errors import AjcliError
+from .jsonout import dumps
+from .tables import render_table
+from .vehicle import Vehicle, default_vehicle_path, load_vehicle
+
+CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+
+
+def _domain_errors(func: Callable) -> Callable:
+    """Turn ajcli's errors into ``Error: ...`` and exit 1, never a traceback."""
+    @wraps(func)
+    def wrapper(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except AjcliError as err:
+            raise click.ClickException(str(err)) from err
+    return wrapper
+
+
+def _vehicle(path: str | None) -> Vehicle:
+    return load_vehicle(path if path else default_vehicle_path())
+
+
+file_argument = click.argument("file", required=False, type=click.Path(dir_okay=False))
+gear_option = click.option("--gear", "gears", type=int, multiple=True, metavar="N",
+                           help="Only this gear (repeatable); default all.")
+
+
+@click.group(context_settings=CONTEXT)
+@click.version_option(__version__, "--version", prog_name="ajcli")
+def main() -> None:
+    """Anti-jerk control design for parallel hybrid (P2) drivelines with dead time.
+
+    \b
+    Example:
+      ajcli modal vehicles/p2-sedan-8at.toml
+    """
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@_domain_errors
+def check(files: tuple[str, ...]) -> None:
+    """Validate vehicle files without computing anything.
+
+    \b
+    Example:
+      ajcli check vehicles/*.toml
+    """
+    failed = []
+    for path in files:
+        try:
+            vehicle = load_vehicle(path)
+        except AjcliError as err:
+            failed.append(str(err))
+            continue
+        click.echo(f"{path}: ok ({vehicle.name}, {len(vehicle.gears)} gears)")
+        for warning in vehicle.warnings():
+            click.echo(f"{path}: warning: {warning}", err=True)
+    if failed:
+        raise click.ClickException("\n".join(failed))
+
+
+@main.command(context_settings=CONTEXT)
+@file_argument
+@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table",
+              show_default=True, help="Output format.")
+@gear_option
+@_domain_errors
+def modal(file: str | None, fmt: str, gears: tuple[int, ...]) -> None:
+    """Modal analysis and three-mass identification of every gear.
+
+    FILE defaults to the bundled reference vehicle.
+
+    \b
+    Example:
+      ajcli modal vehicles/p2-suv-7at-lash.toml --format json
+    """
+    vehicle = _vehicle(file)
+    results = [gear_structure(vehicle, g) for g in select_gears(vehicle, gears)]
+    if fmt == "json":
+        click.echo(dumps({"format": 1, "vehicle": vehicle_header(vehicle),
+                          "gears": [r.to_dict() for r in results]}))
+    else:
+        click.echo(f"{vehicle.name} ({vehicle.source})")
+        click.echo(_modal_table(results))
+
+
+def _modal_table(results: list[GearStructure]) -> str:
+    headers = ["gear", "ratio", "i_g", "f1 Hz", "zeta1", "f2 Hz", "zeta2", "J1", "J2", "J3",
+               "c1", "d1", "c2", "d2", "shortcut df1", "shortcut df2", "FRF err"]
+    rows = []
+    for r in results:
+        m, idn = r.three_mass, r.identification
+        f, z = r.modal.frequencies_hz, r.modal.damping_ratios
+        rows.append([str(r.gear), f"{r.gear_ratio:.3f}", f"{r.total_ratio:.3f}", f"{f[0]:.3f}",
+                     f"{z[0]:.3f}", f"{f[1]:.2f}", f"{z[1]:.3f}", f"{m.J1:.4g}", f"{m.J2:.4g}",
+                     f"{m.J3:.4g}", f"{m.c1:.4g}", f"{m.d1:.3g}", f"{m.c2:.4g}", f"{m.d2:.3g}",
+                     f"{100 * idn.shortcut_frequency_error[0]:+.1f} %",
+                     f"{100 * idn.shortcut_frequency_error[1]:+.1f} %", f"{100 * idn.frf_error:.1f} %"])
+    note = ("J in kg m^2, c in N m/rad, d in N m s/rad (c2, d2 at the wheel); shortcut = the paper's "
+            "c1=c_td, c2=c_ds; FRF err = max|G3-G8|/max|G8| of u_EM->y up to 50 Hz")
+    return render_table(headers, rows) + "\n" + note

@@ -1,0 +1,214 @@
+"""The detailed eight-inertia driveline of one gear.
+
+Linear model ``M phi'' + D phi' + K phi = F`` (method.md section 1) with the
+twist convention of vehicle-format.md: coupling k joins inertia k and k+1
+through the ratio r_k, its twist is ``delta_k = phi_k / r_k - phi_{k+1}``.
+Also the nonlinear coupling torques and the road load used by the simulation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .vehicle import EM_INDEX, GRAVITY, DamperCharacteristic, Road, Vehicle
+
+#: The friction element of the damper sticks with this multiple of the damper
+#: stiffness before it slips at the hysteresis torque (a play operator).
+HYSTERESIS_STICK_FACTOR = 10.0
+
+
+@dataclass(frozen=True)
+class LinearDriveline:
+    """Matrices of the detailed linear chain in one gear.
+
+    Attributes
+    ----------
+    gear : int
+    total_ratio : float
+        i_g between the EM and the last inertia.
+    ratios : ndarray, shape (n-1,)
+        r_k of each coupling (gear ratio at the gearbox, final drive ratio at
+        the propeller shaft, 1 elsewhere).
+    inertias : ndarray, shape (n,)
+        Eight for a vehicle; tests build shorter chains.
+    stiffness, damping : ndarray, shape (n-1,)
+        c_k and d_k on the output side of each coupling.
+    twist_matrix : ndarray, shape (n, n-1)
+        G with columns g_k = e_k / r_k - e_{k+1}: twists are ``G.T @ phi``.
+    b_ice, b_em, b_load : ndarray, shape (n,)
+        Where u_ICE, u_EM and the road load torque (counted positive as a
+        resisting torque) act.
+    y_weights : ndarray, shape (n,)
+        ``y = y_weights @ omega = omega_em / i_g - omega_vehicle``.
+    """
+
+    gear: int
+    total_ratio: float
+    ratios: np.ndarray
+    inertias: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    twist_matrix: np.ndarray
+    b_ice: np.ndarray
+    b_em: np.ndarray
+    b_load: np.ndarray
+    y_weights: np.ndarray
+
+    @property
+    def mass_matrix(self) -> np.ndarray:
+        """M = diag(J)."""
+        return np.diag(self.inertias)
+
+    @property
+    def stiffness_matrix(self) -> np.ndarray:
+        """K = sum_k c_k g_k g_k^T."""
+        g = self.twist_matrix
+        return (g * self.stiffness) @ g.T
+
+    @property
+    def damping_matrix(self) -> np.ndarray:
+        """D = sum_k d_k g_k g_k^T."""
+        g = self.twist_matrix
+        return (g * self.damping) @ g.T
+
+    @property
+    def em_index(self) -> int:
+        """Index of the inertia the EM acts on."""
+        return int(np.argmax(self.b_em))
+
+    def reflection_factors(self, shaft: int = 0) -> np.ndarray:
+        """Factors that reflect each inertia's angle to the speed of inertia ``shaft``.
+
+        In a rigid motion phi_{k+1} = phi_k / r_k, so ``phi_i * factor_i`` is the
+        same for every inertia.
+        """
+        down = np.concatenate(([1.0], np.cumprod(self.ratios)))  # phi_1 / phi_i in rigid motion
+        return down / down[shaft]
+
+    def relative_state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The chain in twists and twist rates, without its rigid-body mode.
+
+        State ``x = [delta_1..7, delta_1'..7']`` (14 for a vehicle), inputs ``[u_ICE, u_EM]``,
+        output y. Only twists carry torque, so with no road load this realisation
+        is exact and minimal in the rigid-body direction.
+
+        Returns
+        -------
+        A : ndarray (2(n-1), 2(n-1))
+        B : ndarray (2(n-1), 2)
+        C : ndarray (1, 2(n-1))
+        """
+        g = self.twist_matrix
+        n = g.shape[1]
+        minv_g = g / self.inertias[:, None]          # M^-1 G
+        gt_minv_g = g.T @ minv_g                      # G^T M^-1 G
+        a = np.zeros((2 * n, 2 * n))
+        a[:n, n:] = np.eye(n)
+        a[n:, :n] = -gt_minv_g * self.stiffness
+        a[n:, n:] = -gt_minv_g * self.damping
+        b = np.zeros((2 * n, 2))
+        b[n:, 0] = minv_g.T @ self.b_ice
+        b[n:, 1] = minv_g.T @ self.b_em
+        # y_weights is orthogonal to the rigid mode, so it is a combination of the g_k.
+        weights, *_ = np.linalg.lstsq(g, self.y_weights, rcond=None)
+        c = np.zeros((1, 2 * n))
+        c[0, n:] = weights
+        return a, b, c
+
+
+def coupling_ratios(vehicle: Vehicle, gear: int) -> np.ndarray:
+    """r_k of the seven couplings in ``gear``."""
+    r = np.ones(7)
+    r[4] = vehicle.gear_ratios[gear - 1]
+    r[5] = vehicle.final_drive_ratio
+    return r
+
+
+def linear_driveline(vehicle: Vehicle, gear: int) -> LinearDriveline:
+    """Assemble the detailed linear chain of ``vehicle`` in ``gear`` (1-based)."""
+    if not 1 <= gear <= len(vehicle.gear_ratios):
+        raise ValueError(f"gear {gear} does not exist (the vehicle has {len(vehicle.gear_ratios)})")
+    return build_chain(
+        inertias=vehicle.inertias + (vehicle.vehicle_inertia,),
+        stiffness=[c.stiffness for c in vehicle.couplings],
+        damping=[c.damping for c in vehicle.couplings],
+        ratios=coupling_ratios(vehicle, gear), gear=gear, em_index=EM_INDEX)
+
+
+def build_chain(inertias, stiffness, damping, ratios, gear: int = 0,
+                em_index: int = EM_INDEX) -> LinearDriveline:
+    """A free chain of any length: inertia k and k+1 joined by coupling k.
+
+    The ICE acts on the first inertia, the EM on ``em_index``, the load on the
+    last; y is the EM speed over the total ratio behind it minus the last speed.
+    """
+    inertias = np.asarray(inertias, dtype=float)
+    r = np.asarray(ratios, dtype=float)
+    n = inertias.size
+    g = np.zeros((n, n - 1))
+    for k in range(n - 1):
+        g[k, k] = 1.0 / r[k]
+        g[k + 1, k] = -1.0
+    i_g = float(np.prod(r[em_index:]))
+    unit = np.eye(n)
+    return LinearDriveline(
+        gear=gear, total_ratio=i_g, ratios=r, inertias=inertias,
+        stiffness=np.asarray(stiffness, dtype=float), damping=np.asarray(damping, dtype=float),
+        twist_matrix=g, b_ice=unit[0], b_em=unit[em_index], b_load=-unit[-1],
+        y_weights=unit[em_index] / i_g - unit[-1],
+    )
+
+
+# --------------------------------------------------------------------------- nonlinear parts
+
+def damper_spring_torque(characteristic: DamperCharacteristic, twist: np.ndarray) -> np.ndarray:
+    """Spring torque of the piecewise-linear damper characteristic.
+
+    Beyond the table the outermost segments are extended with their slopes.
+    """
+    x = np.asarray(characteristic.twist)
+    y = np.asarray(characteristic.torque)
+    twist = np.asarray(twist, dtype=float)
+    inside = np.interp(twist, x, y)
+    left = y[0] + (twist - x[0]) * (y[1] - y[0]) / (x[1] - x[0])
+    right = y[-1] + (twist - x[-1]) * (y[-1] - y[-2]) / (x[-1] - x[-2])
+    return np.where(twist < x[0], left, np.where(twist > x[-1], right, inside))
+
+
+def backlash_twist(twist: np.ndarray, backlash: float) -> np.ndarray:
+    """Twist that loads the shaft when a total lash ``backlash`` is centred at zero.
+
+    A dead zone: zero inside ``|twist| <= backlash / 2``, shifted outside it.
+    """
+    twist = np.asarray(twist, dtype=float)
+    half = 0.5 * backlash
+    return np.sign(twist) * np.maximum(np.abs(twist) - half, 0.0)
+
+
+def hysteresis_torque(previous: np.ndarray, twist_increment: np.ndarray, friction: float,
+                      stick_stiffness: float) -> np.ndarray:
+    """Friction torque of the damper after a twist increment (play operator).
+
+    The friction element sticks with ``stick_stiffness`` and slips at
+    ``+-friction``: rate-independent hysteresis whose loop area is the energy
+    dissipated by friction.
+    """
+    trial = np.asarray(previous) + stick_stiffness * np.asarray(twist_increment)
+    return np.clip(trial, -friction, friction)
+
+
+def road_load_force(road: Road, mass: float, speed: np.ndarray,
+                    standstill_speed: float = 0.1) -> np.ndarray:
+    """Driving resistance F (N) against the vehicle at ``speed`` (m/s).
+
+    ``F = m g (f_r cos(grade) + sin(grade)) + rho/2 c_w A v |v|``; rolling
+    resistance opposes the motion and is faded in over ``standstill_speed`` so
+    that it has no discontinuity at standstill.
+    """
+    speed = np.asarray(speed, dtype=float)
+    rolling = mass * GRAVITY * road.rolling_resistance * np.cos(road.grade) * np.tanh(speed / standstill_speed)
+    climbing = mass * GRAVITY * np.sin(road.grade)
+    drag = 0.5 * road.air_density * road.drag_area * speed * np.abs(speed)
+    return rolling + climbing + drag

@@ -1,0 +1,94 @@
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from ajcli import __version__
+from ajcli.cli import main
+
+from conftest import SEDAN, SUV, edited
+
+
+@pytest.fixture
+def run():
+    def invoke(*args):
+        return CliRunner().invoke(main, [str(a) for a in args])
+    return invoke
+
+
+def assert_clean_error(result, *words):
+    assert result.exit_code == 1, result.output
+    assert isinstance(result.exception, SystemExit)       # no traceback
+    assert "\nError: " in "\n" + result.output
+    for word in words:
+        assert word in result.output
+
+
+def test_version_and_help(run):
+    assert __version__ in run("--version").output
+    for cmd in ([], ["check"], ["modal"]):
+        result = run(*cmd, "--help")
+        assert result.exit_code == 0 and "Example" in result.output
+
+
+def test_check_valid_files(run):
+    result = run("check", SEDAN, SUV)
+    assert result.exit_code == 0
+    assert result.output.count(": ok (") == 2
+
+
+def test_check_reports_bad_file_and_key(run, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(edited(SEDAN.read_text(), "stiffness = 5600.0", "stiffnes = 5600.0"))
+    result = run("check", SEDAN, bad)
+    assert_clean_error(result, "bad.toml", "couplings.drive_shaft.stiffnes", "did you mean 'stiffness'",
+                       "couplings.drive_shaft.stiffness: missing")
+
+
+@pytest.mark.parametrize("content, words", [
+    ("format = 1\n[vehicle\n", ["not valid TOML"]),
+    ("", ["format: missing", "vehicle: missing"]),
+    (b"\xff\xfe", ["not UTF-8"]),
+])
+def test_check_broken_files(run, tmp_path, content, words):
+    bad = tmp_path / "broken.toml"
+    (bad.write_bytes if isinstance(content, bytes) else bad.write_text)(content)
+    assert_clean_error(run("check", bad), "broken.toml", *words)
+
+
+def test_check_missing_file(run, tmp_path):
+    assert_clean_error(run("check", tmp_path / "none.toml"), "none.toml", "cannot read")
+
+
+def test_modal_table_default_vehicle(run):
+    result = run("modal")
+    assert result.exit_code == 0
+    assert "Reference P2 PHEV sedan" in result.output
+    lines = [l for l in result.output.splitlines() if l.strip()[:1].isdigit()]
+    assert len(lines) == 8
+
+
+def test_modal_json_fields(run):
+    result = run("modal", SUV, "--format", "json", "--gear", "2", "--gear", "1")
+    assert result.exit_code == 0
+    data = json.loads(result.output)
+    assert data["format"] == 1 and data["vehicle"]["file"] == str(SUV)
+    assert [g["gear"] for g in data["gears"]] == [1, 2]
+    gear = data["gears"][0]
+    assert {"gear", "gear_ratio", "total_ratio", "modes", "three_mass"} <= set(gear)
+    assert len(gear["modes"]) == 7
+    assert {"frequency_hz", "damping_ratio", "shape"} <= set(gear["modes"][0])
+    assert set(gear["modes"][0]["shape"]) == {"ice", "separation_clutch", "em", "gear_clutch",
+                                              "input_shaft", "output_shaft", "final_drive", "vehicle"}
+    assert set(gear["three_mass"]) == {"J1", "J2", "J3", "c1", "d1", "c2", "d2", "ig"}
+    assert gear["three_mass"]["ig"] == pytest.approx(4.377 * 3.27)
+
+
+def test_modal_unknown_gear(run):
+    assert_clean_error(run("modal", SEDAN, "--gear", "9"), "gear 9 does not exist")
+
+
+def test_modal_bad_file(run, tmp_path):
+    bad = tmp_path / "neg.toml"
+    bad.write_text(edited(SEDAN.read_text(), "mass = 1950.0", "mass = -1950.0"))
+    assert_clean_error(run("modal", bad), "neg.toml: vehicle.mass: must be positive")

@@ -1,0 +1,108 @@
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from ajcli.driveline import (backlash_twist, build_chain, damper_spring_torque, hysteresis_torque,
+                             linear_driveline, road_load_force)
+from ajcli.vehicle import GRAVITY, DamperCharacteristic, Road
+
+
+def stiffness_by_hand(c, r):
+    """K from the potential energy 1/2 sum c_k (phi_k / r_k - phi_{k+1})^2, entry by entry."""
+    n = len(c) + 1
+    k = np.zeros((n, n))
+    for i, (ci, ri) in enumerate(zip(c, r)):
+        k[i, i] += ci / ri ** 2
+        k[i, i + 1] -= ci / ri
+        k[i + 1, i] -= ci / ri
+        k[i + 1, i + 1] += ci
+    return k
+
+
+@pytest.mark.parametrize("gear", [1, 4, 8])
+def test_matrices_symmetric_and_definite(sedan, gear):
+    dl = linear_driveline(sedan, gear)
+    m, k, d = dl.mass_matrix, dl.stiffness_matrix, dl.damping_matrix
+    for mat in (m, k, d):
+        assert_allclose(mat, mat.T, atol=0)
+    assert np.all(np.linalg.eigvalsh(m) > 0)
+    ek = np.linalg.eigvalsh(k)
+    assert ek[0] > -1e-9 * ek[-1] and ek[1] > 1e-6 * ek[-1]    # one zero eigenvalue, rest positive
+    assert np.linalg.eigvalsh(d)[0] > -1e-9 * np.abs(np.linalg.eigvalsh(d)).max()
+
+
+def test_stiffness_matches_energy_form(sedan):
+    dl = linear_driveline(sedan, 2)
+    assert_allclose(dl.stiffness_matrix, stiffness_by_hand(dl.stiffness, dl.ratios), rtol=1e-12)
+
+
+def test_rigid_motion_is_free(sedan):
+    dl = linear_driveline(sedan, 3)
+    rigid = 1.0 / dl.reflection_factors(0)  # phi_i of a rigid rotation with phi_1 = 1
+    assert_allclose(rigid[1:] , rigid[:-1] / dl.ratios)
+    assert_allclose(dl.stiffness_matrix @ rigid, 0.0, atol=1e-9)
+    assert dl.y_weights @ rigid == pytest.approx(0.0, abs=1e-15)
+
+
+def test_input_output_placement(sedan):
+    dl = linear_driveline(sedan, 5)
+    assert dl.b_ice[0] == 1 and dl.b_em[2] == 1 and dl.b_load[7] == -1
+    assert dl.total_ratio == pytest.approx(1.313 * 3.15)
+    assert dl.inertias[7] == pytest.approx(sedan.vehicle_inertia)
+    assert list(dl.ratios) == [1, 1, 1, 1, 1.313, 3.15, 1]
+
+
+def test_relative_state_space_matches_second_order_model(sedan):
+    """Twist accelerations from M phi'' = F - K phi - D phi' equal A x + B u."""
+    dl = linear_driveline(sedan, 2)
+    a, b, c = dl.relative_state_space()
+    rng = np.random.default_rng(1)
+    phi, omega, u = rng.normal(size=8), rng.normal(size=8), rng.normal(size=2)
+    force = dl.b_ice * u[0] + dl.b_em * u[1]
+    acc = np.linalg.solve(dl.mass_matrix, force - dl.stiffness_matrix @ phi - dl.damping_matrix @ omega)
+    g = dl.twist_matrix
+    x = np.concatenate([g.T @ phi, g.T @ omega])
+    assert_allclose((a @ x + b @ u)[7:], g.T @ acc, rtol=1e-9)
+    assert_allclose(c @ x, [dl.y_weights @ omega], rtol=1e-12)
+
+
+def test_ratio_coupling_equals_reflected_chain():
+    """Two inertias through a ratio r behave like J1 r^2 and J2 on one shaft."""
+    j1, j2, c, d, r = 0.3, 2.0, 900.0, 4.0, 3.5
+    geared = build_chain([j1, j2], [c], [d], [r], em_index=0)
+    reflected = build_chain([j1 * r ** 2, j2], [c], [d], [1.0], em_index=0)
+    eg = np.sort(np.linalg.eigvals(geared.relative_state_space()[0]))
+    er = np.sort(np.linalg.eigvals(reflected.relative_state_space()[0]))
+    assert_allclose(eg, er, rtol=1e-12)
+
+
+def test_damper_characteristic_interpolates_and_extends():
+    ch = DamperCharacteristic((-0.3, -0.1, 0.0, 0.1, 0.3), (-700.0, -180.0, 0.0, 180.0, 700.0))
+    assert_allclose(damper_spring_torque(ch, [0.05, -0.2, 0.0]), [90.0, -440.0, 0.0])
+    assert_allclose(damper_spring_torque(ch, [0.4, -0.5]), [700.0 + 0.1 * 2600.0, -700.0 - 0.2 * 2600.0])
+
+
+def test_backlash_dead_zone():
+    assert_allclose(backlash_twist([0.0, 0.01, -0.01, 0.03, -0.05], 0.04), [0.0, 0.0, 0.0, 0.01, -0.03])
+    assert_allclose(backlash_twist([0.02, -0.02], 0.0), [0.02, -0.02])
+
+
+def test_hysteresis_loop_dissipates_its_area():
+    """A slow twist cycle of amplitude a: the friction torque traces a loop of area ~4 h a."""
+    h, k, amp = 8.0, 1e5, 0.05
+    twist = amp * np.sin(np.linspace(0, 2 * np.pi, 20001))
+    torque, work = 0.0, 0.0
+    for dx in np.diff(twist):
+        new = hysteresis_torque(torque, dx, h, k)
+        work += 0.5 * (torque + new) * dx
+        torque = new
+    # rigid-plastic limit 4 h a, less the elastic stick zone of width 2h/k on each reversal
+    assert work == pytest.approx(4 * h * (amp - h / k), rel=1e-3)
+
+
+def test_road_load_force():
+    road = Road(rolling_resistance=0.01, drag_area=0.6, air_density=1.2, grade=0.05)
+    v = 30.0
+    expected = 1500 * GRAVITY * (0.01 * np.cos(0.05) * np.tanh(v / 0.1) + np.sin(0.05)) + 0.5 * 1.2 * 0.6 * v * v
+    assert road_load_force(road, 1500.0, v) == pytest.approx(expected)
+    assert road_load_force(Road(), 1500.0, v) == 0.0

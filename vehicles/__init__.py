@@ -1,0 +1,1 @@
+"""Bundled vehicle files (installed as the data package ajcli.vehicles)."""
