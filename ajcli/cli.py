@@ -13,9 +13,10 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .design import GearStructure, gear_structure, select_gears, vehicle_header
+from .design import GearControl, GearStructure, ecu_header, gear_control, gear_structure, select_gears, vehicle_header
 from .errors import AjcliError
 from .jsonout import dumps
+from .specs import SpecError, parse_spec
 from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
 
@@ -116,4 +117,74 @@ def _modal_table(results: list[GearStructure]) -> str:
                      f"{100 * idn.shortcut_frequency_error[1]:+.1f} %", f"{100 * idn.frf_error:.1f} %"])
     note = ("J in kg m^2, c in N m/rad, d in N m s/rad (c2, d2 at the wheel); shortcut = the paper's "
             "c1=c_td, c2=c_ds; FRF err = max|G3-G8|/max|G8| of u_EM->y up to 50 Hz")
+    return render_table(headers, rows) + "\n" + note
+
+
+def _spec_option(unit: str | None, positive: bool) -> Callable:
+    """A click callback that parses a SPEC, turning mistakes into usage errors (exit 2)."""
+    def callback(ctx: click.Context, param: click.Parameter, value: str | None) -> list[float] | None:
+        if value is None:
+            return None
+        try:
+            return parse_spec(value, unit, positive=positive)
+        except SpecError as err:
+            raise click.BadParameter(str(err)) from err
+    return callback
+
+
+@main.command(context_settings=CONTEXT)
+@file_argument
+@click.option("--gain", "gains", metavar="SPEC", callback=_spec_option(None, positive=True),
+              help="Also analyse these gains (N m s/rad): start:stop:step or a,b,c.")
+@click.option("--safety", type=click.FloatRange(min=1.0), default=1.5, show_default=True,
+              help="Affordable gain: detailed delay margin >= safety x total dead time.")
+@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table",
+              show_default=True, help="Output format.")
+@gear_option
+@_domain_errors
+def margin(file: str | None, gains: list[float] | None, safety: float, fmt: str,
+           gears: tuple[int, ...]) -> None:
+    """Delay margins of plain P feedback on the EM, per gear.
+
+    For the file's gain K (and any --gain): the continuous delay margin on the
+    three-mass model and on the detailed chain, the sampled detailed loop's
+    stability at the file's dead times, the total dead times for which it is
+    stable, and the largest gain that keeps the detailed margin above --safety
+    times the total dead time. FILE defaults to the bundled reference vehicle.
+
+    \b
+    Example:
+      ajcli margin vehicles/p2-sedan-8at.toml --gain 30,300,600 --format json
+    """
+    vehicle = _vehicle(file)
+    results = [gear_control(vehicle, gear_structure(vehicle, g), gains or (), safety)
+               for g in select_gears(vehicle, gears)]
+    if fmt == "json":
+        click.echo(dumps({"format": 1, "vehicle": vehicle_header(vehicle), "ecu": ecu_header(vehicle),
+                          "gears": [r.to_dict() for r in results]}))
+        return
+    click.echo(f"{vehicle.name} ({vehicle.source})")
+    click.echo(f"total dead time tau_ms + tau_act + T0/2 = {1e3 * vehicle.ecu.total_dead_time:.2f} ms")
+    click.echo(_margin_table(results, bool(gains)))
+
+
+def _ms(value: float) -> str:
+    return "inf" if value == float("inf") else f"{1e3 * value:.2f}"
+
+
+def _margin_table(results: list[GearControl], with_gains: bool) -> str:
+    headers = ["gear", "K", "DM 3-mass ms", "wc rad/s", "DM detailed ms", "wc rad/s",
+               "sampled at dead time", "stable total dead times ms", "K affordable"]
+    rows = []
+    for r in results:
+        for p in (r.p_control, *r.by_gain):
+            intervals = ", ".join(f"{1e3 * lo:.1f}-{1e3 * hi:.1f}" for lo, hi in p.sampled.stable_delay_intervals)
+            rows.append([str(r.structure.gear), f"{p.gain:.4g}", _ms(p.three_mass.delay_margin),
+                         f"{p.three_mass.frequency:.1f}", _ms(p.detailed.delay_margin),
+                         f"{p.detailed.frequency:.1f}",
+                         ("stable" if p.sampled.stable else "UNSTABLE") + f" (rho {p.sampled.spectral_radius:.4f})",
+                         intervals or "none", f"{r.affordable_gain:.4g}" if p is r.p_control else ""])
+    note = (f"DM = continuous delay margin over all crossovers; sampled = ZOH loop of the detailed chain; "
+            f"intervals scanned up to {1e3 * results[0].p_control.sampled.scan_limit:.1f} ms; "
+            f"K affordable at safety {results[0].safety_factor:g}") if results else ""
     return render_table(headers, rows) + "\n" + note

@@ -1,0 +1,138 @@
+"""Flatness-based feedforward on the ICE (method.md section 4, paper eq. 8/9).
+
+For a controllable single-input pair (A, b) of order n, the flat output is
+``z = lambda^T x`` with ``lambda^T = e_n^T P^-1`` (P the controllability matrix),
+so that ``lambda^T A^k b = 0`` for k < n-1 and ``beta = lambda^T A^(n-1) b``.
+A trajectory of z with n-1 vanishing derivatives at both ends gives the input
+``u = (z^(n) - lambda^T A^n x_ref) / beta`` and the reference state
+``x_ref = T^-1 [z, z', ..., z^(n-1)]``. P spans many decades on a driveline, so
+everything is computed on a balanced, time-scaled copy of (A, b).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import comb
+
+import numpy as np
+import scipy.linalg
+
+from .errors import DesignError
+from .reduction import ThreeMassModel
+
+
+@dataclass(frozen=True)
+class FlatOutput:
+    """``z = lam @ x``; ``T`` maps x to [z, z', ...]; ``kappa``, ``beta`` as in method.md."""
+
+    lam: np.ndarray
+    beta: float
+    T: np.ndarray
+    kappa: np.ndarray
+
+
+def flat_output(a: np.ndarray, b: np.ndarray) -> FlatOutput:
+    """The flat output of ``x' = A x + b u``, normalised to ``beta = lambda^T A^(n-1) b = 1``.
+
+    Raises
+    ------
+    DesignError
+        If (A, b) is not controllable (numerically).
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.ravel(np.asarray(b, dtype=float))
+    n = a.shape[0]
+    # balance (diagonal similarity) and scale time so that the powers of A stay O(1)
+    a_bal, (scale, _) = scipy.linalg.matrix_balance(a, permute=False, separate=True)
+    omega = max(np.max(np.abs(np.linalg.eigvals(a))), 1e-12)
+    a_s = a_bal / omega
+    b_s = b / scale
+    b_s = b_s / np.linalg.norm(b_s)
+    p = np.column_stack([np.linalg.matrix_power(a_s, k) @ b_s for k in range(n)])
+    if np.linalg.cond(p) > 1e12:
+        raise DesignError("the ICE input does not control the three-mass model: no flat output")
+    lam_s = np.linalg.solve(p.T, np.eye(n)[-1])
+    lam = lam_s / scale                                    # z = lam_s @ (x / scale)
+    t = np.vstack([lam @ np.linalg.matrix_power(a, k) for k in range(n)])
+    beta = float(lam @ np.linalg.matrix_power(a, n - 1) @ b)
+    lam, t = lam / beta, t / beta
+    kappa = -np.linalg.solve(t.T, lam @ np.linalg.matrix_power(a, n))
+    return FlatOutput(lam, 1.0, t, kappa)
+
+
+def paper_flat_output(m: ThreeMassModel) -> tuple[np.ndarray, float]:
+    """The paper's closed forms (eq. 8/9): ``lambda^T`` and ``beta`` of the three-mass model."""
+    lam = np.array([m.J1 * m.d1 ** 2, m.J1 * m.J2 * m.ig * (m.c1 - m.d1 * m.d2 * m.a2), 0.0,
+                    -m.J1 * m.J2 * m.d1 * m.ig])
+    beta = -m.c1 * m.d1 * m.d2 * m.a2 + m.c2 * m.d1 ** 2 * m.a2 + m.c1 ** 2
+    return lam, beta
+
+
+def transition(tau: np.ndarray, order: int = 4) -> np.ndarray:
+    """The degree-9 step s(tau) and its derivatives 0..order, s^(1..4) = 0 at tau = 0 and 1.
+
+    ``s = sum_k 126 C(4,k) (-1)^k tau^(5+k) / (5+k)``, clipped outside [0, 1].
+    Returns an array of shape (order + 1, len(tau)).
+    """
+    tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
+    # coefficients of s in powers of tau: s' = 630 tau^4 (1 - tau)^4
+    coeffs = np.zeros(10)
+    for k in range(5):
+        coeffs[5 + k] = 630.0 * comb(4, k) * (-1) ** k / (5 + k)
+    poly = np.polynomial.Polynomial(coeffs)
+    return np.array([poly.deriv(m)(tau) if m else poly(tau) for m in range(order + 1)])
+
+
+@dataclass(frozen=True)
+class Feedforward:
+    """Flat transition of the ICE torque from ``u0`` to ``u1``.
+
+    Parameters
+    ----------
+    model : ThreeMassModel
+    u0, u1 : float
+        ICE torque before and after the load change (N m).
+    start, duration : float
+        When the transition starts and how long it takes (s).
+    """
+
+    model: ThreeMassModel
+    u0: float
+    u1: float
+    start: float
+    duration: float
+
+    @property
+    def flat(self) -> FlatOutput:
+        return flat_output(self.model.A, self.model.B[:, 0])
+
+    def flat_trajectory(self, t: np.ndarray) -> np.ndarray:
+        """z_ref and its derivatives 0..4 at the times ``t``, shape (5, len(t))."""
+        flat = self.flat
+        z0 = flat.lam @ self.model.equilibrium(self.u0)
+        z1 = flat.lam @ self.model.equilibrium(self.u1)
+        s = transition((np.asarray(t, dtype=float) - self.start) / self.duration)
+        scale = (z1 - z0) / self.duration ** np.arange(5)
+        out = s * scale[:, None]
+        out[0] += z0
+        return out
+
+    def evaluate(self, t: np.ndarray) -> FeedforwardSignals:
+        """u_FW(t), the reference state x_ref(t) and the feedback reference r(t) = C x_ref(t)."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        flat = self.flat
+        zeta = self.flat_trajectory(t)
+        x_ref = np.linalg.solve(flat.T, zeta[:4]).T          # (len(t), 4)
+        u = (zeta[4] + flat.kappa @ zeta[:4]) / flat.beta
+        r = x_ref @ self.model.C[0]
+        return FeedforwardSignals(t, u, x_ref, r)
+
+
+@dataclass(frozen=True)
+class FeedforwardSignals:
+    """Sampled feedforward: times, u_FW, x_ref (rows), r."""
+
+    t: np.ndarray
+    u_ice: np.ndarray
+    x_ref: np.ndarray
+    r: np.ndarray

@@ -1,0 +1,370 @@
+"""Delay, phase and gain margins over every crossover of a SISO loop.
+
+``control.margin()`` reports a single crossover and a phase margin that can be
+negative after wrapping; on driveline loops, whose resonances give several gain
+crossovers, dividing it by its frequency gives wrong (even negative) delays. Here
+every crossover is found (method.md section 3) and
+
+    tau_i = wrap_[0, 2 pi)(pi + arg L(j w_i)) / w_i,   delay margin = min_i tau_i
+
+as MATLAB's ``allmargin`` DelayMargin. Crossovers come from the imaginary-axis
+eigenvalues of the Hamiltonian of ``1 - L~ L`` (exact, no grid to miss a narrow
+resonance), merged with sign changes on a frequency grid refined around lightly
+damped poles, each polished by root finding on ``log |L|``. Discrete loops are
+mapped to the imaginary axis by the bilinear transform z = (1 + s) / (1 - s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy.optimize import brentq
+
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class Crossover:
+    """A gain crossover |L| = 1.
+
+    Attributes
+    ----------
+    frequency : float
+        rad/s.
+    phase_margin : float
+        Degrees, in (-180, 180].
+    delay : float
+        The smallest extra delay (s) that puts this crossover on -1.
+    """
+
+    frequency: float
+    phase_margin: float
+    delay: float
+
+    def to_dict(self) -> dict:
+        return {"frequency": self.frequency, "phase_margin_deg": self.phase_margin, "delay": self.delay}
+
+
+@dataclass(frozen=True)
+class PhaseCrossover:
+    """A phase crossover (L real and negative) and its gain margin 1/|L|."""
+
+    frequency: float
+    gain_margin: float
+
+    def to_dict(self) -> dict:
+        return {"frequency": self.frequency, "gain_margin": self.gain_margin}
+
+
+@dataclass(frozen=True)
+class DelayMargin:
+    """Margins of a loop closed with negative unit feedback.
+
+    Attributes
+    ----------
+    delay_margin : float
+        s; ``inf`` when there is no crossover, ``0`` when the nominal closed
+        loop is already unstable.
+    frequency : float
+        rad/s of the crossover that sets the margin (``nan`` when none).
+    samples : int or None
+        Discrete loops: the smallest whole number of extra sample delays that
+        makes the closed loop unstable (checked by its eigenvalues); None for
+        continuous loops or when no delay destabilises.
+    closed_loop_stable : bool
+        Stability of the nominal closed loop.
+    crossovers, phase_crossovers : tuple
+        Every gain crossover and every phase crossover, ascending in frequency.
+    sample_time : float
+        0 for a continuous loop.
+    """
+
+    delay_margin: float
+    frequency: float
+    samples: int | None
+    closed_loop_stable: bool
+    crossovers: tuple[Crossover, ...] = field(default_factory=tuple)
+    phase_crossovers: tuple[PhaseCrossover, ...] = field(default_factory=tuple)
+    sample_time: float = 0.0
+
+    @property
+    def gain_margin(self) -> float:
+        """Smallest gain margin over the phase crossovers (``inf`` when none)."""
+        return min((p.gain_margin for p in self.phase_crossovers), default=np.inf)
+
+    def to_dict(self) -> dict:
+        return {"delay_margin": self.delay_margin, "frequency": self.frequency, "samples": self.samples,
+                "closed_loop_stable": self.closed_loop_stable,
+                "crossovers": [c.to_dict() for c in self.crossovers],
+                "phase_crossovers": [p.to_dict() for p in self.phase_crossovers]}
+
+
+@dataclass(frozen=True, eq=False)
+class _Loop:
+    """A SISO loop in state space with its frequency variable."""
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: float
+    dt: float            # 0 continuous; sample time otherwise (1 for an unspecified one)
+
+    def response(self, w: np.ndarray) -> np.ndarray:
+        """L at the frequencies ``w`` (rad/s)."""
+        w = np.atleast_1d(np.asarray(w, dtype=float))
+        s = np.exp(1j * w * self.dt) if self.dt else 1j * w
+        if self.a.size == 0:
+            return np.full(w.shape, self.d, dtype=complex)
+        modal = self._modal
+        if modal is not None:
+            lam, residues = modal
+            return (residues[None, :] / (s[:, None] - lam[None, :])).sum(axis=1) + self.d
+        n = self.a.shape[0]
+        out = np.empty(s.shape, dtype=complex)
+        chunk = max(1, 2_000_000 // (n * n))
+        for i in range(0, s.size, chunk):
+            part = s[i:i + chunk]
+            lhs = part[:, None, None] * np.eye(n)[None] - self.a[None]
+            out[i:i + chunk] = np.linalg.solve(lhs, np.broadcast_to(self.b, (part.size, n))[..., None])[..., 0] @ self.c
+        return out + self.d
+
+    @cached_property
+    def _modal(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Poles and residues when A is safely diagonalisable (not for delay chains)."""
+        lam, vec = np.linalg.eig(self.a)
+        if np.linalg.cond(vec) > 1e6:
+            return None
+        return lam, (self.c @ vec) * np.linalg.solve(vec, self.b)
+
+    @property
+    def nyquist(self) -> float:
+        return np.pi / self.dt if self.dt else np.inf
+
+
+def _as_loop(system) -> _Loop:
+    import control  # imported here: python-control costs a second at start-up
+
+    sys = control.ss(system)
+    if sys.ninputs != 1 or sys.noutputs != 1:
+        raise ValueError(f"delay_margin needs a SISO loop, got {sys.noutputs} x {sys.ninputs}")
+    dt = sys.dt
+    if dt is None or dt == 0 or dt is False:
+        dt = 0.0
+    elif dt is True:
+        dt = 1.0
+    return _Loop(np.asarray(sys.A, float), np.asarray(sys.B, float).ravel(),
+                 np.asarray(sys.C, float).ravel(), float(np.asarray(sys.D).ravel()[0]), float(dt))
+
+
+def _closed_loop_stable(loop: _Loop) -> bool:
+    if loop.a.size == 0:
+        return True
+    if abs(1.0 + loop.d) < 1e-14:
+        return False
+    acl = loop.a - np.outer(loop.b, loop.c) / (1.0 + loop.d)
+    eig = np.linalg.eigvals(acl)
+    return bool(np.max(np.abs(eig)) < 1.0) if loop.dt else bool(np.max(eig.real) < 0.0)
+
+
+def _hamiltonian_candidates(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float) -> np.ndarray:
+    """Imaginary-axis zeros of 1 - L(-s) L(s): candidates for |L(j w)| = 1 (w >= 0)."""
+    dphi = 1.0 - d * d
+    if abs(dphi) < 1e-12 or a.size == 0:
+        return np.empty(0)
+    n = a.shape[0]
+    a_phi = np.block([[a, np.zeros((n, n))], [-np.outer(c, c), -a.T]])
+    b_phi = np.concatenate([b, -c * d])
+    c_phi = np.concatenate([-d * c, -b])
+    h = a_phi - np.outer(b_phi, c_phi) / dphi
+    lam = np.linalg.eigvals(h)
+    near_axis = np.abs(lam.real) <= 1e-5 * np.maximum(np.abs(lam), 1.0)
+    return np.unique(np.abs(lam[near_axis].imag))
+
+
+def _bilinear_to_continuous(loop: _Loop) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+    """State space of L(z) with z = (1 + s)/(1 - s), or None when z = -1 is a pole."""
+    n = loop.a.shape[0]
+    m = np.eye(n) + loop.a
+    if np.linalg.cond(m) > 1e10:
+        return None
+    mi = np.linalg.inv(m)
+    ac = mi @ (loop.a - np.eye(n))
+    bc = mi @ loop.b
+    cc = loop.c @ (np.eye(n) - ac)
+    dc = loop.d - loop.c @ bc
+    return ac, bc, cc, dc
+
+
+def _frequency_grid(loop: _Loop) -> np.ndarray:
+    """A log grid over the loop's dynamics, refined around every lightly damped pole."""
+    if loop.a.size == 0:
+        return np.array([1.0])
+    poles = np.linalg.eigvals(loop.a)
+    if loop.dt:
+        nonzero = poles[np.abs(poles) > 1e-12]
+        s = np.log(nonzero.astype(complex)) / loop.dt
+    else:
+        s = poles
+    mags = np.abs(s[np.abs(s) > 1e-9])
+    lo = (mags.min() if mags.size else 1.0) * 1e-3
+    hi = min((mags.max() if mags.size else 1.0) * 1e3, loop.nyquist)
+    grid = [np.geomspace(lo, hi, 1000)]
+    for p in s:
+        wn = abs(p)
+        if wn < 1e-9:
+            continue
+        zeta = max(-p.real / wn, 1e-7)
+        if zeta < 0.3:
+            grid.append(wn * (1.0 + zeta * np.linspace(-8, 8, 81)))
+    if loop.dt:
+        grid.append(np.linspace(0.5 * loop.nyquist, loop.nyquist, 500))
+    w = np.concatenate(grid)
+    w = w[(w > 0) & (w <= loop.nyquist)]
+    return np.unique(w)
+
+
+def _polish(f, w: np.ndarray, values: np.ndarray) -> list[float]:
+    """Roots of ``f`` at every sign change of ``values`` on the grid ``w``."""
+    roots = []
+    idx = np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]
+    for i in idx:
+        try:
+            roots.append(brentq(f, w[i], w[i + 1], xtol=1e-14, rtol=4 * np.finfo(float).eps))
+        except ValueError:
+            continue
+    return roots
+
+
+def _refine_candidate(loop: _Loop, f, w0: float) -> float | None:
+    """A root of ``f`` in a small bracket around a Hamiltonian candidate ``w0``."""
+    for rel in (1e-9, 1e-7, 1e-5, 1e-3):
+        lo, hi = w0 * (1 - rel), min(w0 * (1 + rel), loop.nyquist)
+        flo, fhi = f(lo), f(hi)
+        if flo == 0:
+            return lo
+        if flo * fhi < 0:
+            return brentq(f, lo, hi, xtol=1e-14, rtol=4 * np.finfo(float).eps)
+    return None
+
+
+def _merge(values: list[float], rel: float = 1e-7) -> np.ndarray:
+    out: list[float] = []
+    for v in sorted(values):
+        if not out or v > out[-1] * (1 + rel) + 1e-300:
+            out.append(v)
+    return np.array(out)
+
+
+def gain_crossover_frequencies(loop: _Loop) -> np.ndarray:
+    """Every w > 0 (up to Nyquist for discrete loops) with |L(j w)| = 1."""
+    def f(w: float) -> float:
+        return float(np.log(np.abs(loop.response(w)[0])))
+
+    candidates: list[float] = []
+    realisation = (loop.a, loop.b, loop.c, loop.d) if not loop.dt else _bilinear_to_continuous(loop)
+    if realisation is not None:
+        nu = _hamiltonian_candidates(*realisation)
+        w_h = nu if not loop.dt else 2.0 * np.arctan(nu) / loop.dt
+        for w0 in w_h[(w_h > 0) & (w_h < loop.nyquist)]:
+            root = _refine_candidate(loop, f, float(w0))
+            if root is not None:
+                candidates.append(root)
+    grid = _frequency_grid(loop)
+    candidates += _polish(f, grid, np.log(np.abs(loop.response(grid))))
+    return _merge(candidates)
+
+
+def phase_crossover_frequencies(loop: _Loop) -> np.ndarray:
+    """Every w > 0 where L is real and negative."""
+    def f(w: float) -> float:
+        return float(loop.response(w)[0].imag)
+
+    grid = _frequency_grid(loop)
+    roots = _polish(f, grid, loop.response(grid).imag)
+    return _merge([w for w in roots if loop.response(w)[0].real < 0])
+
+
+def _delay_of(value: complex, w: float) -> float:
+    return float(np.mod(np.pi + np.angle(value), TWO_PI) / w)
+
+
+def _smallest_unstable_samples(loop: _Loop, tau: float, limit: int = 100000) -> int | None:
+    """The smallest n >= 1 with the loop closed through z^-n unstable."""
+    n0 = max(1, int(np.ceil(tau / loop.dt - 1e-9)))
+    cap = min(limit, n0 + 2000)
+    for n in range(n0, cap + 1):
+        if not _closed_loop_stable(_with_sample_delay(loop, n)):
+            return n
+    return None
+
+
+def _with_sample_delay(loop: _Loop, n: int) -> _Loop:
+    """The loop followed by z^-n (n delay states on its output)."""
+    nx = loop.a.shape[0]
+    a = np.zeros((nx + n, nx + n))
+    a[:nx, :nx] = loop.a
+    a[nx, :nx] = loop.c
+    for i in range(1, n):
+        a[nx + i, nx + i - 1] = 1.0
+    b = np.concatenate([loop.b, [loop.d], np.zeros(n - 1)])
+    c = np.zeros(nx + n)
+    c[-1] = 1.0
+    return _Loop(a, b, c, 0.0, loop.dt)
+
+
+def state_space_delay_margin(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float = 0.0,
+                             dt: float = 0.0) -> DelayMargin:
+    """:func:`delay_margin` of the SISO loop ``(a, b, c, d)`` (``dt`` = 0: continuous)."""
+    return _margins(_Loop(np.asarray(a, float), np.ravel(b).astype(float), np.ravel(c).astype(float),
+                          float(d), float(dt)))
+
+
+def delay_margin(system) -> DelayMargin:
+    """Delay margin of a SISO loop over every gain crossover.
+
+    Parameters
+    ----------
+    system : control.StateSpace or control.TransferFunction
+        The open loop L (negative feedback is implied), continuous or discrete.
+
+    Returns
+    -------
+    DelayMargin
+        ``delay_margin`` (s) is the smallest delay that destabilises the closed
+        loop: ``inf`` when |L| never crosses 1, ``0`` when the nominal closed loop
+        is unstable. For discrete loops ``samples`` is the whole number of sample
+        delays that first destabilises it.
+
+    Examples
+    --------
+    >>> import control
+    >>> from ajcli.margins import delay_margin
+    >>> round(delay_margin(control.tf([2], [1, 1])).delay_margin, 4)
+    1.2092
+    """
+    return _margins(_as_loop(system))
+
+
+def _margins(loop: _Loop) -> DelayMargin:
+    stable = _closed_loop_stable(loop)
+    w_gc = gain_crossover_frequencies(loop)
+    crossovers = []
+    for w in w_gc:
+        value = loop.response(w)[0]
+        pm = float(np.degrees(np.angle(-value)))  # arg L + 180 deg, wrapped to (-180, 180]
+        crossovers.append(Crossover(float(w), pm, _delay_of(value, w)))
+    phase = tuple(PhaseCrossover(float(w), float(1.0 / abs(loop.response(w)[0])))
+                  for w in phase_crossover_frequencies(loop))
+    if not stable:
+        margin, freq = 0.0, np.nan
+    elif crossovers:
+        best = min(crossovers, key=lambda c: c.delay)
+        margin, freq = best.delay, best.frequency
+    else:
+        margin, freq = np.inf, np.nan
+    samples = None
+    if loop.dt and stable and np.isfinite(margin):
+        samples = _smallest_unstable_samples(loop, margin)
+    return DelayMargin(margin, freq, samples, stable, tuple(crossovers), phase, loop.dt)

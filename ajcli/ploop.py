@@ -1,0 +1,190 @@
+"""Analysis of plain P feedback on the EM with dead time (method.md section 3).
+
+Three views, because each alone misled on realistic vehicles: the continuous
+delay margin on the three-mass model (the paper's analysis), the same on the
+detailed chain (the truth for the plant), and the sampled detailed loop (ZOH at
+T0, dead times exact) evaluated at the file's dead times, with the intervals of
+total dead time over which it is stable (stability is not monotonic in the delay).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .structure import GearStructure
+from .discretize import p_loop_closed, spectral_radius
+from .margins import DelayMargin, state_space_delay_margin
+from .vehicle import Ecu
+
+#: Delays are scanned up to this multiple of the file's dead time (and at least SCAN_MIN).
+SCAN_FACTOR = 3.0
+SCAN_MIN = 0.05
+#: Boundaries of stable intervals are located to this fraction of a sample.
+BOUNDARY_TOLERANCE = 1e-4
+
+
+def em_loop(a: np.ndarray, b: np.ndarray, c: np.ndarray, gain: float):
+    """The open loop ``L(s) = K C (sI - A)^-1 B[:, EM]`` as a python-control system."""
+    import control  # only for callers who want the object; the analyses below do not need it
+
+    return control.ss(a, np.asarray(b)[:, 1:2], gain * np.atleast_2d(c), 0.0)
+
+
+def three_mass_margin(structure: GearStructure, gain: float) -> DelayMargin:
+    """Continuous delay margin of P feedback on the three-mass model."""
+    m = structure.three_mass
+    return state_space_delay_margin(m.A, m.B[:, 1], gain * m.C[0])
+
+
+def detailed_margin(structure: GearStructure, gain: float) -> DelayMargin:
+    """Continuous delay margin of P feedback on the detailed eight-inertia chain."""
+    a, b, c = structure.driveline.relative_state_space()
+    return state_space_delay_margin(a, b[:, 1], gain * c[0])
+
+
+@dataclass(frozen=True)
+class SampledVerdict:
+    """The sampled detailed P loop at a dead time, and where it is stable.
+
+    ``stable_delay_intervals`` are in total dead time (tau_ms + tau_act + T0/2, s),
+    the quantity ``ecu.total_dead_time`` reports; the scan covers total dead
+    times up to ``scan_limit``, an interval ending there may go on beyond it.
+    """
+
+    stable: bool
+    spectral_radius: float
+    stable_delay_intervals: tuple[tuple[float, float], ...]
+    scan_limit: float
+
+
+@dataclass(frozen=True)
+class PLoopAnalysis:
+    """P feedback with gain K in one gear (results.json ``p_control``)."""
+
+    gain: float
+    three_mass: DelayMargin
+    detailed: DelayMargin
+    sampled: SampledVerdict
+    total_dead_time: float
+
+    def to_dict(self) -> dict:
+        return {
+            "gain": self.gain,
+            "delay_margin": self.three_mass.delay_margin,
+            "crossover": self.three_mass.frequency,
+            "delay_margin_detailed": self.detailed.delay_margin,
+            "crossover_detailed": self.detailed.frequency,
+            "stable_with_dead_time": self.sampled.stable,
+            "spectral_radius": self.sampled.spectral_radius,
+            "stable_delay_intervals": [list(i) for i in self.sampled.stable_delay_intervals],
+            "delay_scan_limit": self.sampled.scan_limit,
+            "total_dead_time": self.total_dead_time,
+            "crossovers": [c.to_dict() for c in self.three_mass.crossovers],
+            "crossovers_detailed": [c.to_dict() for c in self.detailed.crossovers],
+        }
+
+
+def sampled_radius(structure: GearStructure, gain: float, sample_time: float, dead_time: float) -> float:
+    """Spectral radius of the sampled detailed P loop with ``dead_time`` = tau_ms + tau_act."""
+    a, b, c = structure.driveline.relative_state_space()
+    return spectral_radius(p_loop_closed(a, b[:, 1], c, sample_time, dead_time, gain))
+
+
+def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
+                    scan_to: float | None = None) -> SampledVerdict:
+    """Stability of the sampled detailed loop at the ECU's dead times and over a delay scan.
+
+    The scan steps one sample at a time (a stable band narrower than a sample
+    can be missed) and bisects each change of stability to BOUNDARY_TOLERANCE
+    of a sample.
+    """
+    t0 = ecu.sample_time
+    a, b, c = structure.driveline.relative_state_space()
+
+    def radius(d: float) -> float:
+        return spectral_radius(p_loop_closed(a, b[:, 1], c, t0, d, gain))
+
+    rho = radius(ecu.dead_time)
+    limit = scan_to if scan_to is not None else max(SCAN_FACTOR * ecu.dead_time, SCAN_MIN)
+    grid = np.arange(0.0, limit + 0.5 * t0, t0)
+    stable = np.array([radius(d) < 1.0 for d in grid])
+    edges = []
+    for i in np.nonzero(stable[1:] != stable[:-1])[0]:
+        lo, hi = grid[i], grid[i + 1]
+        while hi - lo > BOUNDARY_TOLERANCE * t0:
+            mid = 0.5 * (lo + hi)
+            if (radius(mid) < 1.0) == stable[i]:
+                lo = mid
+            else:
+                hi = mid
+        edges.append(0.5 * (lo + hi))
+    bounds = [grid[0]] + edges + [grid[-1]]
+    first_stable = bool(stable[0])
+    intervals = tuple((float(bounds[j] + 0.5 * t0), float(bounds[j + 1] + 0.5 * t0))
+                      for j in range(len(bounds) - 1) if (j % 2 == 0) == first_stable)
+    return SampledVerdict(bool(rho < 1.0), rho, intervals, float(grid[-1] + 0.5 * t0))
+
+
+def analyse_p_loop(structure: GearStructure, gain: float, ecu: Ecu) -> PLoopAnalysis:
+    """Delay margins of P feedback on both models and the sampled verdict."""
+    return PLoopAnalysis(
+        gain=gain,
+        three_mass=three_mass_margin(structure, gain),
+        detailed=detailed_margin(structure, gain),
+        sampled=sampled_verdict(structure, gain, ecu),
+        total_dead_time=ecu.total_dead_time,
+    )
+
+
+@dataclass(frozen=True)
+class MarginCurve:
+    """Continuous delay margin over the gain, on both models (inf where none)."""
+
+    gains: np.ndarray
+    three_mass: np.ndarray
+    detailed: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"gains": self.gains, "delay_margin": self.three_mass, "delay_margin_detailed": self.detailed}
+
+
+def margin_curve(structure: GearStructure, gains: np.ndarray) -> MarginCurve:
+    """Delay margin vs gain (the paper's argument for dead-time compensation)."""
+    gains = np.asarray(gains, dtype=float)
+    return MarginCurve(
+        gains,
+        np.array([three_mass_margin(structure, k).delay_margin for k in gains]),
+        np.array([detailed_margin(structure, k).delay_margin for k in gains]),
+    )
+
+
+def default_gain_grid(gain: float, points: int = 41) -> np.ndarray:
+    """Log grid from K/10 to 30 K around the file's gain."""
+    return np.geomspace(gain / 10.0, gain * 30.0, points)
+
+
+def affordable_gain(structure: GearStructure, total_dead_time: float, safety: float = 1.5,
+                    k_min: float = 1e-2, k_max: float = 1e5) -> float:
+    """Largest K such that every gain up to it keeps the detailed margin above ``safety`` x dead time.
+
+    Scans a log grid of gains and bisects the first failure; ``k_max`` when none fails.
+    """
+    need = safety * total_dead_time
+
+    def ok(k: float) -> bool:
+        return detailed_margin(structure, k).delay_margin > need
+
+    grid = np.geomspace(k_min, k_max, 71)
+    if not ok(grid[0]):
+        return 0.0
+    for lo, hi in zip(grid[:-1], grid[1:]):
+        if not ok(hi):
+            for _ in range(40):
+                mid = np.sqrt(lo * hi)
+                lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+                if hi / lo < 1 + 1e-6:
+                    break
+            return float(lo)
+    return float(k_max)

@@ -1,0 +1,43 @@
+"""The structural analysis of one gear: detailed chain, modes, three-mass model."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .driveline import LinearDriveline, linear_driveline
+from .modal import ModalAnalysis, modal_analysis
+from .reduction import Identification, ThreeMassModel, identify
+from .vehicle import Vehicle
+
+
+@dataclass(frozen=True)
+class GearStructure:
+    """The structural analysis of one gear: detailed chain, modes, three-mass model."""
+
+    gear: int
+    gear_ratio: float
+    driveline: LinearDriveline
+    modal: ModalAnalysis
+    identification: Identification
+
+    @property
+    def total_ratio(self) -> float:
+        return self.driveline.total_ratio
+
+    @property
+    def three_mass(self) -> ThreeMassModel:
+        return self.identification.model
+
+    def to_dict(self) -> dict:
+        """The structural fields of a results.json gear entry."""
+        return {"gear": self.gear, "gear_ratio": self.gear_ratio, "total_ratio": self.total_ratio,
+                "modes": self.modal.to_dict(), "three_mass": self.three_mass.to_dict(),
+                "identification": self.identification.to_dict()}
+
+
+def gear_structure(vehicle: Vehicle, gear: int) -> GearStructure:
+    """Modal analysis and three-mass identification of ``vehicle`` in ``gear``."""
+    driveline = linear_driveline(vehicle, gear)
+    modal = modal_analysis(driveline)
+    return GearStructure(gear, vehicle.gear_ratios[gear - 1], driveline, modal,
+                         identify(driveline, modal))
