@@ -12,6 +12,7 @@ everything is computed on a balanced, time-scaled copy of (A, b).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from math import comb
 
 import numpy as np
@@ -102,8 +103,9 @@ class Feedforward:
     start: float
     duration: float
 
-    @property
+    @cached_property
     def flat(self) -> FlatOutput:
+        """The flat output of the model's ICE input (computed once)."""
         return flat_output(self.model.A, self.model.B[:, 0])
 
     def flat_trajectory(self, t: np.ndarray) -> np.ndarray:

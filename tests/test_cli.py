@@ -92,3 +92,33 @@ def test_modal_bad_file(run, tmp_path):
     bad = tmp_path / "neg.toml"
     bad.write_text(edited(SEDAN.read_text(), "mass = 1950.0", "mass = -1950.0"))
     assert_clean_error(run("modal", bad), "neg.toml: vehicle.mass: must be positive")
+
+
+def test_margin_table(run):
+    result = run("margin", SEDAN, "--gear", "1", "--gear", "8")
+    assert result.exit_code == 0, result.output
+    assert "total dead time" in result.output and "18.50 ms" in result.output
+    rows = [l for l in result.output.splitlines() if l.strip()[:1].isdigit()]
+    assert len(rows) == 2 and "stable" in rows[0]
+
+
+def test_margin_json_with_gains(run):
+    result = run("margin", SUV, "--gear", "5", "--gain", "60,600", "--format", "json")
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    assert data["ecu"]["total_dead_time"] == pytest.approx(0.023)
+    gear = data["gears"][0]
+    assert {"gear", "three_mass", "p_control", "p_control_by_gain"} <= set(gear)
+    p = gear["p_control"]
+    assert p["gain"] == 60.0
+    assert {"delay_margin", "crossover", "delay_margin_detailed", "stable_with_dead_time",
+            "stable_delay_intervals"} <= set(p)
+    assert [e["gain"] for e in gear["p_control_by_gain"]] == [60.0, 600.0]
+    assert p["delay_margin"] > 2 * p["delay_margin_detailed"]
+
+
+@pytest.mark.parametrize("spec", ["1:x", "0,5", "", "10:1:1"])
+def test_margin_bad_gain_is_a_usage_error(run, spec):
+    result = run("margin", SEDAN, "--gain", spec)
+    assert result.exit_code == 2
+    assert "--gain" in result.output

@@ -1,0 +1,156 @@
+import control
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from ajcli.jsonout import plain
+from ajcli.margins import delay_margin, state_space_delay_margin
+from ajcli.ploop import em_loop
+from ajcli.structure import gear_structure
+
+
+def pade_chain(tau, blocks=24, order=4):
+    """e^{-s tau} as a cascade of low-order Pade blocks: accurate to high frequencies."""
+    num, den = control.pade(tau / blocks, order)
+    block = control.ss(control.tf(num, den))
+    out = block
+    for _ in range(blocks - 1):
+        out = control.series(out, block)
+    return out
+
+
+def closed_loop_max_real(loop, tau):
+    cl = control.ss(control.feedback(control.series(pade_chain(tau), control.ss(loop)), 1))
+    return np.max(np.linalg.eigvals(cl.A).real)
+
+
+@pytest.mark.parametrize("k", [1.5, 2.0, 5.0, 20.0])
+def test_first_order_closed_form(k):
+    w = np.sqrt(k * k - 1)
+    dm = delay_margin(control.tf([k], [1, 1]))
+    assert dm.frequency == pytest.approx(w, rel=1e-10)
+    assert dm.delay_margin == pytest.approx((np.pi - np.arctan(w)) / w, rel=1e-10)
+    assert dm.crossovers[0].phase_margin == pytest.approx(180 - np.degrees(np.arctan(w)), rel=1e-10)
+
+
+def test_textbook_integrator_loop():
+    """L = 1/(s(s+1)): w^2 (w^2 + 1) = 1, PM = 90 deg - atan(w)."""
+    w = np.sqrt((np.sqrt(5) - 1) / 2)
+    dm = delay_margin(control.tf([1], [1, 1, 0]))
+    assert dm.frequency == pytest.approx(w, rel=1e-10)
+    assert dm.delay_margin == pytest.approx((np.pi / 2 - np.arctan(w)) / w, rel=1e-10)
+
+
+def test_agrees_with_python_control_on_a_single_crossover():
+    loop = control.tf([40], [1, 6, 11, 6])
+    dm = delay_margin(loop)
+    gm, pm, wcg, wcp = control.margin(loop)
+    assert dm.frequency == pytest.approx(wcp, rel=1e-6)
+    assert dm.crossovers[0].phase_margin == pytest.approx(pm, rel=1e-6)
+    assert dm.gain_margin == pytest.approx(gm, rel=1e-6)
+
+
+def test_no_crossover_and_unstable_loop():
+    assert delay_margin(control.tf([0.5], [1, 1])).delay_margin == np.inf
+    assert plain(delay_margin(control.tf([0.5], [1, 1])).to_dict())["delay_margin"] is None
+    unstable = delay_margin(control.tf([1], [1, -1, 0]))
+    assert not unstable.closed_loop_stable and unstable.delay_margin == 0.0
+
+
+def resonant_loop():
+    """Two light resonances with a relative-speed output: four crossovers, two with
+    negative phase margins, and yet a stable closed loop."""
+    g1 = control.tf([30, 0], [1, 2 * 0.02 * 40, 40 ** 2])
+    g2 = control.tf([400, 0], [1, 2 * 0.01 * 400, 400 ** 2])
+    return control.parallel(g1, g2)
+
+
+def brute_force_crossings(loop, w):
+    mag = np.abs(control.frequency_response(loop, w).complex.ravel())  # w ascending: order kept
+    i = np.nonzero(np.diff(np.sign(mag - 1)))[0]
+    return w[i]
+
+
+def test_every_crossover_of_a_resonant_loop():
+    loop = resonant_loop()
+    dm = delay_margin(loop)
+    w = np.geomspace(1, 5000, 2_000_000)
+    ref = brute_force_crossings(loop, w)
+    assert len(ref) == 4
+    assert min(c.phase_margin for c in dm.crossovers) < 0 and dm.closed_loop_stable
+    assert_allclose([c.frequency for c in dm.crossovers], ref, rtol=1e-5)
+    taus = [c.delay for c in dm.crossovers]
+    assert dm.delay_margin == pytest.approx(min(taus))
+
+
+@pytest.mark.parametrize("case", ["resonant", "sedan-1-300", "sedan-8-300", "suv-5-60", "suv-3-600"])
+def test_pade_confirms_the_margin(case, sedan, suv):
+    if case == "resonant":
+        loop = resonant_loop()
+    else:
+        name, gear, k = case.split("-")
+        s = gear_structure(sedan if name == "sedan" else suv, int(gear))
+        loop = em_loop(*s.driveline.relative_state_space(), float(k))
+    dm = delay_margin(loop)
+    assert dm.closed_loop_stable and np.isfinite(dm.delay_margin)
+    assert closed_loop_max_real(loop, 0.98 * dm.delay_margin) < 0
+    assert closed_loop_max_real(loop, 1.02 * dm.delay_margin) > 0
+
+
+def test_driveline_loop_has_several_crossovers(sedan):
+    """The pitfall of method.md: control.margin's phase margin over its frequency is a negative delay."""
+    s = gear_structure(sedan, 8)
+    loop = em_loop(*s.driveline.relative_state_space(), 300.0)
+    dm = delay_margin(loop)
+    assert len(dm.crossovers) >= 4
+    _, pm, _, wcp = control.margin(loop)
+    assert np.radians(pm) / wcp < 0 < dm.delay_margin
+    assert dm.frequency > 10 * wcp          # set by a high crossover, not the first one
+
+
+def simulate_with_delay_line(sysd, n, steps=4000):
+    """Closed loop u[k] = -y[k - n] by direct iteration; returns the final/initial amplitude ratio."""
+    a, b, c = np.asarray(sysd.A), np.asarray(sysd.B).ravel(), np.asarray(sysd.C).ravel()
+    x = np.ones(a.shape[0])
+    buf = [0.0] * n
+    peak0 = peak = 0.0
+    for k in range(steps):
+        y = c @ x
+        buf.append(y)
+        u = -buf.pop(0)
+        x = a @ x + b * u
+        if k < steps // 4:
+            peak0 = max(peak0, abs(y))
+        if k > 3 * steps // 4:
+            peak = max(peak, abs(y))
+    return peak / peak0
+
+
+def test_discrete_margin_and_samples_by_simulation():
+    sysd = control.c2d(control.ss(control.tf([2.0 * 25], [1, 2 * 0.3 * 5, 25])), 0.01)
+    dm = delay_margin(sysd)
+    assert dm.sample_time == 0.01 and dm.samples is not None
+    assert (dm.samples - 1) * 0.01 < dm.delay_margin <= dm.samples * 0.01 + 1e-12
+    assert simulate_with_delay_line(sysd, dm.samples - 1) < 1e-2      # decays
+    assert simulate_with_delay_line(sysd, dm.samples) > 1.0           # grows
+
+
+def test_discrete_crossovers_by_brute_force():
+    sysd = control.c2d(resonant_loop(), 0.0005)
+    dm = delay_margin(sysd)
+    w = np.linspace(1, np.pi / 0.0005, 2_000_000)
+    ref = brute_force_crossings(sysd, w)
+    assert len(ref) == 4
+    assert_allclose([c.frequency for c in dm.crossovers], ref, rtol=0, atol=2 * (w[1] - w[0]))
+
+
+def test_state_space_entry_matches(sedan):
+    s = gear_structure(sedan, 2)
+    a, b, c = s.driveline.relative_state_space()
+    assert state_space_delay_margin(a, b[:, 1], 50 * c[0]).delay_margin == pytest.approx(
+        delay_margin(em_loop(a, b, c, 50.0)).delay_margin, rel=1e-12)
+
+
+def test_rejects_mimo():
+    with pytest.raises(ValueError, match="SISO"):
+        delay_margin(control.ss(np.eye(2) * -1, np.eye(2), np.eye(2), np.zeros((2, 2))))
