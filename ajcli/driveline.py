@@ -163,18 +163,26 @@ def build_chain(inertias, stiffness, damping, ratios, gear: int = 0,
 
 # --------------------------------------------------------------------------- nonlinear parts
 
+def _extended_interp(value: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Piecewise-linear y(x) through the table, the outer segments extended beyond it."""
+    value = np.asarray(value, dtype=float)
+    inside = np.interp(value, x, y)
+    left = y[0] + (value - x[0]) * (y[1] - y[0]) / (x[1] - x[0])
+    right = y[-1] + (value - x[-1]) * (y[-1] - y[-2]) / (x[-1] - x[-2])
+    return np.where(value < x[0], left, np.where(value > x[-1], right, inside))
+
+
 def damper_spring_torque(characteristic: DamperCharacteristic, twist: np.ndarray) -> np.ndarray:
     """Spring torque of the piecewise-linear damper characteristic.
 
     Beyond the table the outermost segments are extended with their slopes.
     """
-    x = np.asarray(characteristic.twist)
-    y = np.asarray(characteristic.torque)
-    twist = np.asarray(twist, dtype=float)
-    inside = np.interp(twist, x, y)
-    left = y[0] + (twist - x[0]) * (y[1] - y[0]) / (x[1] - x[0])
-    right = y[-1] + (twist - x[-1]) * (y[-1] - y[-2]) / (x[-1] - x[-2])
-    return np.where(twist < x[0], left, np.where(twist > x[-1], right, inside))
+    return _extended_interp(twist, np.asarray(characteristic.twist), np.asarray(characteristic.torque))
+
+
+def damper_spring_twist(characteristic: DamperCharacteristic, torque: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`damper_spring_torque` (the characteristic is strictly increasing)."""
+    return _extended_interp(torque, np.asarray(characteristic.torque), np.asarray(characteristic.twist))
 
 
 def backlash_twist(twist: np.ndarray, backlash: float) -> np.ndarray:

@@ -82,13 +82,78 @@ class MeasuredTimeModel:
                 + em_hist[..., self.em.n, None] * self.em.after)
 
 
+@dataclass(frozen=True)
+class CompensatorDesign:
+    """Everything the compensated ECU task needs, as arrays.
+
+    Fields may carry a leading case axis (see :meth:`stack`); histories and the
+    plan matrix are then zero-padded to the longest case.
+    """
+
+    ad: np.ndarray            # (..., 4, 4) e^{A T0}
+    c: np.ndarray             # (..., 4)
+    observer_gain: np.ndarray  # (..., 4)
+    e_horizon: np.ndarray     # (..., 4, 4) e^{A (tau_ms + tau_act)}
+    plan_matrix: np.ndarray   # (..., 4, P) planned ICE over [t_k, t_k + tau_act]
+    ice_step: np.ndarray      # (..., 4) u_ice[k] seen at t_k+1 + tau_act
+    em_step: np.ndarray       # (..., 4) u_em[k] over its sample
+    history_ice: np.ndarray   # (..., 4, Li) window effect of each stored ICE torque
+    history_em: np.ndarray    # (..., 4, Le)
+    ice_n: np.ndarray         # (...) whole samples of tau_ms
+    em_n: np.ndarray          # (...) whole samples of tau_ms + tau_act
+    ice_before: np.ndarray
+    ice_after: np.ndarray
+    em_before: np.ndarray
+    em_after: np.ndarray
+    gain: np.ndarray          # (...)
+    em_limit: np.ndarray      # (...) inf when unlimited
+
+    @staticmethod
+    def stack(designs: list[CompensatorDesign]) -> CompensatorDesign:
+        """One design whose leading axis runs over ``designs`` (padded)."""
+        def pad(arr: np.ndarray, length: int) -> np.ndarray:
+            return np.concatenate([arr, np.zeros(arr.shape[:-1] + (length - arr.shape[-1],))], axis=-1)
+
+        fields = {}
+        for name in CompensatorDesign.__dataclass_fields__:
+            values = [np.asarray(getattr(d, name)) for d in designs]
+            if name in ("plan_matrix", "history_ice", "history_em"):
+                length = max(v.shape[-1] for v in values)
+                values = [pad(v, length) for v in values]
+            fields[name] = np.stack(values)
+        return CompensatorDesign(**fields)
+
+    @property
+    def plan_length(self) -> int:
+        return self.plan_matrix.shape[-1]
+
+    @property
+    def ice_length(self) -> int:
+        return self.history_ice.shape[-1]
+
+    @property
+    def em_length(self) -> int:
+        return self.history_em.shape[-1]
+
+
+def _mv(m: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Matrix-vector product over leading axes."""
+    return np.matmul(m, v[..., None])[..., 0]
+
+
+def _pick(hist: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """hist[..., index] with a per-case index."""
+    idx = np.broadcast_to(np.asarray(index), hist.shape[:-1])
+    return np.take_along_axis(hist, idx[..., None], axis=-1)[..., 0]
+
+
 class CompensatedFeedback:
     """The EM feedback of the ICE ECU: observer, predictor and P law.
 
     Steps like an ECU task: :meth:`step` takes the (delayed) measurement and the
     planned ICE torques and returns the EM command; it keeps its own buffers.
-    States carry an optional leading batch shape, so many cases with the same
-    dead times advance together.
+    :meth:`stack` makes one object that steps many designs (gears, dead times,
+    gains) at once with the same code.
 
     Parameters
     ----------
@@ -106,68 +171,54 @@ class CompensatedFeedback:
 
     def __init__(self, model: ThreeMassModel, ecu: Ecu, gain: float, observer_bandwidth: float = 60.0,
                  em_limit: float | None = None):
-        self.model, self.ecu, self.gain, self.em_limit = model, ecu, float(gain), em_limit
-        a, b, c = model.A, model.B, model.C
-        t = ecu.sample_time
-        self.plant = MeasuredTimeModel.build(a, b, c, ecu)
-        self.c = np.ravel(c)
-        self.ad, self.bd = zoh(a, b, t)
-        self.poles = observer_poles(model, observer_bandwidth, t)
-        self.observer_gain = place_poles(self.ad.T, self.c[:, None], self.poles).gain_matrix.ravel()
-        horizon = ecu.measurement_dead_time + ecu.actuator_dead_time
-        self.e_horizon, _ = propagate(a, b[:, 0], horizon)
-        e_act, _ = propagate(a, b[:, 0], ecu.actuator_dead_time)
-        self.ice_step = e_act @ self.bd[:, 0]          # u_ice[k] over [t_k, t_k+1], seen at t_k+1 + tau_act
-        self.em_step = self.bd[:, 1]                   # u_em[k] over its own sample
-        n_act, mu_act = whole_and_fraction(ecu.actuator_dead_time, t)
-        cols = [propagate(a, b[:, 0], ecu.actuator_dead_time - (j + 1) * t)[0] @ self.bd[:, 0]
-                for j in range(n_act)]
-        cols.append(propagate(a, b[:, 0], mu_act * t)[1])
-        self.plan_matrix = np.column_stack(cols)       # W: planned ICE over [t_k, t_k + tau_act]
-        self.plan_length = n_act + 1
-        self.ice_length = self.plant.ice.n + 2
-        self.em_length = self.plant.em.n + 2
-        self._history_ice, self._history_em = self._history_matrices(a, b)
+        self.model, self.ecu, self.gain = model, ecu, float(gain)
+        self.poles = observer_poles(model, observer_bandwidth, ecu.sample_time)
+        self.design = _design(model, ecu, self.gain, self.poles, em_limit)
+        self.bd = zoh(model.A, model.B, ecu.sample_time)[1]
+        self.reset(0.0)
 
-    def _history_matrices(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Effect at t_k + tau_act of each stored input over the window [t_k - tau_ms, t_k + tau_act).
+    @classmethod
+    def stack(cls, controllers: list[CompensatedFeedback]) -> CompensatedFeedback:
+        """One controller that advances all ``controllers`` together (state axis 0 = case)."""
+        bank = cls.__new__(cls)
+        bank.model, bank.ecu, bank.gain = None, None, np.array([c.gain for c in controllers])
+        bank.poles = np.stack([c.poles for c in controllers])
+        bank.design = CompensatorDesign.stack([c.design for c in controllers])
+        bank.equilibria = np.stack([c.model.equilibrium(1.0) for c in controllers])
+        return bank
 
-        Column i belongs to sample k-1-i. Used to start consistently and for
-        analysis; the running window term must always equal their sum.
-        """
-        t, tau_ms, tau_act = self.ecu.sample_time, self.ecu.measurement_dead_time, self.ecu.actuator_dead_time
+    @property
+    def plan_length(self) -> int:
+        return self.design.plan_length
 
-        def columns(column: np.ndarray, length: int, offset: float) -> np.ndarray:
-            out = np.zeros((4, length))
-            for i in range(length):
-                start = -(i + 1) * t + offset
-                end = start + t
-                if end <= -tau_ms + 1e-12 * t:
-                    continue
-                e, _ = propagate(a, column, tau_act - end)
-                _, g = propagate(a, column, end - max(start, -tau_ms))
-                out[:, i] = e @ g
-            return out
+    @property
+    def ice_length(self) -> int:
+        return self.design.ice_length
 
-        return columns(b[:, 0], self.ice_length, 0.0), columns(b[:, 1], self.em_length, tau_act)
-
-    def window_from_history(self, ice_hist: np.ndarray, em_hist: np.ndarray) -> np.ndarray:
-        """The window term computed afresh from input histories (newest first, index 0 = k-1)."""
-        return ice_hist @ self._history_ice.T + em_hist @ self._history_em.T
+    @property
+    def em_length(self) -> int:
+        return self.design.em_length
 
     # ------------------------------------------------------------------ state
     def reset(self, u_ice0: float | np.ndarray, batch: tuple[int, ...] = ()) -> None:
         """Start at rest: the model in equilibrium under ``u_ice0``, no EM torque."""
+        d = self.design
+        unit = self.model.equilibrium(1.0) if self.model is not None else self.equilibria
+        batch = batch or d.gain.shape
         u0 = np.broadcast_to(np.asarray(u_ice0, dtype=float), batch)
-        x_eq = u0[..., None] * self.model.equilibrium(1.0)
-        self.xi = x_eq.copy()
+        self.xi = u0[..., None] * unit
         self.ice_hist = np.repeat(u0[..., None], self.ice_length, axis=-1)
         self.em_hist = np.zeros(batch + (self.em_length,))
         self.window = self.window_from_history(self.ice_hist, self.em_hist)
 
+    def window_from_history(self, ice_hist: np.ndarray, em_hist: np.ndarray) -> np.ndarray:
+        """The window term computed afresh from input histories (newest first, index 0 = k-1)."""
+        return _mv(self.design.history_ice, ice_hist) + _mv(self.design.history_em, em_hist)
+
     def predict(self, ice_plan: np.ndarray) -> np.ndarray:
         """Predicted state at ``t_k + tau_act`` given the ICE plan for samples k.. k + n_act."""
-        return self.xi @ self.e_horizon.T + self.window + ice_plan @ self.plan_matrix.T
+        d = self.design
+        return _mv(d.e_horizon, self.xi) + self.window + _mv(d.plan_matrix, ice_plan)
 
     def step(self, y_measured: np.ndarray, ice_plan: np.ndarray, reference: np.ndarray | float = 0.0
              ) -> np.ndarray:
@@ -186,25 +237,27 @@ class CompensatedFeedback:
         -------
         u_em : float or array (batch)
         """
+        d = self.design
         ice_plan = np.asarray(ice_plan, dtype=float)
         x_pred = self.predict(ice_plan)
-        u = self.gain * (reference - x_pred @ self.c)
-        if self.em_limit is not None:
-            u = np.clip(u, -self.em_limit, self.em_limit)
-        # shift the input histories (index 0 = sample k)
+        u = np.clip(d.gain * (reference - np.sum(x_pred * d.c, axis=-1)), -d.em_limit, d.em_limit)
         self.ice_hist = np.concatenate([ice_plan[..., :1], self.ice_hist[..., :-1]], axis=-1)
-        self.em_hist = np.concatenate([np.asarray(u, dtype=float)[..., None], self.em_hist[..., :-1]], axis=-1)
-        g = self.plant.input_term(self.ice_hist, self.em_hist)
-        innovation = y_measured - self.xi @ self.c
-        self.xi = self.xi @ self.ad.T + g + innovation[..., None] * self.observer_gain
-        self.window = (self.window @ self.ad.T + ice_plan[..., :1] * self.ice_step
-                       + np.asarray(u)[..., None] * self.em_step - g @ self.e_horizon.T)
+        self.em_hist = np.concatenate([np.asarray(u)[..., None], self.em_hist[..., :-1]], axis=-1)
+        g = (_pick(self.ice_hist, d.ice_n + 1)[..., None] * d.ice_before
+             + _pick(self.ice_hist, d.ice_n)[..., None] * d.ice_after
+             + _pick(self.em_hist, d.em_n + 1)[..., None] * d.em_before
+             + _pick(self.em_hist, d.em_n)[..., None] * d.em_after)
+        innovation = y_measured - np.sum(self.xi * d.c, axis=-1)
+        self.xi = _mv(d.ad, self.xi) + g + innovation[..., None] * d.observer_gain
+        self.window = (_mv(d.ad, self.window) + ice_plan[..., :1] * d.ice_step
+                       + np.asarray(u)[..., None] * d.em_step - _mv(d.e_horizon, g))
         return u
 
     # ------------------------------------------------------------------ analysis
     def state_feedback_eigenvalues(self) -> np.ndarray:
         """eig(Ad - Bd_EM K C): the loop as if there were no dead time."""
-        return np.linalg.eigvals(self.ad - self.gain * np.outer(self.bd[:, 1], self.c))
+        d = self.design
+        return np.linalg.eigvals(d.ad - self.gain * np.outer(self.bd[:, 1], d.c))
 
     def expected_eigenvalues(self) -> np.ndarray:
         """What the nominal closed loop's non-zero eigenvalues must be: state feedback and observer."""
@@ -227,7 +280,7 @@ class CompensatedFeedback:
         phi = np.empty((size, size))
         zero_plan = np.zeros(self.plan_length)
         no_ice = np.zeros(self.ice_length)
-        saved = (self.xi, self.window, self.ice_hist, self.em_hist) if hasattr(self, "xi") else None
+        saved = (self.xi, self.window, self.ice_hist, self.em_hist)
         for j in range(size):
             s = np.zeros(size)
             s[j] = 1.0
@@ -237,6 +290,42 @@ class CompensatedFeedback:
             self.step(plant.c @ xi_p, zero_plan, 0.0)
             xi_p_next = plant.ad @ xi_p + plant.input_term(self.ice_hist, self.em_hist)
             phi[:, j] = np.concatenate([xi_p_next, self.xi, self.em_hist])
-        if saved is not None:
-            self.xi, self.window, self.ice_hist, self.em_hist = saved
+        self.xi, self.window, self.ice_hist, self.em_hist = saved
         return phi
+
+
+def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
+            em_limit: float | None) -> CompensatorDesign:
+    """The arrays of :class:`CompensatorDesign` for one model and one pair of dead times."""
+    a, b, c = model.A, model.B, np.ravel(model.C)
+    t, tau_ms, tau_act = ecu.sample_time, ecu.measurement_dead_time, ecu.actuator_dead_time
+    plant = MeasuredTimeModel.build(a, b, c, ecu)
+    ad, bd = zoh(a, b, t)
+    e_horizon, _ = propagate(a, b[:, 0], tau_ms + tau_act)
+    e_act, _ = propagate(a, b[:, 0], tau_act)
+    n_act, mu_act = whole_and_fraction(tau_act, t)
+    cols = [propagate(a, b[:, 0], tau_act - (j + 1) * t)[0] @ bd[:, 0] for j in range(n_act)]
+    cols.append(propagate(a, b[:, 0], mu_act * t)[1])
+
+    def history(column: np.ndarray, length: int, offset: float) -> np.ndarray:
+        """Column i: effect at t_k + tau_act of the input of sample k-1-i inside the window."""
+        out = np.zeros((4, length))
+        for i in range(length):
+            start = -(i + 1) * t + offset
+            end = start + t
+            if end <= -tau_ms + 1e-12 * t:
+                continue
+            e, _ = propagate(a, column, tau_act - end)
+            _, g = propagate(a, column, end - max(start, -tau_ms))
+            out[:, i] = e @ g
+        return out
+
+    ice_length, em_length = plant.ice.n + 2, plant.em.n + 2
+    return CompensatorDesign(
+        ad=ad, c=c, observer_gain=place_poles(ad.T, c[:, None], poles).gain_matrix.ravel(),
+        e_horizon=e_horizon, plan_matrix=np.column_stack(cols), ice_step=e_act @ bd[:, 0], em_step=bd[:, 1],
+        history_ice=history(b[:, 0], ice_length, 0.0), history_em=history(b[:, 1], em_length, tau_act),
+        ice_n=np.array(plant.ice.n), em_n=np.array(plant.em.n),
+        ice_before=plant.ice.before, ice_after=plant.ice.after, em_before=plant.em.before, em_after=plant.em.after,
+        gain=np.array(gain), em_limit=np.array(np.inf if em_limit is None else float(em_limit)),
+    )

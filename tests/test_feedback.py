@@ -88,17 +88,19 @@ def test_at_rest_nothing_moves(sedan3):
         assert abs(u) < 1e-9
 
 
-def test_batched_steps_equal_single_steps(sedan3):
-    ecu = Ecu(0.001, 0.004, 0.0025)
-    batch = CompensatedFeedback(sedan3.three_mass, ecu, gain=80.0)
-    singles = [CompensatedFeedback(sedan3.three_mass, ecu, gain=80.0) for _ in range(3)]
+def test_stacked_steps_equal_single_steps(sedan):
+    """One stacked controller over different gears, dead times and gains equals the single ones."""
+    specs = [(1, Ecu(0.001, 0.004, 0.0025), 80.0), (5, Ecu(0.001, 0.0123, 0.0), 30.0),
+             (8, Ecu(0.001, 0.0, 0.0071), 150.0)]
+    singles = [CompensatedFeedback(gear_structure(sedan, g).three_mass, e, k, em_limit=40.0) for g, e, k in specs]
+    bank = CompensatedFeedback.stack(singles)
     u0 = np.array([0.0, 50.0, 100.0])
-    batch.reset(u0, batch=(3,))
+    bank.reset(u0)
     for s, u in zip(singles, u0):
         s.reset(u)
     rng = np.random.default_rng(2)
-    for _ in range(30):
-        y, plan = rng.normal(size=3), rng.normal(size=(3, batch.plan_length))
-        ub = batch.step(y, plan, 0.1)
-        us = [s.step(y[i], plan[i], 0.1) for i, s in enumerate(singles)]
+    for _ in range(60):
+        y, plan = rng.normal(size=3), 50 + 10 * rng.normal(size=(3, bank.plan_length))
+        ub = bank.step(y, plan, 0.1)
+        us = [s.step(y[i], plan[i, :s.plan_length], 0.1) for i, s in enumerate(singles)]
         assert_allclose(ub, us, rtol=1e-12, atol=1e-12)

@@ -1,0 +1,206 @@
+"""The detailed nonlinear eight-inertia plant, batched over cases.
+
+State per case ``x = [delta_1..7, omega_1..8]`` (twists and absolute speeds; the
+absolute vehicle speed is needed for the road load) plus the damper's friction
+torque. The dynamics are split into the linear chain ``x' = A x + B u`` (nominal
+stiffness and damping, exact in the integrator) and a nonlinear correction: the
+damper characteristic beyond its nominal slope, its friction hysteresis, the
+drive-shaft lash and the road load. Cases may differ in gear (their matrices are
+stacked); the nonlinear parameters are the vehicle's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .driveline import (HYSTERESIS_STICK_FACTOR, LinearDriveline, backlash_twist, damper_spring_torque,
+                        damper_spring_twist,
+                        hysteresis_torque, linear_driveline, road_load_force)
+from .vehicle import EM_INDEX, Vehicle
+
+N_TWIST, N_INERTIA = 7, 8
+N_STATE = N_TWIST + N_INERTIA
+
+
+@dataclass(frozen=True)
+class Plant:
+    """Stacked plant parameters for a batch of cases (leading axis = case).
+
+    Attributes
+    ----------
+    a : ndarray (N, 15, 15), b : ndarray (N, 15, 2)
+        Linear chain with inputs [u_ICE, u_EM].
+    inertias, ratios, stiffness, damping : ndarray (N, 8) / (N, 7)
+    total_ratio : ndarray (N,)
+    """
+
+    vehicle: Vehicle
+    gears: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    inertias: np.ndarray
+    ratios: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    total_ratio: np.ndarray
+
+    @classmethod
+    def build(cls, vehicle: Vehicle, gears) -> Plant:
+        """The plant of ``vehicle`` in each of ``gears`` (one case per entry)."""
+        lines = [linear_driveline(vehicle, int(g)) for g in gears]
+        a = np.stack([_linear_matrices(dl)[0] for dl in lines])
+        b = np.stack([_linear_matrices(dl)[1] for dl in lines])
+        return cls(vehicle, np.asarray(gears, dtype=int), a, b,
+                   np.stack([dl.inertias for dl in lines]), np.stack([dl.ratios for dl in lines]),
+                   np.stack([dl.stiffness for dl in lines]), np.stack([dl.damping for dl in lines]),
+                   np.array([dl.total_ratio for dl in lines]))
+
+    @property
+    def size(self) -> int:
+        return self.a.shape[0]
+
+    # ---------------------------------------------------------------- torques
+    def twist_rates(self, omega: np.ndarray) -> np.ndarray:
+        return omega[:, :-1] / self.ratios - omega[:, 1:]
+
+    def coupling_torques(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
+        """Torque of every coupling (N, 7) at state ``x`` with damper friction torque ``friction``."""
+        delta, omega = x[:, :N_TWIST], x[:, N_TWIST:]
+        rate = self.twist_rates(omega)
+        torque = self.stiffness * delta + self.damping * rate
+        v = self.vehicle
+        damper = v.coupling("torsional_damper")
+        if damper.characteristic is not None:
+            torque[:, 0] = damper_spring_torque(damper.characteristic, delta[:, 0]) + self.damping[:, 0] * rate[:, 0]
+        torque[:, 0] += friction
+        lash = v.coupling("drive_shaft").backlash
+        if lash > 0:
+            loaded = backlash_twist(delta[:, 6], lash)
+            contact = np.abs(delta[:, 6]) > 0.5 * lash
+            torque[:, 6] = np.where(contact, self.stiffness[:, 6] * loaded + self.damping[:, 6] * rate[:, 6], 0.0)
+        return torque
+
+    def load_torque(self, omega_vehicle: np.ndarray) -> np.ndarray:
+        """Road load torque at the wheel against the vehicle."""
+        v = self.vehicle
+        speed = omega_vehicle * v.wheel_radius
+        return road_load_force(v.road, v.mass, speed) * v.wheel_radius
+
+    def accelerations(self, torque: np.ndarray, u: np.ndarray, load: np.ndarray) -> np.ndarray:
+        """omega' of the eight inertias (N, 8) from coupling torques, inputs and road load."""
+        net = np.zeros((torque.shape[0], N_INERTIA))
+        net[:, :-1] -= torque / self.ratios
+        net[:, 1:] += torque
+        net[:, 0] += u[:, 0]
+        net[:, EM_INDEX] += u[:, 1]
+        net[:, -1] -= load
+        return net / self.inertias
+
+    def nonlinear_force(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
+        """What the nonlinear parts add to ``A x`` (N, 15): torque corrections and road load."""
+        delta, omega = x[:, :N_TWIST], x[:, N_TWIST:]
+        linear = self.stiffness * delta + self.damping * self.twist_rates(omega)
+        extra = self.coupling_torques(x, friction) - linear
+        out = np.zeros_like(x)
+        out[:, N_TWIST:] = self.accelerations(extra, np.zeros((x.shape[0], 2)), self.load_torque(omega[:, -1]))
+        return out
+
+    def derivative(self, x: np.ndarray, friction: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Full x' (for tests and reference integrations)."""
+        omega = x[:, N_TWIST:]
+        out = np.empty_like(x)
+        out[:, :N_TWIST] = self.twist_rates(omega)
+        out[:, N_TWIST:] = self.accelerations(self.coupling_torques(x, friction), u,
+                                              self.load_torque(omega[:, -1]))
+        return out
+
+    @property
+    def stick_stiffness(self) -> float:
+        return HYSTERESIS_STICK_FACTOR * self.vehicle.coupling("torsional_damper").stiffness
+
+    def update_friction(self, friction: np.ndarray, twist_increment: np.ndarray) -> np.ndarray:
+        """Damper friction torque after a twist increment (play operator)."""
+        h = self.vehicle.coupling("torsional_damper").hysteresis
+        if h == 0:
+            return friction
+        return hysteresis_torque(friction, twist_increment, h, self.stick_stiffness)
+
+    # ---------------------------------------------------------------- outputs
+    def y(self, x: np.ndarray) -> np.ndarray:
+        """y = omega_em / i_g - omega_vehicle."""
+        return x[:, N_TWIST + EM_INDEX] / self.total_ratio - x[:, -1]
+
+    def vehicle_acceleration(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
+        """a = r_w omega_vehicle' (m/s^2); inputs do not act on the vehicle directly."""
+        torque = self.coupling_torques(x, friction)[:, 6]
+        return (torque - self.load_torque(x[:, -1])) / self.inertias[:, -1] * self.vehicle.wheel_radius
+
+    # ---------------------------------------------------------------- start
+    def quasi_steady_state(self, u_ice: np.ndarray, speed: float) -> np.ndarray:
+        """The chain turning rigidly at vehicle ``speed`` (m/s) under constant ICE torque.
+
+        Every inertia accelerates alike; the coupling torques follow from the
+        torque flow and the twists from inverting each coupling's characteristic.
+        """
+        u_ice = np.broadcast_to(np.asarray(u_ice, dtype=float), (self.size,))
+        v = self.vehicle
+        rigid = np.concatenate([np.ones((self.size, 1)), 1.0 / np.cumprod(self.ratios, axis=1)], axis=1)
+        omega = rigid * (speed / v.wheel_radius / rigid[:, -1:])
+        load = self.load_torque(omega[:, -1])
+        # rigid acceleration alpha (at the ICE) from the power balance of the whole chain
+        alpha = (u_ice * rigid[:, 0] - load * rigid[:, -1]) / np.sum(self.inertias * rigid ** 2, axis=1)
+        acc = rigid * alpha[:, None]
+        torque = np.zeros((self.size, N_TWIST))
+        t_in = u_ice.copy()                               # torque into inertia 1 from upstream
+        for k in range(N_TWIST):
+            t_in = t_in - self.inertias[:, k] * acc[:, k]
+            torque[:, k] = t_in * self.ratios[:, k]
+            t_in = torque[:, k]
+        delta = torque / self.stiffness
+        damper = v.coupling("torsional_damper")
+        if damper.characteristic is not None:
+            delta[:, 0] = damper_spring_twist(damper.characteristic, torque[:, 0])
+        lash = v.coupling("drive_shaft").backlash
+        delta[:, 6] += np.sign(torque[:, 6]) * 0.5 * lash
+        return np.concatenate([delta, omega], axis=1)
+
+    # ---------------------------------------------------------------- energy
+    def stored_energy(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
+        """Kinetic energy plus the potential energy of every spring (J), per case."""
+        delta, omega = x[:, :N_TWIST], x[:, N_TWIST:]
+        kinetic = 0.5 * np.sum(self.inertias * omega ** 2, axis=1)
+        springs = 0.5 * self.stiffness * delta ** 2
+        v = self.vehicle
+        damper = v.coupling("torsional_damper")
+        if damper.characteristic is not None:
+            springs[:, 0] = _characteristic_energy(damper.characteristic, delta[:, 0])
+        lash = v.coupling("drive_shaft").backlash
+        if lash > 0:
+            springs[:, 6] = 0.5 * self.stiffness[:, 6] * backlash_twist(delta[:, 6], lash) ** 2
+        stick = 0.5 * friction ** 2 / self.stick_stiffness if damper.hysteresis > 0 else 0.0
+        return kinetic + springs.sum(axis=1) + stick
+
+
+def _characteristic_energy(ch, twist: np.ndarray) -> np.ndarray:
+    """Integral of the piecewise-linear spring torque from 0 to ``twist``."""
+    fine = np.linspace(min(ch.twist[0], twist.min()) - 1e-9, max(ch.twist[-1], twist.max()) + 1e-9, 20001)
+    torque = damper_spring_torque(ch, fine)
+    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (torque[1:] + torque[:-1]) * np.diff(fine))])
+    zero = np.interp(0.0, fine, cumulative)
+    return np.interp(twist, fine, cumulative) - zero
+
+
+def _linear_matrices(dl: LinearDriveline) -> tuple[np.ndarray, np.ndarray]:
+    """A (15, 15) and B (15, 2) of the linear chain in [twists, absolute speeds]."""
+    g = dl.twist_matrix
+    minv = 1.0 / dl.inertias
+    a = np.zeros((N_STATE, N_STATE))
+    a[:N_TWIST, N_TWIST:] = g.T
+    a[N_TWIST:, :N_TWIST] = -(minv[:, None] * g) * dl.stiffness
+    a[N_TWIST:, N_TWIST:] = -(minv[:, None] * g * dl.damping) @ g.T
+    b = np.zeros((N_STATE, 2))
+    b[N_TWIST:, 0] = minv * dl.b_ice
+    b[N_TWIST:, 1] = minv * dl.b_em
+    return a, b
