@@ -6,16 +6,26 @@ usage errors exit with 2 (click's own).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from functools import wraps
-from pathlib import Path
+import os
 
-import click
+# The matrices here are small (15 x 15): BLAS threads cost more than they give, and the
+# work is spread over processes instead (--jobs). Must happen before numpy is imported.
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
+from collections.abc import Callable  # noqa: E402
+from functools import wraps  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import click  # noqa: E402
 
 from . import __version__
-from .design import GearControl, GearStructure, ecu_header, gear_control, gear_structure, select_gears, vehicle_header
+from .design import (GearControl, GearStructure, design as run_design, ecu_header, gear_control, gear_structure,
+                     select_gears, vehicle_header)
 from .errors import AjcliError
 from .jsonout import dumps
+from .output import write_atomic
+from .parallel import default_jobs
 from .specs import SpecError, parse_spec
 from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
@@ -188,3 +198,64 @@ def _margin_table(results: list[GearControl], with_gains: bool) -> str:
             f"intervals scanned up to {1e3 * results[0].p_control.sampled.scan_limit:.1f} ms; "
             f"K affordable at safety {results[0].safety_factor:g}") if results else ""
     return render_table(headers, rows) + "\n" + note
+
+
+FORMATS = ("html", "pdf", "json")
+AVAILABLE_FORMATS = ("json",)
+
+
+def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str, ...]:
+    chosen = tuple(dict.fromkeys(v.strip().lower() for v in value.split(",") if v.strip()))
+    unknown = [v for v in chosen if v not in FORMATS]
+    if unknown or not chosen:
+        raise click.BadParameter(f"{', '.join(unknown) or 'nothing'}: choose from {', '.join(FORMATS)}")
+    return chosen
+
+
+def _progress(total: int, label: str):
+    """A progress bar on a terminal; nothing in pipes and CI."""
+    stream = click.get_text_stream("stderr")
+    visible = stream.isatty() and not os.environ.get("CI")
+    return click.progressbar(length=total, label=label, file=stream if visible else open(os.devnull, "w"),
+                             show_pos=True)
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("files", nargs=-1, type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="reports", show_default=True,
+              help="Results go to OUT/<file stem>/.")
+@click.option("--format", "formats", default="json", show_default=True, callback=_formats,
+              help="Comma-separated: html, pdf, json.")
+@gear_option
+@click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
+@_domain_errors
+def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears: tuple[int, ...],
+           jobs: int | None) -> None:
+    """The whole anti-jerk design of every gear, into results files.
+
+    Modal analysis, three-mass identification, delay margins of P feedback,
+    flatness feedforward and dead-time compensated feedback, and load changes of
+    every scenario with four strategies (none, feedforward, p_feedback,
+    compensated) on the detailed nonlinear plant. With no FILE: the bundled
+    reference vehicle.
+
+    \b
+    Example:
+      ajcli design vehicles/p2-suv-7at-lash.toml --out reports --format json
+    """
+    missing = [f for f in formats if f not in AVAILABLE_FORMATS]
+    if missing:
+        raise click.UsageError(f"--format {', '.join(missing)}: not available yet in this version "
+                               f"(available: {', '.join(AVAILABLE_FORMATS)})")
+    paths = list(files) or [str(default_vehicle_path())]
+    vehicles = [load_vehicle(p) for p in paths]          # every file is checked before any work
+    for vehicle in vehicles:
+        select_gears(vehicle, gears)
+    for path, vehicle in zip(paths, vehicles):
+        chosen = select_gears(vehicle, gears)
+        with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
+            result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), jobs=jobs or default_jobs())
+        target = Path(out_dir) / Path(path).stem
+        if "json" in formats:
+            write_atomic(target / "results.json", dumps(result.to_dict()) + "\n")
+        click.echo(f"{path}: wrote {target}/ ({', '.join(formats)})")

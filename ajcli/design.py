@@ -2,16 +2,25 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import dataclasses
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from .errors import DesignError
-from .ploop import MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid, margin_curve
-from .structure import GearStructure, gear_structure
-from .vehicle import Vehicle
+import numpy as np
 
-__all__ = ["GearStructure", "GearControl", "gear_structure", "gear_control", "select_gears",
-           "vehicle_header", "ecu_header"]
+from .discretize import spectral_radius
+from .errors import DesignError
+from .feedback import CompensatedFeedback
+from .metrics import LoadChangeMetrics, load_change_metrics
+from .parallel import parallel_map
+from .ploop import MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid, margin_curve
+from .reduction import ThreeMassModel
+from .simulation import STRATEGIES, Case, Trace, simulate
+from .structure import GearStructure, gear_structure
+from .vehicle import Scenario, Vehicle
+
+__all__ = ["GearStructure", "GearControl", "GearDesign", "DesignResult", "design", "gear_structure",
+           "gear_control", "select_gears", "vehicle_header", "ecu_header"]
 
 
 def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ...]:
@@ -68,14 +77,149 @@ class GearControl:
 
 
 def gear_control(vehicle: Vehicle, structure: GearStructure, gains: Iterable[float] = (),
-                 safety_factor: float = 1.5, curve: bool = False) -> GearControl:
-    """P-loop margins at the file's gain and at ``gains``, the affordable gain, optionally the curve."""
+                 safety_factor: float = 1.5, curve: bool = False, scan_gains: bool = True) -> GearControl:
+    """P-loop margins at the file's gain and at ``gains``, the affordable gain, optionally the curve.
+
+    ``scan_gains=False`` skips the stable-interval scan for the extra gains.
+    """
     k = vehicle.controller.feedback_gain
     return GearControl(
         structure=structure,
         p_control=analyse_p_loop(structure, k, vehicle.ecu),
-        by_gain=tuple(analyse_p_loop(structure, g, vehicle.ecu) for g in gains),
+        by_gain=tuple(analyse_p_loop(structure, g, vehicle.ecu, scan=scan_gains) for g in gains),
         affordable_gain=affordable_gain(structure, vehicle.ecu.total_dead_time, safety_factor),
         safety_factor=safety_factor,
         curve=margin_curve(structure, default_gain_grid(k)) if curve else None,
     )
+
+
+@dataclass(frozen=True)
+class CompensatedSummary:
+    """The dead-time compensated loop of one gear (results.json ``compensated``).
+
+    ``closed_loop_eigenvalues`` are the nominal loop's (state feedback and
+    observer, z-plane), the same for every dead time; ``stable`` is the verdict
+    on the detailed linear chain at the file's dead times (spectral radius).
+    """
+
+    stable: bool
+    spectral_radius_detailed: float
+    closed_loop_eigenvalues: np.ndarray
+    observer_poles: np.ndarray
+    observer_gain: np.ndarray
+
+    def to_dict(self) -> dict:
+        def pairs(z):
+            return [[float(v.real), float(v.imag)] for v in z]
+        return {"stable": self.stable, "spectral_radius_detailed": self.spectral_radius_detailed,
+                "closed_loop_eigenvalues": pairs(self.closed_loop_eigenvalues),
+                "observer_poles": pairs(self.observer_poles), "observer_gain": self.observer_gain.tolist()}
+
+
+def compensated_summary(vehicle: Vehicle, structure: GearStructure) -> CompensatedSummary:
+    """Design the compensated feedback of one gear and check it on the detailed chain."""
+    c = vehicle.controller
+    cf = CompensatedFeedback(structure.three_mass, vehicle.ecu, c.feedback_gain, c.observer_bandwidth,
+                             c.em_torque_limit)
+    rho = spectral_radius(cf.closed_loop_matrix(*structure.driveline.relative_state_space()))
+    return CompensatedSummary(bool(rho < 1.0), rho, cf.expected_eigenvalues(), cf.poles,
+                              np.asarray(cf.design.observer_gain))
+
+
+@dataclass(frozen=True)
+class GearDesign:
+    """Everything ``ajcli design`` finds for one gear."""
+
+    control: GearControl
+    compensated: CompensatedSummary
+    scenarios: dict[str, dict[str, LoadChangeMetrics]]
+
+    @property
+    def structure(self) -> GearStructure:
+        return self.control.structure
+
+    def to_dict(self) -> dict:
+        out = self.structure.to_dict()
+        control = self.control.to_dict()
+        out["p_control"] = control["p_control"]
+        out["p_control_by_gain"] = control.get("p_control_by_gain", [])
+        out["affordable_gain"] = control["affordable_gain"]
+        out["margin_curve"] = control.get("margin_curve")
+        out["compensated"] = self.compensated.to_dict()
+        out["scenarios"] = {name: {k: m.to_dict() for k, m in strategies.items()}
+                            for name, strategies in self.scenarios.items()}
+        return out
+
+
+@dataclass(frozen=True)
+class DesignResult:
+    """The whole design of a vehicle: per gear results and the simulated traces."""
+
+    vehicle: Vehicle
+    gears: tuple[GearDesign, ...]
+    traces: dict[str, tuple[tuple[Case, ...], Trace]]
+
+    def to_dict(self) -> dict:
+        """results.json, format 1."""
+        from . import __version__
+        return {"format": 1, "ajcli_version": __version__, "vehicle": vehicle_header(self.vehicle),
+                "ecu": ecu_header(self.vehicle),
+                "controller": dataclasses.asdict(self.vehicle.controller),
+                "gears": [g.to_dict() for g in self.gears]}
+
+
+def _analyse_gear(job: tuple[Vehicle, int]) -> tuple[GearControl, CompensatedSummary]:
+    """Structure, P-loop and compensated analysis of one gear (one parallel work item)."""
+    vehicle, gear = job
+    k = vehicle.controller.feedback_gain
+    structure = gear_structure(vehicle, gear)
+    return (gear_control(vehicle, structure, (k, 10 * k, 20 * k), curve=True, scan_gains=False),
+            compensated_summary(vehicle, structure))
+
+
+def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int, ThreeMassModel]]) -> Trace:
+    vehicle, cases, scenario, models = job
+    return simulate(vehicle, list(cases), scenario, models)
+
+
+def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
+           progress: Callable[[str], None] | None = None, jobs: int | None = None) -> DesignResult:
+    """Run the whole pipeline for ``vehicle``.
+
+    Per gear: modal analysis, three-mass identification, P-loop margins (file's
+    gain K, 10 K and 20 K, the curve over the gain, the affordable gain), the
+    compensated feedback; then every scenario with the four strategies on the
+    detailed nonlinear plant.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    gears : iterable of int, optional
+        Default: every gear.
+    progress : callable, optional
+        Called with a short label after each gear and each scenario.
+    jobs : int, optional
+        Processes to use (default: the machine's cores); results are identical.
+    """
+    chosen = select_gears(vehicle, gears)
+    k = vehicle.controller.feedback_gain
+    analysed = []
+    for g, result in zip(chosen, parallel_map(_analyse_gear, [(vehicle, g) for g in chosen], jobs)):
+        analysed.append(result)
+        if progress:
+            progress(f"gear {g}")
+    models = {c.structure.gear: c.structure.three_mass for c, _ in analysed}
+    cases = tuple(Case(g, s, vehicle.ecu.measurement_dead_time, vehicle.ecu.actuator_dead_time, k)
+                  for g in chosen for s in STRATEGIES)
+    traces, metrics = {}, {g: {} for g in chosen}
+    work = [(vehicle, cases, scenario, models) for scenario in vehicle.scenarios]
+    for scenario, trace in zip(vehicle.scenarios, parallel_map(_simulate_scenario, work, jobs)):
+        traces[scenario.name] = (cases, trace)
+        for i, case in enumerate(cases):
+            metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = load_change_metrics(
+                trace.t, trace.acceleration[i], trace.y[i], scenario.start, float(trace.transition_time[i])
+                or vehicle.controller.transition_time, float(trace.final_acceleration[i]))
+        if progress:
+            progress(f"scenario {scenario.name}")
+    return DesignResult(vehicle, tuple(GearDesign(c, comp, metrics[c.structure.gear]) for c, comp in analysed),
+                        traces)

@@ -185,14 +185,42 @@ def damper_spring_twist(characteristic: DamperCharacteristic, torque: np.ndarray
     return _extended_interp(torque, np.asarray(characteristic.torque), np.asarray(characteristic.twist))
 
 
+#: The lash's contact is rounded over this fraction of the lash: a smooth (C-infinity)
+#: impact instead of a kink, so that fixed-step integration converges through it.
+LASH_ROUNDING = 0.02
+
+
 def backlash_twist(twist: np.ndarray, backlash: float) -> np.ndarray:
     """Twist that loads the shaft when a total lash ``backlash`` is centred at zero.
 
-    A dead zone: zero inside ``|twist| <= backlash / 2``, shifted outside it.
+    A dead zone: zero inside ``|twist| <= backlash / 2``, shifted outside it,
+    with its corners rounded over LASH_ROUNDING of the lash (softplus).
     """
     twist = np.asarray(twist, dtype=float)
-    half = 0.5 * backlash
-    return np.sign(twist) * np.maximum(np.abs(twist) - half, 0.0)
+    if backlash == 0:
+        return twist
+    width = LASH_ROUNDING * backlash
+    gap = (np.abs(twist) - 0.5 * backlash) / width
+    return np.sign(twist) * width * np.logaddexp(0.0, gap)
+
+
+def backlash_contact(twist: np.ndarray, backlash: float) -> np.ndarray:
+    """d(backlash_twist)/d(twist): 0 in the lash, 1 in contact, smooth in between."""
+    twist = np.asarray(twist, dtype=float)
+    if backlash == 0:
+        return np.ones_like(twist)
+    gap = (np.abs(twist) - 0.5 * backlash) / (LASH_ROUNDING * backlash)
+    return 0.5 * (1.0 + np.tanh(0.5 * gap))
+
+
+def spring_energy(torque, twist: np.ndarray, span: float) -> np.ndarray:
+    """Integral of a spring torque function from 0 to ``twist`` (J), on a fine table over +-span."""
+    twist = np.asarray(twist, dtype=float)
+    reach = max(span, float(np.max(np.abs(twist))) * 1.01 + 1e-12)
+    fine = np.linspace(-reach, reach, 40001)
+    values = torque(fine)
+    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (values[1:] + values[:-1]) * np.diff(fine))])
+    return np.interp(twist, fine, cumulative) - np.interp(0.0, fine, cumulative)
 
 
 def hysteresis_torque(previous: np.ndarray, twist_increment: np.ndarray, friction: float,

@@ -72,16 +72,20 @@ def paper_flat_output(m: ThreeMassModel) -> tuple[np.ndarray, float]:
 def transition(tau: np.ndarray, order: int = 4) -> np.ndarray:
     """The degree-9 step s(tau) and its derivatives 0..order, s^(1..4) = 0 at tau = 0 and 1.
 
+    Derivatives are zero outside [0, 1] (the step is flat there).
+
     ``s = sum_k 126 C(4,k) (-1)^k tau^(5+k) / (5+k)``, clipped outside [0, 1].
     Returns an array of shape (order + 1, len(tau)).
     """
-    tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
+    raw = np.asarray(tau, dtype=float)
+    tau = np.clip(raw, 0.0, 1.0)
     # coefficients of s in powers of tau: s' = 630 tau^4 (1 - tau)^4
     coeffs = np.zeros(10)
     for k in range(5):
         coeffs[5 + k] = 630.0 * comb(4, k) * (-1) ** k / (5 + k)
     poly = np.polynomial.Polynomial(coeffs)
-    return np.array([poly.deriv(m)(tau) if m else poly(tau) for m in range(order + 1)])
+    inside = (raw > 0.0) & (raw < 1.0)
+    return np.array([np.where(inside, poly.deriv(m)(tau), 0.0) if m else poly(tau) for m in range(order + 1)])
 
 
 @dataclass(frozen=True)
@@ -108,13 +112,13 @@ class Feedforward:
         """The flat output of the model's ICE input (computed once)."""
         return flat_output(self.model.A, self.model.B[:, 0])
 
-    def flat_trajectory(self, t: np.ndarray) -> np.ndarray:
-        """z_ref and its derivatives 0..4 at the times ``t``, shape (5, len(t))."""
+    def flat_trajectory(self, t: np.ndarray, order: int = 4) -> np.ndarray:
+        """z_ref and its derivatives 0..order at the times ``t``, shape (order + 1, len(t))."""
         flat = self.flat
         z0 = flat.lam @ self.model.equilibrium(self.u0)
         z1 = flat.lam @ self.model.equilibrium(self.u1)
-        s = transition((np.asarray(t, dtype=float) - self.start) / self.duration)
-        scale = (z1 - z0) / self.duration ** np.arange(5)
+        s = transition((np.asarray(t, dtype=float) - self.start) / self.duration, order)
+        scale = (z1 - z0) / self.duration ** np.arange(order + 1)
         out = s * scale[:, None]
         out[0] += z0
         return out
@@ -128,6 +132,44 @@ class Feedforward:
         u = (zeta[4] + flat.kappa @ zeta[:4]) / flat.beta
         r = x_ref @ self.model.C[0]
         return FeedforwardSignals(t, u, x_ref, r)
+
+
+    def max_rate(self, points: int = 4001) -> float:
+        """Largest |du_FW/dt| over the transition (N m/s)."""
+        t = self.start + self.duration * np.linspace(0.0, 1.0, points)
+        zeta = self.flat_trajectory(t, order=5)
+        rate = (zeta[5] + self.flat.kappa @ zeta[1:5]) / self.flat.beta
+        return float(np.max(np.abs(rate)))
+
+    def interval_means(self, t0: np.ndarray, length: float) -> np.ndarray:
+        """u_FW averaged over each ``[t0, t0 + length]`` (Simpson): the best held value for a ZOH."""
+        t0 = np.asarray(t0, dtype=float)
+        u = [self.evaluate(t0 + f * length).u_ice for f in (0.0, 0.5, 1.0)]
+        return (u[0] + 4.0 * u[1] + u[2]) / 6.0
+
+
+def fit_transition(model: ThreeMassModel, u0: float, u1: float, start: float, duration: float,
+                   rate_limit: float | None) -> Feedforward:
+    """The feedforward with the shortest transition, at least ``duration``, within ``rate_limit``.
+
+    A flat trajectory that the ICE cannot follow would be distorted by its rate
+    limit and leave oscillation behind, so the transition is lengthened instead.
+    """
+    ff = Feedforward(model, u0, u1, start, duration)
+    if rate_limit is None or ff.max_rate() <= rate_limit:
+        return ff
+    lo, hi = duration, duration
+    while Feedforward(model, u0, u1, start, hi).max_rate() > rate_limit:
+        lo, hi = hi, hi * 1.5
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if Feedforward(model, u0, u1, start, mid).max_rate() > rate_limit:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-4 * hi:
+            break
+    return Feedforward(model, u0, u1, start, hi)
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .driveline import (HYSTERESIS_STICK_FACTOR, LinearDriveline, backlash_twist, damper_spring_torque,
-                        damper_spring_twist,
+from .driveline import (HYSTERESIS_STICK_FACTOR, LinearDriveline, backlash_contact, backlash_twist,
+                        damper_spring_torque, damper_spring_twist, spring_energy,
                         hysteresis_torque, linear_driveline, road_load_force)
 from .vehicle import EM_INDEX, Vehicle
 
@@ -66,7 +66,10 @@ class Plant:
         return omega[:, :-1] / self.ratios - omega[:, 1:]
 
     def coupling_torques(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
-        """Torque of every coupling (N, 7) at state ``x`` with damper friction torque ``friction``."""
+        """Torque of every coupling (N, 7) at state ``x`` with damper friction torque ``friction``.
+
+        ``friction`` only counts when the damper has hysteresis.
+        """
         delta, omega = x[:, :N_TWIST], x[:, N_TWIST:]
         rate = self.twist_rates(omega)
         torque = self.stiffness * delta + self.damping * rate
@@ -74,12 +77,12 @@ class Plant:
         damper = v.coupling("torsional_damper")
         if damper.characteristic is not None:
             torque[:, 0] = damper_spring_torque(damper.characteristic, delta[:, 0]) + self.damping[:, 0] * rate[:, 0]
-        torque[:, 0] += friction
+        if damper.hysteresis > 0:
+            torque[:, 0] += friction
         lash = v.coupling("drive_shaft").backlash
         if lash > 0:
-            loaded = backlash_twist(delta[:, 6], lash)
-            contact = np.abs(delta[:, 6]) > 0.5 * lash
-            torque[:, 6] = np.where(contact, self.stiffness[:, 6] * loaded + self.damping[:, 6] * rate[:, 6], 0.0)
+            torque[:, 6] = (self.stiffness[:, 6] * backlash_twist(delta[:, 6], lash)
+                            + self.damping[:, 6] * backlash_contact(delta[:, 6], lash) * rate[:, 6])
         return torque
 
     def load_torque(self, omega_vehicle: np.ndarray) -> np.ndarray:
@@ -99,12 +102,31 @@ class Plant:
         return net / self.inertias
 
     def nonlinear_force(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
-        """What the nonlinear parts add to ``A x`` (N, 15): torque corrections and road load."""
-        delta, omega = x[:, :N_TWIST], x[:, N_TWIST:]
-        linear = self.stiffness * delta + self.damping * self.twist_rates(omega)
-        extra = self.coupling_torques(x, friction) - linear
+        """What the nonlinear parts add to ``A x`` (N, 15): torque corrections and road load.
+
+        Only the damper (coupling 1) and the drive shaft (coupling 7) can differ
+        from the linear chain, so only their neighbours are touched.
+        """
         out = np.zeros_like(x)
-        out[:, N_TWIST:] = self.accelerations(extra, np.zeros((x.shape[0], 2)), self.load_torque(omega[:, -1]))
+        j = self.inertias
+        out[:, -1] = -self.load_torque(x[:, -1]) / j[:, -1]
+        v = self.vehicle
+        damper = v.coupling("torsional_damper")
+        if damper.characteristic is not None or damper.hysteresis > 0:
+            extra = friction if damper.hysteresis > 0 else np.zeros(x.shape[0])
+            if damper.characteristic is not None:
+                extra = extra + damper_spring_torque(damper.characteristic, x[:, 0]) - self.stiffness[:, 0] * x[:, 0]
+            out[:, N_TWIST] -= extra / (self.ratios[:, 0] * j[:, 0])
+            out[:, N_TWIST + 1] += extra / j[:, 1]
+        lash = v.coupling("drive_shaft").backlash
+        if lash > 0:
+            delta = x[:, 6]
+            rate = x[:, N_TWIST + 6] / self.ratios[:, 6] - x[:, N_TWIST + 7]
+            true = (self.stiffness[:, 6] * backlash_twist(delta, lash)
+                    + self.damping[:, 6] * backlash_contact(delta, lash) * rate)
+            extra = true - (self.stiffness[:, 6] * delta + self.damping[:, 6] * rate)
+            out[:, N_TWIST + 6] -= extra / (self.ratios[:, 6] * j[:, 6])
+            out[:, N_TWIST + 7] += extra / j[:, 7]
         return out
 
     def derivative(self, x: np.ndarray, friction: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -137,6 +159,17 @@ class Plant:
         torque = self.coupling_torques(x, friction)[:, 6]
         return (torque - self.load_torque(x[:, -1])) / self.inertias[:, -1] * self.vehicle.wheel_radius
 
+    def rigid_acceleration(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Vehicle acceleration (m/s^2) if the chain were rigid: inputs and load over the total inertia."""
+        rigid = self._rigid_vector()
+        power = u[:, 0] * rigid[:, 0] + u[:, 1] * rigid[:, EM_INDEX] - self.load_torque(x[:, -1]) * rigid[:, -1]
+        alpha = power / np.sum(self.inertias * rigid ** 2, axis=1)
+        return alpha * rigid[:, -1] * self.vehicle.wheel_radius
+
+    def _rigid_vector(self) -> np.ndarray:
+        """Each inertia's speed in a rigid motion with the ICE at unit speed (N, 8)."""
+        return np.concatenate([np.ones((self.size, 1)), 1.0 / np.cumprod(self.ratios, axis=1)], axis=1)
+
     # ---------------------------------------------------------------- start
     def quasi_steady_state(self, u_ice: np.ndarray, speed: float) -> np.ndarray:
         """The chain turning rigidly at vehicle ``speed`` (m/s) under constant ICE torque.
@@ -146,7 +179,7 @@ class Plant:
         """
         u_ice = np.broadcast_to(np.asarray(u_ice, dtype=float), (self.size,))
         v = self.vehicle
-        rigid = np.concatenate([np.ones((self.size, 1)), 1.0 / np.cumprod(self.ratios, axis=1)], axis=1)
+        rigid = self._rigid_vector()
         omega = rigid * (speed / v.wheel_radius / rigid[:, -1:])
         load = self.load_torque(omega[:, -1])
         # rigid acceleration alpha (at the ICE) from the power balance of the whole chain
@@ -168,28 +201,27 @@ class Plant:
 
     # ---------------------------------------------------------------- energy
     def stored_energy(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
-        """Kinetic energy plus the potential energy of every spring (J), per case."""
+        """Kinetic energy plus the potential energy of every coupling spring (J), per case.
+
+        The damper's friction element is not included: the work done on it
+        (``friction`` in the simulation's energy balance) holds its elastic stick
+        energy and what it dissipates by slipping.
+        """
         delta, omega = x[:, :N_TWIST], x[:, N_TWIST:]
         kinetic = 0.5 * np.sum(self.inertias * omega ** 2, axis=1)
         springs = 0.5 * self.stiffness * delta ** 2
         v = self.vehicle
         damper = v.coupling("torsional_damper")
         if damper.characteristic is not None:
-            springs[:, 0] = _characteristic_energy(damper.characteristic, delta[:, 0])
+            ch = damper.characteristic
+            springs[:, 0] = spring_energy(lambda d: damper_spring_torque(ch, d), delta[:, 0],
+                                          max(abs(ch.twist[0]), ch.twist[-1]))
         lash = v.coupling("drive_shaft").backlash
         if lash > 0:
-            springs[:, 6] = 0.5 * self.stiffness[:, 6] * backlash_twist(delta[:, 6], lash) ** 2
-        stick = 0.5 * friction ** 2 / self.stick_stiffness if damper.hysteresis > 0 else 0.0
-        return kinetic + springs.sum(axis=1) + stick
-
-
-def _characteristic_energy(ch, twist: np.ndarray) -> np.ndarray:
-    """Integral of the piecewise-linear spring torque from 0 to ``twist``."""
-    fine = np.linspace(min(ch.twist[0], twist.min()) - 1e-9, max(ch.twist[-1], twist.max()) + 1e-9, 20001)
-    torque = damper_spring_torque(ch, fine)
-    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (torque[1:] + torque[:-1]) * np.diff(fine))])
-    zero = np.interp(0.0, fine, cumulative)
-    return np.interp(twist, fine, cumulative) - zero
+            for i in range(x.shape[0]):
+                springs[i, 6] = spring_energy(lambda d: self.stiffness[i, 6] * backlash_twist(d, lash),
+                                              delta[i:i + 1, 6], 2 * lash)[0]
+        return kinetic + springs.sum(axis=1)
 
 
 def _linear_matrices(dl: LinearDriveline) -> tuple[np.ndarray, np.ndarray]:

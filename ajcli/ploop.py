@@ -78,8 +78,9 @@ class PLoopAnalysis:
             "crossover_detailed": self.detailed.frequency,
             "stable_with_dead_time": self.sampled.stable,
             "spectral_radius": self.sampled.spectral_radius,
-            "stable_delay_intervals": [list(i) for i in self.sampled.stable_delay_intervals],
-            "delay_scan_limit": self.sampled.scan_limit,
+            "stable_delay_intervals": ([list(i) for i in self.sampled.stable_delay_intervals]
+                                       if self.sampled.scan_limit else None),
+            "delay_scan_limit": self.sampled.scan_limit or None,
             "total_dead_time": self.total_dead_time,
             "crossovers": [c.to_dict() for c in self.three_mass.crossovers],
             "crossovers_detailed": [c.to_dict() for c in self.detailed.crossovers],
@@ -127,13 +128,22 @@ def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
     return SampledVerdict(bool(rho < 1.0), rho, intervals, float(grid[-1] + 0.5 * t0))
 
 
-def analyse_p_loop(structure: GearStructure, gain: float, ecu: Ecu) -> PLoopAnalysis:
-    """Delay margins of P feedback on both models and the sampled verdict."""
+def analyse_p_loop(structure: GearStructure, gain: float, ecu: Ecu, scan: bool = True) -> PLoopAnalysis:
+    """Delay margins of P feedback on both models and the sampled verdict.
+
+    ``scan=False`` evaluates the sampled loop at the ECU's dead times only (no
+    stable intervals), for the extra gains of the paper's Fig. 6.
+    """
+    if scan:
+        sampled = sampled_verdict(structure, gain, ecu)
+    else:
+        rho = sampled_radius(structure, gain, ecu.sample_time, ecu.dead_time)
+        sampled = SampledVerdict(bool(rho < 1.0), rho, (), 0.0)
     return PLoopAnalysis(
         gain=gain,
         three_mass=three_mass_margin(structure, gain),
         detailed=detailed_margin(structure, gain),
-        sampled=sampled_verdict(structure, gain, ecu),
+        sampled=sampled,
         total_dead_time=ecu.total_dead_time,
     )
 

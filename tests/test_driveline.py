@@ -83,7 +83,7 @@ def test_damper_characteristic_interpolates_and_extends():
 
 
 def test_backlash_dead_zone():
-    assert_allclose(backlash_twist([0.0, 0.01, -0.01, 0.03, -0.05], 0.04), [0.0, 0.0, 0.0, 0.01, -0.03])
+    assert_allclose(backlash_twist([0.0, 0.01, -0.01, 0.03, -0.05], 0.04), [0.0, 0.0, 0.0, 0.01, -0.03], atol=1e-7)
     assert_allclose(backlash_twist([0.02, -0.02], 0.0), [0.02, -0.02])
 
 

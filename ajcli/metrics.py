@@ -1,0 +1,119 @@
+"""Quality of a load change from a simulated response (method.md section 7).
+
+Definitions (shown in the report too), with a the vehicle acceleration, t0 the
+start of the load change, a0 its value at t0, a_f the final value and
+da = a_f - a0. a_f is the acceleration of the chain as a rigid body at the end of
+the run (torques and road load over the total inertia), which an oscillation that
+has not died out yet cannot bias; without it, the mean over the last FINAL_WINDOW.
+
+- overshoot: largest excursion beyond a_f in the direction of da, over |da| (a fraction);
+- settling_time: from t0 until |a - a_f| stays within 5 % of |da| (s);
+- response_time: from t0 until a first reaches a0 + 0.9 da (s);
+- peak_jerk: max |da/dt| after t0 (m/s^3);
+- oscillation: peak-to-peak of y = omega_em / i_g - omega_wheel from the end of
+  the transition to the end of the run (rad/s), the same window for every strategy;
+- stable: the response settles. A response is unstable when it is not finite,
+  or when the oscillation of y about its final value in the last third of the
+  window (about its trend: a slow drift from the road load is no oscillation) is
+  not smaller than in the middle third and not negligible against the transient
+  (a growing or sustained oscillation, e.g. a limit cycle). Metrics of an unstable response
+  are None.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+FINAL_WINDOW = 0.1        # s
+SETTLING_BAND = 0.05
+RESPONSE_LEVEL = 0.9
+#: Oscillation in the last third below this fraction of the transient's is negligible.
+NEGLIGIBLE = 2e-3
+#: The last third must be below this fraction of the middle third to count as decaying.
+DECAY_RATIO = 0.98
+
+METRIC_NAMES = ("stable", "overshoot", "settling_time", "response_time", "peak_jerk", "oscillation")
+
+
+@dataclass(frozen=True)
+class LoadChangeMetrics:
+    """The metrics of one response; None where the response is unstable."""
+
+    stable: bool
+    overshoot: float | None = None
+    settling_time: float | None = None
+    response_time: float | None = None
+    peak_jerk: float | None = None
+    oscillation: float | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _oscillation(y: np.ndarray) -> float:
+    """Peak-to-peak of ``y`` about its straight-line trend (a slow drift is not an oscillation)."""
+    k = np.arange(y.size)
+    slope, offset = np.polyfit(k, y, 1)
+    return float(np.ptp(y - (slope * k + offset)))
+
+
+def is_settling(y: np.ndarray, scale: float | None = None) -> bool:
+    """True unless ``y`` (the window after the transition) grows or keeps oscillating.
+
+    ``scale`` is the size of the transient (default: of ``y`` itself); an
+    oscillation below NEGLIGIBLE of it counts as settled.
+    """
+    if not np.all(np.isfinite(y)):
+        return False
+    if y.size < 9:
+        return True
+    third = y.size // 3
+    middle = _oscillation(y[third:2 * third])
+    last = _oscillation(y[2 * third:])
+    if scale is None:
+        scale = float(np.max(np.abs(y - y[-1])))
+    if last <= NEGLIGIBLE * max(scale, 1e-300):
+        return True
+    return bool(last < DECAY_RATIO * middle)
+
+
+def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, start: float,
+                        transition_time: float, final: float | None = None) -> LoadChangeMetrics:
+    """Metrics of one simulated load change (see the module docstring).
+
+    Parameters
+    ----------
+    t, acceleration, y : ndarray
+        Sample times (s), vehicle acceleration (m/s^2), y (rad/s).
+    start, transition_time : float
+        The load change starts at ``start``; the oscillation window begins
+        ``transition_time`` later.
+    final : float, optional
+        The final acceleration a_f (see the module docstring).
+    """
+    window = t >= start + transition_time
+    transient = y[t >= start]
+    scale = float(np.max(np.abs(transient - transient[-1]))) if np.all(np.isfinite(transient)) else 0.0
+    if not is_settling(y[window], scale) or not np.all(np.isfinite(acceleration)):
+        return LoadChangeMetrics(stable=False)
+    after = t >= start
+    ta, a = t[after], acceleration[after]
+    a0 = a[0]
+    if final is None:
+        final = float(np.mean(a[ta >= ta[-1] - FINAL_WINDOW]))
+    change = final - a0
+    size = abs(change)
+    if size == 0:
+        return LoadChangeMetrics(True, 0.0, 0.0, 0.0, float(np.max(np.abs(np.gradient(a, ta)))),
+                                 float(np.ptp(y[window])))
+    direction = np.sign(change)
+    overshoot = max(float(np.max(direction * (a - final))) / size, 0.0)
+    outside = np.nonzero(np.abs(a - final) > SETTLING_BAND * size)[0]
+    settling = float(ta[outside[-1] + 1] - start) if outside.size and outside[-1] + 1 < ta.size else \
+        (0.0 if not outside.size else float(ta[-1] - start))
+    reached = np.nonzero(direction * (a - a0) >= RESPONSE_LEVEL * size)[0]
+    response = float(ta[reached[0]] - start) if reached.size else None
+    jerk = float(np.max(np.abs(np.gradient(a, ta))))
+    return LoadChangeMetrics(True, float(overshoot), settling, response, jerk, float(np.ptp(y[window])))

@@ -1,0 +1,320 @@
+"""Closed-loop load-change simulation on the detailed nonlinear plant, batched over cases.
+
+Each case is a gear, a strategy, the plant's two dead times and a gain; all cases
+of one vehicle and scenario advance together as arrays. Per ECU sample T0:
+
+- the ECU computes the EM command from the measurement ``y(t_k - tau_ms)``,
+  recorded exactly at that instant (no rounding to samples);
+- the plant integrates over the sample with the ICE torque held and the EM
+  torque switching at ``t_j + tau_act`` inside the interval. Each interval is cut
+  at the case's switching and measurement instants and integrated with an
+  exponential Runge-Kutta scheme of order 2 (ETD2): the linear chain is
+  propagated exactly by matrix exponentials, the nonlinear parts (damper
+  characteristic, friction, lash, road load) explicitly. On a linear plant
+  without road load the result is the exact solution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from .discretize import whole_and_fraction
+from .driveline import backlash_contact
+from .feedback import CompensatedFeedback
+from .feedforward import Feedforward, fit_transition
+from .plant import N_STATE, N_TWIST, Plant
+from .reduction import ThreeMassModel
+from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
+
+STRATEGIES = ("none", "feedforward", "p_feedback", "compensated")
+#: Vehicle speed when the load change starts (m/s).
+INITIAL_SPEED = 10.0
+#: Largest integration step (s); each sample is cut into at least this fine steps.
+MAX_STEP = 0.5e-3
+
+
+@dataclass(frozen=True)
+class Case:
+    """One simulated load change.
+
+    ``design_*_dead_time`` are the dead times the compensator is designed for
+    (default: the plant's, i.e. a matched design).
+    """
+
+    gear: int
+    strategy: str
+    measurement_dead_time: float
+    actuator_dead_time: float
+    gain: float
+    design_measurement_dead_time: float | None = None
+    design_actuator_dead_time: float | None = None
+
+    def __post_init__(self):
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"unknown strategy {self.strategy!r}; one of {', '.join(STRATEGIES)}")
+
+    def design_ecu(self, sample_time: float) -> Ecu:
+        tau_ms = self.measurement_dead_time if self.design_measurement_dead_time is None \
+            else self.design_measurement_dead_time
+        tau_act = self.actuator_dead_time if self.design_actuator_dead_time is None \
+            else self.design_actuator_dead_time
+        return Ecu(sample_time, tau_ms, tau_act)
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Simulated signals of a batch, one row per case, one column per ECU sample.
+
+    ``acceleration`` is the vehicle's (m/s^2), ``y`` = omega_em / i_g - omega_wheel,
+    ``u_ice`` and ``u_em`` the torques acting at each sample instant,
+    ``final_acceleration`` the rigid-body acceleration at the end,
+    ``y_measured`` what the ECU read at each sample (y at t_k - tau_ms) and
+    ``em_command`` what it commanded (acting from t_k + tau_act). ``energy``
+    (only when asked for) holds the balance terms of :func:`simulate`.
+    """
+
+    t: np.ndarray
+    acceleration: np.ndarray
+    y: np.ndarray
+    u_ice: np.ndarray
+    u_em: np.ndarray
+    transition_time: np.ndarray
+    final_acceleration: np.ndarray
+    y_measured: np.ndarray
+    em_command: np.ndarray
+    energy: dict[str, np.ndarray] | None = field(default=None)
+
+
+def rate_limited(u: np.ndarray, rate: float | None, sample_time: float) -> np.ndarray:
+    """The sequence ``u`` (rows = cases) with steps of at most ``rate * T0``."""
+    if rate is None:
+        return u
+    out = np.array(u, dtype=float)
+    step = rate * sample_time
+    for k in range(1, out.shape[-1]):
+        out[..., k] = out[..., k - 1] + np.clip(out[..., k] - out[..., k - 1], -step, step)
+    return out
+
+
+def _step_schedule(t0: float, tau_ms: np.ndarray, tau_act: np.ndarray, steps: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per case, cut [0, T0] at the EM switching and the measurement instants into ``steps`` steps.
+
+    Returns step lengths (N, steps), whether each step lies after the EM switch
+    and whether the measurement is taken at its end.
+    """
+    n = tau_ms.size
+    h = np.empty((n, steps))
+    after_switch = np.zeros((n, steps), dtype=bool)
+    record = np.zeros((n, steps), dtype=bool)
+    for i in range(n):
+        mu_act = whole_and_fraction(tau_act[i], t0)[1]
+        mu_ms = whole_and_fraction(tau_ms[i], t0)[1]
+        switch = mu_act * t0
+        measure = (1.0 - mu_ms) * t0 if mu_ms > 0 else t0
+        cuts = sorted({0.0, t0, measure} | ({switch} if mu_act > 0 else set()))
+        lengths = np.diff(cuts)
+        counts = np.ones(lengths.size, dtype=int)
+        for _ in range(steps - lengths.size):
+            counts[np.argmax(lengths / counts)] += 1
+        j = 0
+        for start, length, count in zip(cuts[:-1], lengths, counts):
+            h[i, j:j + count] = length / count
+            after_switch[i, j:j + count] = mu_act == 0 or start >= switch - 1e-15
+            j += count
+            if abs(start + length - measure) < 1e-15 * max(t0, 1.0) + 1e-18:
+                record[i, j - 1] = True
+    return h, after_switch, record
+
+
+def _propagators(plant: Plant, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """e^{A h}, h phi1(A h), h phi2(A h) for every case and step (N, steps, 15, 15)."""
+    n, steps = h.shape
+    e = np.empty((n, steps, N_STATE, N_STATE))
+    p1, p2 = np.empty_like(e), np.empty_like(e)
+    cache: dict[tuple[int, float], tuple] = {}
+    eye = np.eye(N_STATE)
+    for i in range(n):
+        for j in range(steps):
+            key = (int(plant.gears[i]), float(h[i, j]))
+            if key not in cache:
+                aug = np.zeros((3 * N_STATE, 3 * N_STATE))
+                aug[:N_STATE, :N_STATE] = plant.a[i] * h[i, j]
+                aug[:N_STATE, N_STATE:2 * N_STATE] = eye
+                aug[N_STATE:2 * N_STATE, 2 * N_STATE:] = eye
+                big = scipy.linalg.expm(aug)
+                cache[key] = (big[:N_STATE, :N_STATE], h[i, j] * big[:N_STATE, N_STATE:2 * N_STATE],
+                              h[i, j] * big[:N_STATE, 2 * N_STATE:])
+            e[i, j], p1[i, j], p2[i, j] = cache[key]
+    return e, p1, p2
+
+
+def _mv(m: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.matmul(m, v[..., None])[..., 0]
+
+
+def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
+             models: dict[int, ThreeMassModel], max_step: float = MAX_STEP,
+             track_energy: bool = False) -> Trace:
+    """Simulate every case of one scenario on the detailed nonlinear plant.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    cases : list of Case
+    scenario : Scenario
+    models : dict
+        The identified three-mass model of every gear in ``cases`` (the
+        controllers' design model).
+    max_step : float
+        Largest integration step (s); halve it to check convergence.
+    track_energy : bool
+        Also integrate the energy balance: ``work_ice + work_em = stored change +
+        damping + road + friction`` (J) per case.
+
+    Returns
+    -------
+    Trace
+    """
+    t0 = vehicle.ecu.sample_time
+    n = len(cases)
+    samples = int(round(scenario.duration / t0))
+    t = np.arange(samples + 1) * t0
+    plant = Plant.build(vehicle, [c.gear for c in cases])
+    tau_ms = np.array([c.measurement_dead_time for c in cases])
+    tau_act = np.array([c.actuator_dead_time for c in cases])
+    n_ms = np.array([whole_and_fraction(x, t0)[0] for x in tau_ms])
+    n_act = np.array([whole_and_fraction(x, t0)[0] for x in tau_act])
+    mu_act = np.array([whole_and_fraction(x, t0)[1] for x in tau_act])
+
+    commands = _Commands(vehicle, cases, scenario, models, t)
+    steps = max(int(np.ceil(t0 / max_step - 1e-9)) + 2, 3)
+    h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
+    e, p1, p2 = _propagators(plant, h)
+
+    x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
+    friction = np.zeros(n)
+    y0 = plant.y(x)
+    em_cmd = np.zeros((n, samples + 1))
+    y_rec = np.zeros((n, samples + 1))
+    y_seen = np.empty((n, samples + 1))
+    limit = vehicle.controller.em_torque_limit or np.inf
+    out = {name: np.empty((n, samples + 1)) for name in ("acceleration", "y", "u_ice", "u_em")}
+    energy = {k: np.zeros(n) for k in ("work_ice", "work_em", "damping", "road", "friction")} if track_energy else None
+    e0 = plant.stored_energy(x, friction) if track_energy else None
+    rows = np.arange(n)
+
+    def em_at(k_index: np.ndarray) -> np.ndarray:
+        return np.where(k_index >= 0, em_cmd[rows, np.maximum(k_index, 0)], 0.0)
+
+    for k in range(samples + 1):
+        y_meas = np.where(k - n_ms - 1 >= 0, y_rec[rows, np.maximum(k - n_ms - 1, 0)], y0)
+        y_seen[:, k] = y_meas
+        em_cmd[:, k] = np.clip(commands.em_command(k, y_meas), -limit, limit)
+        em_before = em_at(k - n_act - 1)
+        em_after = em_at(k - n_act)
+        out["acceleration"][:, k] = plant.vehicle_acceleration(x, friction)
+        out["y"][:, k] = plant.y(x)
+        out["u_ice"][:, k] = commands.u_ice[:, k]
+        out["u_em"][:, k] = np.where(mu_act > 0, em_before, em_after)
+        if k == samples:
+            final = plant.rigid_acceleration(x, np.stack([commands.u_ice[:, k], out["u_em"][:, k]], axis=1))
+            break
+        for j in range(steps):
+            u = np.stack([commands.u_ice[:, k], np.where(after_switch[:, j], em_after, em_before)], axis=1)
+            bu = _mv(plant.b, u)
+            f0 = bu + plant.nonlinear_force(x, friction)
+            mid = _mv(e[:, j], x) + _mv(p1[:, j], f0)
+            f1 = bu + plant.nonlinear_force(mid, friction)
+            new = mid + _mv(p2[:, j], f1 - f0)
+            if track_energy:
+                _accumulate(energy, plant, x, new, friction, u, h[:, j])
+            friction = plant.update_friction(friction, new[:, 0] - x[:, 0])
+            x = new
+            if record[:, j].any():
+                y_rec[:, k] = np.where(record[:, j], plant.y(x), y_rec[:, k])
+    if track_energy:
+        energy["stored_change"] = plant.stored_energy(x, friction) - e0
+    return Trace(t, out["acceleration"], out["y"], out["u_ice"], out["u_em"], commands.transition_time,
+                 final, y_seen, em_cmd, energy)
+
+
+def _accumulate(energy: dict, plant: Plant, x0: np.ndarray, x1: np.ndarray, friction: np.ndarray,
+                u: np.ndarray, h: np.ndarray) -> None:
+    """Trapezoidal powers over one step; the friction torque is constant over it."""
+    def powers(x):
+        omega = x[:, N_TWIST:]
+        rate = plant.twist_rates(omega)
+        damping = plant.damping * rate ** 2
+        lash = plant.vehicle.coupling("drive_shaft").backlash
+        if lash > 0:
+            damping[:, 6] *= backlash_contact(x[:, 6], lash)
+        return (u[:, 0] * omega[:, 0], u[:, 1] * omega[:, EM_INDEX], damping.sum(axis=1),
+                plant.load_torque(omega[:, -1]) * omega[:, -1])
+
+    for name, a, b in zip(("work_ice", "work_em", "damping", "road"), powers(x0), powers(x1)):
+        energy[name] += 0.5 * h * (a + b)
+    energy["friction"] += friction * (x1[:, 0] - x0[:, 0])
+
+
+class _Commands:
+    """ICE torques, references and EM controllers of every case."""
+
+    def __init__(self, vehicle: Vehicle, cases: list[Case], scenario: Scenario,
+                 models: dict[int, ThreeMassModel], t: np.ndarray):
+        ctrl, t0 = vehicle.controller, vehicle.ecu.sample_time
+        u0, u1 = scenario.ice_torque
+        n, samples = len(cases), t.size
+        self.u_ice = np.empty((n, samples))
+        self.r_now = np.zeros((n, samples))
+        self.transition_time = np.zeros(n)
+        self.known = t >= scenario.start - 1e-12       # the ECU knows the load change from its start
+        feedforwards: dict[int, Feedforward] = {}
+        for i, c in enumerate(cases):
+            if c.strategy == "none":
+                self.u_ice[i] = np.where(self.known, u1, u0)
+                continue
+            if c.gear not in feedforwards:
+                feedforwards[c.gear] = fit_transition(models[c.gear], u0, u1, scenario.start,
+                                                      ctrl.transition_time, ctrl.ice_torque_rate_limit)
+            ff = feedforwards[c.gear]
+            self.transition_time[i] = ff.duration
+            self.u_ice[i] = np.where(self.known, ff.interval_means(t, t0), u0)
+            self.r_now[i] = ff.evaluate(t).r
+        self.u_ice = rate_limited(self.u_ice, ctrl.ice_torque_rate_limit, t0)
+        self.p_rows = np.array([c.strategy == "p_feedback" for c in cases])
+        self.gains = np.array([c.gain for c in cases])
+        self.comp_rows = np.nonzero([c.strategy == "compensated" for c in cases])[0]
+        self.bank = None
+        if self.comp_rows.size:
+            controllers = [CompensatedFeedback(models[cases[i].gear], cases[i].design_ecu(t0), cases[i].gain,
+                                               ctrl.observer_bandwidth, ctrl.em_torque_limit)
+                           for i in self.comp_rows]
+            self.bank = CompensatedFeedback.stack(controllers)
+            self.bank.reset(self.u_ice[self.comp_rows, 0])
+            horizon = np.array([cases[i].design_ecu(t0).actuator_dead_time for i in self.comp_rows])
+            # the reference at t_k + tau_act, from the feedforward's plan
+            self.r_ahead = np.zeros((self.comp_rows.size, samples))
+            for row, i in enumerate(self.comp_rows):
+                ff = feedforwards[cases[i].gear]
+                self.r_ahead[row] = ff.evaluate(t + horizon[row]).r
+            plan = self.bank.plan_length
+            padded = np.concatenate([self.u_ice[self.comp_rows], np.repeat(self.u_ice[self.comp_rows, -1:], plan, 1)], 1)
+            self.plan = np.lib.stride_tricks.sliding_window_view(padded, plan, axis=1)[:, :samples]
+        self.t = t
+
+    def em_command(self, k: int, y_meas: np.ndarray) -> np.ndarray:
+        u = np.zeros(y_meas.shape)
+        if self.p_rows.any():
+            u[self.p_rows] = self.gains[self.p_rows] * (self.r_now[self.p_rows, k] - y_meas[self.p_rows])
+        if self.bank is not None:
+            rows = self.comp_rows
+            if self.known[k]:
+                plan, r = self.plan[:, k], self.r_ahead[:, k]
+            else:                                      # nothing planned yet: the torque stays
+                plan, r = np.repeat(self.u_ice[rows, k:k + 1], self.bank.plan_length, 1), self.r_now[rows, k]
+            u[rows] = self.bank.step(y_meas[rows], plan, r)
+        return u

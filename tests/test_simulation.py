@@ -1,0 +1,121 @@
+import dataclasses
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.integrate import solve_ivp
+
+from ajcli.ploop import sampled_radius, sampled_verdict
+from ajcli.plant import Plant
+from ajcli.simulation import INITIAL_SPEED, Case, rate_limited, simulate
+from ajcli.structure import gear_structure
+from ajcli.vehicle import Ecu, Road, Scenario
+
+SHORT = Scenario("tip-in", (0.0, 150.0), 0.02, 0.3)
+
+
+def models_of(vehicle, gears):
+    return {g: gear_structure(vehicle, g).three_mass for g in gears}
+
+
+@pytest.fixture(scope="module")
+def linear_sedan(sedan):
+    """The sedan without road load: a linear plant."""
+    return dataclasses.replace(sedan, road=Road(0.0, 0.0, 0.0, 0.0))
+
+
+def test_linear_plant_against_an_independent_integration(linear_sedan):
+    v = linear_sedan
+    cases = [Case(2, "none", 0.0, 0.0, 30.0), Case(7, "feedforward", 0.0, 0.0, 30.0)]
+    tr = simulate(v, cases, SHORT, models_of(v, (2, 7)))
+    plant = Plant.build(v, [2, 7])
+    x = plant.quasi_steady_state(tr.u_ice[:, 0], INITIAL_SPEED)
+    t0 = v.ecu.sample_time
+    for i in range(2):
+        xi = x[i:i + 1].copy()
+        p = Plant.build(v, [cases[i].gear])
+        ref = [p.y(xi)[0]]
+        for k in range(tr.t.size - 1):
+            u = np.array([[tr.u_ice[i, k], 0.0]])
+            sol = solve_ivp(lambda t, s: p.derivative(s[None], np.zeros(1), u)[0], (0, t0), xi[0],
+                            method="DOP853", rtol=1e-11, atol=1e-12)
+            xi = sol.y[:, -1][None]
+            ref.append(p.y(xi)[0])
+        assert_allclose(tr.y[i], ref, rtol=0, atol=1e-7 * np.max(np.abs(ref)))
+
+
+def test_step_halving_converges_on_the_nonlinear_plant(suv):
+    scenario = Scenario("tip-out", (250.0, -40.0), 0.05, 0.5)
+    cases = [Case(1, "compensated", 0.0123, 0.0071, 60.0), Case(6, "none", 0.0, 0.0, 60.0)]
+    models = models_of(suv, (1, 6))
+    steps = (1e-3, 0.5e-3, 0.25e-3, 0.03125e-3)
+    runs = {h: simulate(suv, cases, scenario, models, max_step=h) for h in steps}
+    ref = runs[steps[-1]].acceleration
+    errors = [np.max(np.abs(runs[h].acceleration - ref), axis=1) for h in steps[:-1]]
+    for coarse, fine in zip(errors[:-1], errors[1:]):
+        assert np.all(fine < coarse / 1.5)                  # converges through lash and friction
+    assert np.all(errors[1] < 1e-3 * np.ptp(ref, axis=1))  # the default step (0.5 ms) is within 0.1 %
+
+
+def test_actuator_dead_time_shifts_the_command_exactly(sedan):
+    """The EM torque acting at t_k is the command of t_k - tau_act (the one before the switch)."""
+    t0 = sedan.ecu.sample_time
+    for tau_act in (0.0, 0.003, 0.0047):
+        tr = simulate(sedan, [Case(3, "p_feedback", 0.002, tau_act, 100.0)], SHORT, models_of(sedan, (3,)))
+        n = int(np.floor(tau_act / t0 + 1e-9))
+        shift = n + (1 if tau_act / t0 - n > 1e-9 else 0)
+        applied, command = tr.u_em[0], tr.em_command[0]
+        assert_allclose(applied[shift:], command[:command.size - shift], rtol=0, atol=0)
+        assert np.all(applied[:shift] == 0.0)
+
+
+@pytest.mark.parametrize("tau_ms", [0.003, 0.0034, 0.0007])
+def test_measurement_dead_time_reads_the_past_exactly(linear_sedan, tau_ms):
+    """y read at t_k equals y(t_k - tau_ms) of a run sampled ten times finer."""
+    v = linear_sedan.with_controller(ice_torque_rate_limit=None)   # the same held input on both grids
+    case = Case(4, "none", tau_ms, 0.0, 30.0)
+    tr = simulate(v, [case], SHORT, models_of(v, (4,)))
+    fine_v = v.with_ecu(sample_time=v.ecu.sample_time / 10)
+    fine = simulate(fine_v, [Case(4, "none", 0.0, 0.0, 30.0)], SHORT, models_of(v, (4,)))
+    read_at = tr.t - tau_ms
+    late = read_at >= 0.03                        # the raw torque step is held alike on both grids after it
+    ref = np.interp(read_at[late], fine.t, fine.y[0])
+    assert_allclose(tr.y_measured[0, late], ref, rtol=0, atol=1e-6 * np.ptp(fine.y[0]))
+
+
+def test_zero_dead_time_p_feedback_and_compensated_agree(sedan):
+    cases = [Case(g, s, 0.0, 0.0, 100.0) for g in (1, 8) for s in ("p_feedback", "compensated")]
+    tr = simulate(sedan, cases, sedan.scenarios[0], models_of(sedan, (1, 8)))
+    for i in (0, 2):
+        change = np.ptp(tr.acceleration[i])
+        assert np.max(np.abs(tr.acceleration[i] - tr.acceleration[i + 1])) < 0.01 * change
+
+
+def test_simulated_p_feedback_stability_equals_the_sampled_loop_analysis(linear_sedan):
+    """Gear 1, K = 300: stable, unstable, stable again, unstable over the dead time; compensated always stable."""
+    from ajcli.metrics import load_change_metrics
+    v = linear_sedan.with_controller(em_torque_limit=None)
+    s = gear_structure(v, 1)
+    intervals = sampled_verdict(s, 300.0, v.ecu).stable_delay_intervals
+    assert len(intervals) == 2
+    dead_times = [0.005, 0.015, 0.5 * (intervals[1][0] + intervals[1][1]) - 0.0005, 0.045]
+    expected = [sampled_radius(s, 300.0, v.ecu.sample_time, d) < 1.0 for d in dead_times]
+    assert expected == [True, False, True, False]
+    scenario = Scenario("tip-in", (0.0, 150.0), 0.1, 2.0)
+    cases = [Case(1, strategy, 0.6 * d, 0.4 * d, 300.0) for d in dead_times for strategy in ("p_feedback", "compensated")]
+    tr = simulate(v, cases, scenario, models_of(v, (1,)))
+    for i, case in enumerate(cases):
+        m = load_change_metrics(tr.t, tr.acceleration[i], tr.y[i], scenario.start, float(tr.transition_time[i]),
+                                float(tr.final_acceleration[i]))
+        want = expected[i // 2] if case.strategy == "p_feedback" else True
+        assert m.stable == want, (case, m)
+
+
+def test_rate_limit():
+    out = rate_limited(np.array([[0.0, 100.0, 100.0, 100.0, -100.0]]), 50.0, 1.0)
+    assert_allclose(out, [[0.0, 50.0, 100.0, 100.0, 50.0]])
+
+
+def test_unknown_strategy():
+    with pytest.raises(ValueError, match="unknown strategy"):
+        Case(1, "magic", 0.0, 0.0, 1.0)
