@@ -6,7 +6,9 @@ usage errors exit with 2 (click's own).
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 
 # The matrices here are small (15 x 15): BLAS threads cost more than they give, and the
 # work is spread over processes instead (--jobs). Must happen before numpy is imported.
@@ -212,12 +214,18 @@ def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[st
     return chosen
 
 
+class _Silent:
+    """Stands in for a progress bar where nobody watches."""
+
+    def update(self, steps: int) -> None:
+        pass
+
+
 def _progress(total: int, label: str):
-    """A progress bar on a terminal; nothing in pipes and CI."""
-    stream = click.get_text_stream("stderr")
-    visible = stream.isatty() and not os.environ.get("CI")
-    return click.progressbar(length=total, label=label, file=stream if visible else open(os.devnull, "w"),
-                             show_pos=True)
+    """A progress bar on a terminal (stderr); nothing in pipes and CI."""
+    if sys.stderr.isatty() and not os.environ.get("CI"):
+        return click.progressbar(length=total, label=label, file=sys.stderr, show_pos=True)
+    return contextlib.nullcontext(_Silent())
 
 
 @main.command(context_settings=CONTEXT)

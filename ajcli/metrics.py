@@ -13,11 +13,10 @@ has not died out yet cannot bias; without it, the mean over the last FINAL_WINDO
 - oscillation: peak-to-peak of y = omega_em / i_g - omega_wheel from the end of
   the transition to the end of the run (rad/s), the same window for every strategy;
 - stable: the response settles. A response is unstable when it is not finite,
-  or when the oscillation of y about its final value in the last third of the
-  window (about its trend: a slow drift from the road load is no oscillation) is
-  not smaller than in the middle third and not negligible against the transient
-  (a growing or sustained oscillation, e.g. a limit cycle). Metrics of an unstable response
-  are None.
+  or when the peaks of y in the window (about its trend: a slow drift from the
+  road load is no oscillation) do not decay at least at MIN_DECAY_RATE and are
+  not negligible against the transient (a growing or sustained oscillation, e.g.
+  a limit cycle). Metrics of an unstable response are None.
 """
 
 from __future__ import annotations
@@ -31,8 +30,8 @@ SETTLING_BAND = 0.05
 RESPONSE_LEVEL = 0.9
 #: Oscillation in the last third below this fraction of the transient's is negligible.
 NEGLIGIBLE = 2e-3
-#: The last third must be below this fraction of the middle third to count as decaying.
-DECAY_RATIO = 0.98
+#: Peaks must decay at least this fast (1/s) to count as decaying.
+MIN_DECAY_RATE = 0.02
 
 METRIC_NAMES = ("stable", "overshoot", "settling_time", "response_time", "peak_jerk", "oscillation")
 
@@ -52,31 +51,58 @@ class LoadChangeMetrics:
         return asdict(self)
 
 
-def _oscillation(y: np.ndarray) -> float:
-    """Peak-to-peak of ``y`` about its straight-line trend (a slow drift is not an oscillation)."""
+def _detrended(y: np.ndarray) -> np.ndarray:
+    """``y`` less its straight-line trend (a slow drift is not an oscillation)."""
     k = np.arange(y.size)
     slope, offset = np.polyfit(k, y, 1)
-    return float(np.ptp(y - (slope * k + offset)))
+    return y - (slope * k + offset)
 
 
-def is_settling(y: np.ndarray, scale: float | None = None) -> bool:
+def decay_rate(t: np.ndarray, y: np.ndarray, floor: float = 0.0) -> float | None:
+    """Exponential rate (1/s) of the peaks of ``y`` about its trend; None with fewer than 3 peaks.
+
+    Negative: the oscillation decays. From a least-squares line through the
+    logarithm of the half-wave peaks, so that even two periods of a slow mode
+    are judged. Peaks not above ``floor`` are ripple and do not count.
+    """
+    r = _detrended(y)
+    d = np.diff(r)
+    extrema = np.nonzero(np.sign(d[1:]) * np.sign(d[:-1]) < 0)[0] + 1
+    extrema = extrema[np.abs(r[extrema]) > floor]
+    # one peak per half-wave: of consecutive extrema on the same side of the trend keep the largest
+    peaks: list[int] = []
+    for i in extrema:
+        if peaks and np.sign(r[i]) == np.sign(r[peaks[-1]]):
+            if abs(r[i]) > abs(r[peaks[-1]]):
+                peaks[-1] = i
+        else:
+            peaks.append(i)
+    if len(peaks) < 3:
+        return None
+    slope, _ = np.polyfit(t[peaks], np.log(np.abs(r[peaks])), 1)
+    return float(slope)
+
+
+def is_settling(t: np.ndarray, y: np.ndarray, scale: float | None = None) -> bool:
     """True unless ``y`` (the window after the transition) grows or keeps oscillating.
 
     ``scale`` is the size of the transient (default: of ``y`` itself); an
-    oscillation below NEGLIGIBLE of it counts as settled.
+    oscillation whose last peaks stay below NEGLIGIBLE of it counts as settled.
     """
     if not np.all(np.isfinite(y)):
         return False
     if y.size < 9:
         return True
-    third = y.size // 3
-    middle = _oscillation(y[third:2 * third])
-    last = _oscillation(y[2 * third:])
     if scale is None:
         scale = float(np.max(np.abs(y - y[-1])))
-    if last <= NEGLIGIBLE * max(scale, 1e-300):
+    r = _detrended(y)
+    tail = np.abs(r[-max(y.size // 4, 2):]).max()
+    if tail <= NEGLIGIBLE * max(scale, 1e-300):
         return True
-    return bool(last < DECAY_RATIO * middle)
+    rate = decay_rate(t, y, NEGLIGIBLE * scale)
+    if rate is None:                       # no oscillation: unstable only if it runs away
+        return bool(np.argmax(np.abs(r)) < r.size - 1)
+    return rate < -MIN_DECAY_RATE
 
 
 def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, start: float,
@@ -96,7 +122,7 @@ def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, 
     window = t >= start + transition_time
     transient = y[t >= start]
     scale = float(np.max(np.abs(transient - transient[-1]))) if np.all(np.isfinite(transient)) else 0.0
-    if not is_settling(y[window], scale) or not np.all(np.isfinite(acceleration)):
+    if not is_settling(t[window], y[window], scale) or not np.all(np.isfinite(acceleration)):
         return LoadChangeMetrics(stable=False)
     after = t >= start
     ta, a = t[after], acceleration[after]

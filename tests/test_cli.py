@@ -122,3 +122,30 @@ def test_margin_bad_gain_is_a_usage_error(run, spec):
     result = run("margin", SEDAN, "--gain", spec)
     assert result.exit_code == 2
     assert "--gain" in result.output
+
+
+def test_design_default_vehicle_writes_results(run, tmp_path):
+    result = run("design", "--out", tmp_path, "--gear", "3")
+    assert result.exit_code == 0, result.output
+    data = json.loads((tmp_path / "p2-sedan-8at" / "results.json").read_text())
+    assert [g["gear"] for g in data["gears"]] == [3]
+    assert not list((tmp_path / "p2-sedan-8at").glob(".*tmp"))
+
+
+def test_design_with_file(run, tmp_path):
+    result = run("design", SUV, "--out", tmp_path, "--gear", "1", "--format", "json")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "p2-suv-7at-lash" / "results.json").is_file()
+
+
+def test_design_bad_second_file_writes_nothing(run, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(edited(SEDAN.read_text(), "sample_time = 0.001", "sample_time = -0.001"))
+    result = run("design", SEDAN, bad, "--out", tmp_path / "out")
+    assert_clean_error(result, "bad.toml: ecu.sample_time: must be positive")
+    assert not (tmp_path / "out").exists()
+
+
+def test_design_unknown_format(run, tmp_path):
+    result = run("design", "--format", "docx", "--out", tmp_path)
+    assert result.exit_code == 2 and "docx" in result.output

@@ -1,0 +1,81 @@
+import json
+
+import numpy as np
+import pytest
+
+from ajcli.design import design
+from ajcli.jsonout import dumps
+from ajcli.vehicle import parse_vehicle
+
+from conftest import SUV, edited
+
+
+@pytest.fixture(scope="module")
+def hard_vehicle():
+    """The SUV with fractional dead times and a gain P feedback cannot stand there."""
+    text = SUV.read_text()
+    text = edited(text, "measurement_dead_time = 0.012", "measurement_dead_time = 0.0123")
+    text = edited(text, "actuator_dead_time = 0.010", "actuator_dead_time = 0.0071")
+    text = edited(text, "feedback_gain = 60.0", "feedback_gain = 150.0")
+    return parse_vehicle(text, "hard.toml")
+
+
+@pytest.fixture(scope="module")
+def hard_result(hard_vehicle):
+    return design(hard_vehicle, gears=(1, 4, 7), jobs=1)
+
+
+def test_results_json_fields(hard_result):
+    data = json.loads(dumps(hard_result.to_dict()))
+    assert data["format"] == 1 and data["ajcli_version"]
+    assert data["vehicle"] == {"name": hard_result.vehicle.name, "file": "hard.toml"}
+    assert data["ecu"]["total_dead_time"] == pytest.approx(0.0123 + 0.0071 + 0.001)
+    assert [g["gear"] for g in data["gears"]] == [1, 4, 7]
+    for g in data["gears"]:
+        assert {"gear", "gear_ratio", "total_ratio", "modes", "three_mass", "p_control", "compensated",
+                "scenarios"} <= set(g)
+        assert {"gain", "delay_margin", "crossover", "delay_margin_detailed", "stable_with_dead_time",
+                "stable_delay_intervals"} <= set(g["p_control"])
+        assert [p["gain"] for p in g["p_control_by_gain"]] == [150.0, 1500.0, 3000.0]
+        assert {"stable", "closed_loop_eigenvalues"} <= set(g["compensated"])
+        assert set(g["scenarios"]) == {"tip-in", "tip-out"}
+        for strategies in g["scenarios"].values():
+            assert set(strategies) == {"none", "feedforward", "p_feedback", "compensated"}
+            for m in strategies.values():
+                assert set(m) == {"stable", "overshoot", "settling_time", "response_time", "peak_jerk", "oscillation"}
+                if not m["stable"]:
+                    assert all(m[k] is None for k in m if k != "stable")
+
+
+def test_compensated_holds_where_p_feedback_cannot(hard_result):
+    """Done-when of the simulation issue: lash, nonlinear damper, fractional dead times, high gain."""
+    unstable_p = 0
+    for gear in hard_result.gears:
+        assert gear.compensated.stable
+        unstable_p += not gear.control.p_control.sampled.stable
+        for strategies in gear.scenarios.values():
+            comp, none = strategies["compensated"], strategies["none"]
+            assert comp.stable
+            assert comp.oscillation <= 0.5 * none.oscillation
+    assert unstable_p >= 2
+
+
+def test_compensated_eigenvalues_inside_unit_circle(hard_result):
+    for gear in hard_result.gears:
+        assert np.all(np.abs(gear.compensated.closed_loop_eigenvalues) < 1.0)
+
+
+def test_feedforward_alone_on_a_linear_vehicle(sedan):
+    """On a linear vehicle the feedforward removes >= 80 % of the oscillation with < 10 % overshoot."""
+    result = design(sedan, jobs=1)
+    for gear in result.gears:
+        for strategies in gear.scenarios.values():
+            ff, none = strategies["feedforward"], strategies["none"]
+            assert ff.stable and ff.oscillation <= 0.2 * none.oscillation
+            assert ff.overshoot < 0.10
+
+
+def test_parallel_and_serial_designs_are_identical(sedan):
+    one = dumps(design(sedan, gears=(2, 6), jobs=1).to_dict())
+    two = dumps(design(sedan, gears=(2, 6), jobs=2).to_dict())
+    assert one == two

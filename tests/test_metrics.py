@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+
+from ajcli.metrics import is_settling, load_change_metrics
+
+T = np.linspace(0.0, 12.0, 12001)
+START = 0.5
+
+
+def second_order_step(zeta, wn=2 * np.pi * 2.0, gain=2.0):
+    tau = np.maximum(T - START, 0.0)
+    wd = wn * np.sqrt(1 - zeta ** 2)
+    s = 1 - np.exp(-zeta * wn * tau) * (np.cos(wd * tau) + zeta / np.sqrt(1 - zeta ** 2) * np.sin(wd * tau))
+    return gain * np.where(T >= START, s, 0.0)
+
+
+@pytest.mark.parametrize("zeta", [0.1, 0.3, 0.6])
+def test_damped_second_order_step(zeta):
+    wn = 2 * np.pi * 2.0
+    a = second_order_step(zeta, wn)
+    m = load_change_metrics(T, a, np.gradient(a, T), START, 0.0)
+    assert m.stable
+    assert m.overshoot == pytest.approx(np.exp(-np.pi * zeta / np.sqrt(1 - zeta ** 2)), rel=2e-3)
+    # 5 % settling: last time the envelope-bounded response leaves the band; close to the envelope estimate
+    envelope = -np.log(0.05 * np.sqrt(1 - zeta ** 2)) / (zeta * wn)
+    assert m.settling_time == pytest.approx(envelope, rel=0.15)
+    assert m.settling_time <= envelope + 1e-3
+    # jerk = gain x impulse response, largest at wd t = acos(zeta): gain wn exp(-zeta acos(zeta) / sqrt(1 - zeta^2))
+    assert m.peak_jerk == pytest.approx(2.0 * wn * np.exp(-zeta * np.arccos(zeta) / np.sqrt(1 - zeta ** 2)), rel=1e-3)
+
+
+def test_first_order_response_time():
+    tau = 0.2
+    a = np.where(T >= START, 1 - np.exp(-(T - START) / tau), 0.0)
+    m = load_change_metrics(T, a, np.zeros_like(a), START, 0.0, final=1.0)
+    assert m.response_time == pytest.approx(tau * np.log(10), abs=2e-3)
+    assert m.overshoot == 0.0
+    assert m.settling_time == pytest.approx(tau * np.log(20), abs=2e-3)
+
+
+def test_growing_oscillation_is_unstable():
+    g = np.where(T >= START, np.exp(0.3 * (T - START)) * np.sin(20 * (T - START)), 0.0)
+    m = load_change_metrics(T, 1 + g, g, START, 0.0)
+    assert not m.stable and m.overshoot is None and m.oscillation is None
+
+
+def test_sustained_oscillation_is_unstable():
+    y = np.where(T >= START, 0.1 * np.sin(25 * T), 0.0)
+    assert not load_change_metrics(T, 1 + y, y, START, 0.0).stable
+
+
+def test_non_finite_is_unstable():
+    y = np.where(T > 3, np.inf, 0.0)
+    assert not load_change_metrics(T, y, y, START, 0.0).stable
+
+
+def test_slow_drift_is_not_an_oscillation():
+    y = 1e-3 * np.exp(-(T - START) * 5) * np.sin(30 * T) * (T >= START) + 1e-6 * T
+    assert is_settling(T[T >= 1.0], y[T >= 1.0], scale=1e-3)
+
+
+def test_oscillation_window():
+    y = np.where((T > START) & (T < 1.5), 1.0, 0.0) + 0.01 * np.sin(40 * T) * np.exp(-T)
+    m = load_change_metrics(T, y, y, START, 1.5, final=0.0)
+    assert m.oscillation == pytest.approx(np.ptp(y[T >= START + 1.5]))
+
+
+def test_two_periods_of_a_slow_light_mode_are_judged():
+    """A 1.4 Hz mode with 2.8 % damping seen for 1.5 s decays; the same mode undamped does not."""
+    t = np.linspace(0, 1.5, 1501)
+    w = 2 * np.pi * 1.4
+    decaying = np.exp(-0.028 * w * t) * np.sin(w * t + 0.3)
+    sustained = np.sin(w * t + 0.3)
+    assert is_settling(t, decaying)
+    assert not is_settling(t, sustained)
+    assert not is_settling(t, np.exp(0.05 * t) * np.sin(w * t))
