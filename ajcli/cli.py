@@ -29,6 +29,8 @@ from .jsonout import dumps
 from .output import write_atomic
 from .parallel import default_jobs
 from .specs import SpecError, parse_spec
+from .sweep import MODES, sweep as run_sweep
+from .sweep_table import stability_map, to_csv
 from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
 
@@ -267,3 +269,52 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
         if "json" in formats:
             write_atomic(target / "results.json", dumps(result.to_dict()) + "\n")
         click.echo(f"{path}: wrote {target}/ ({', '.join(formats)})")
+
+
+@main.command("sweep", context_settings=CONTEXT)
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--tau-ms", "tau_ms", metavar="SPEC", callback=_spec_option("ms", positive=False),
+              help="Measurement dead times in ms: start:stop:step (stop included) or a,b,c; "
+                   "'ms'/'s' suffixes read. Default: the file's.")
+@click.option("--tau-act", "tau_act", metavar="SPEC", callback=_spec_option("ms", positive=False),
+              help="Actuator dead times, as --tau-ms. Default: the file's.")
+@click.option("--gain", "gains", metavar="SPEC", callback=_spec_option(None, positive=True),
+              help="Feedback gains (N m s/rad). Default: the file's.")
+@gear_option
+@click.option("--mode", type=click.Choice(MODES), default="matched", show_default=True,
+              help="matched: compensator redesigned for every dead time; fixed: designed for the file's.")
+@click.option("--scenario", default=None, help="Scenario name (default: the file's first).")
+@click.option("--format", "fmt", type=click.Choice(["table", "json", "csv"]), default="table",
+              show_default=True, help="What to print.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Also write sweep.json and sweep.csv into this folder.")
+@click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
+@_domain_errors
+def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario: str | None, fmt: str,
+                  out_dir: str | None, jobs: int | None) -> None:
+    """How stability and comfort change with the dead times and the gain.
+
+    Every gear, every combination of the swept values, the four strategies on
+    the detailed nonlinear plant; p_feedback rows also carry the exact verdict of
+    the sampled detailed loop.
+
+    \b
+    Example:
+      ajcli sweep vehicles/p2-sedan-8at.toml --tau-ms 0:100:5 --format json
+      ajcli sweep vehicles/p2-suv-7at-lash.toml --tau-ms 10 --tau-act 0:40:4 --mode fixed
+    """
+    vehicle = load_vehicle(file)
+    chosen = select_gears(vehicle, gears)
+    total = len(chosen) * (2 + 2 * len(tau_ms or [0]) * len(tau_act or [0]) * len(gains or [0]))
+    with _progress(total, Path(file).name) as bar:
+        result = run_sweep(vehicle, tau_ms, tau_act, gains, chosen, mode, scenario, jobs or default_jobs(),
+                           progress=bar.update)
+    if out_dir:
+        write_atomic(Path(out_dir) / "sweep.json", dumps(result.to_dict()) + "\n")
+        write_atomic(Path(out_dir) / "sweep.csv", to_csv(result))
+    if fmt == "json":
+        click.echo(dumps(result.to_dict()))
+    elif fmt == "csv":
+        click.echo(to_csv(result), nl=False)
+    else:
+        click.echo(stability_map(result), nl=False)

@@ -11,11 +11,11 @@ import numpy as np
 from .discretize import spectral_radius
 from .errors import DesignError
 from .feedback import CompensatedFeedback
-from .metrics import LoadChangeMetrics, load_change_metrics
+from .metrics import LoadChangeMetrics
 from .parallel import parallel_map
 from .ploop import MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid, margin_curve
 from .reduction import ThreeMassModel
-from .simulation import STRATEGIES, Case, Trace, simulate
+from .simulation import STRATEGIES, Case, Trace, simulate, trace_metrics
 from .structure import GearStructure, gear_structure
 from .vehicle import Scenario, Vehicle
 
@@ -216,9 +216,8 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
     for scenario, trace in zip(vehicle.scenarios, parallel_map(_simulate_scenario, work, jobs)):
         traces[scenario.name] = (cases, trace)
         for i, case in enumerate(cases):
-            metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = load_change_metrics(
-                trace.t, trace.acceleration[i], trace.y[i], scenario.start, float(trace.transition_time[i])
-                or vehicle.controller.transition_time, float(trace.final_acceleration[i]))
+            metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = trace_metrics(
+                vehicle, scenario, trace, i)
         if progress:
             progress(f"scenario {scenario.name}")
     return DesignResult(vehicle, tuple(GearDesign(c, comp, metrics[c.structure.gear]) for c, comp in analysed),

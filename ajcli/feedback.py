@@ -304,20 +304,33 @@ def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
     e_horizon, _ = propagate(a, b[:, 0], tau_ms + tau_act)
     e_act, _ = propagate(a, b[:, 0], tau_act)
     n_act, mu_act = whole_and_fraction(tau_act, t)
-    cols = [propagate(a, b[:, 0], tau_act - (j + 1) * t)[0] @ bd[:, 0] for j in range(n_act)]
-    cols.append(propagate(a, b[:, 0], mu_act * t)[1])
+    # planned ICE: whole samples j < n_act seen after tau_act - (j+1) T = (mu_act + n_act-1-j) T, then the part
+    e_mu, g_mu = propagate(a, b[:, 0], mu_act * t)
+    cols, seen = [], e_mu @ bd[:, 0]
+    for _ in range(n_act):
+        cols.append(seen)
+        seen = ad @ seen
+    cols = cols[::-1] + [g_mu]
 
     def history(column: np.ndarray, length: int, offset: float) -> np.ndarray:
-        """Column i: effect at t_k + tau_act of the input of sample k-1-i inside the window."""
+        """Column i: effect at t_k + tau_act of the input of sample k-1-i inside the window.
+
+        The input of sample k-1-i acts over [offset - (i+1) T, offset - i T) (relative
+        to t_k) and is seen (tau_act - offset + i T) after its end: powers of Ad.
+        """
         out = np.zeros((4, length))
+        e_seen, _ = propagate(a, column, tau_act - offset)
+        _, g_full = propagate(a, column, t)
         for i in range(length):
-            start = -(i + 1) * t + offset
-            end = start + t
+            end = offset - i * t
+            start = end - t
             if end <= -tau_ms + 1e-12 * t:
-                continue
-            e, _ = propagate(a, column, tau_act - end)
-            _, g = propagate(a, column, end - max(start, -tau_ms))
-            out[:, i] = e @ g
+                break
+            if start >= -tau_ms:
+                out[:, i] = e_seen @ g_full
+            else:
+                out[:, i] = e_seen @ propagate(a, column, end + tau_ms)[1]
+            e_seen = e_seen @ ad
         return out
 
     ice_length, em_length = plant.ice.n + 2, plant.em.n + 2

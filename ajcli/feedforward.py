@@ -74,18 +74,26 @@ def transition(tau: np.ndarray, order: int = 4) -> np.ndarray:
 
     Derivatives are zero outside [0, 1] (the step is flat there).
 
-    ``s = sum_k 126 C(4,k) (-1)^k tau^(5+k) / (5+k)``, clipped outside [0, 1].
-    Returns an array of shape (order + 1, len(tau)).
+    ``s = sum_k 630 C(4,k) (-1)^k tau^(5+k) / (5+k)``, i.e. s' = 630 tau^4 (1 - tau)^4,
+    clipped outside [0, 1]. Returns an array of shape (order + 1, len(tau)).
     """
     raw = np.asarray(tau, dtype=float)
     tau = np.clip(raw, 0.0, 1.0)
-    # coefficients of s in powers of tau: s' = 630 tau^4 (1 - tau)^4
+    inside = (raw > 0.0) & (raw < 1.0)
+    return np.array([np.where(inside, p(tau), 0.0) if m else p(tau)
+                     for m, p in enumerate(_TRANSITION_DERIVATIVES[:order + 1])])
+
+
+def _transition_polynomials(order: int = 6) -> tuple[np.polynomial.Polynomial, ...]:
+    """s(tau) = 630 int_0^tau v^4 (1 - v)^4 dv and its derivatives."""
     coeffs = np.zeros(10)
     for k in range(5):
         coeffs[5 + k] = 630.0 * comb(4, k) * (-1) ** k / (5 + k)
     poly = np.polynomial.Polynomial(coeffs)
-    inside = (raw > 0.0) & (raw < 1.0)
-    return np.array([np.where(inside, poly.deriv(m)(tau), 0.0) if m else poly(tau) for m in range(order + 1)])
+    return tuple(poly.deriv(m) if m else poly for m in range(order + 1))
+
+
+_TRANSITION_DERIVATIVES = _transition_polynomials()
 
 
 @dataclass(frozen=True)

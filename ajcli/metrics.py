@@ -16,7 +16,9 @@ has not died out yet cannot bias; without it, the mean over the last FINAL_WINDO
   or when the peaks of y in the window (about its trend: a slow drift from the
   road load is no oscillation) do not decay at least at MIN_DECAY_RATE and are
   not negligible against the transient (a growing or sustained oscillation, e.g.
-  a limit cycle). Metrics of an unstable response are None.
+  a limit cycle), or when the EM torque still hits its limit in the last third
+  of the window (a limit cycle held by saturation). Metrics of an unstable
+  response are None.
 """
 
 from __future__ import annotations
@@ -28,8 +30,8 @@ import numpy as np
 FINAL_WINDOW = 0.1        # s
 SETTLING_BAND = 0.05
 RESPONSE_LEVEL = 0.9
-#: Oscillation in the last third below this fraction of the transient's is negligible.
-NEGLIGIBLE = 2e-3
+#: Peaks below this fraction of the transient are ripple (numerics, friction stick-slip), not oscillation.
+NEGLIGIBLE = 1e-3
 #: Peaks must decay at least this fast (1/s) to count as decaying.
 MIN_DECAY_RATE = 0.02
 
@@ -79,6 +81,8 @@ def decay_rate(t: np.ndarray, y: np.ndarray, floor: float = 0.0) -> float | None
             peaks.append(i)
     if len(peaks) < 3:
         return None
+    if len(peaks) >= 6:      # judge the later half: a limit cycle after a larger first swing is not decaying
+        peaks = peaks[len(peaks) // 2:]
     slope, _ = np.polyfit(t[peaks], np.log(np.abs(r[peaks])), 1)
     return float(slope)
 
@@ -86,8 +90,8 @@ def decay_rate(t: np.ndarray, y: np.ndarray, floor: float = 0.0) -> float | None
 def is_settling(t: np.ndarray, y: np.ndarray, scale: float | None = None) -> bool:
     """True unless ``y`` (the window after the transition) grows or keeps oscillating.
 
-    ``scale`` is the size of the transient (default: of ``y`` itself); an
-    oscillation whose last peaks stay below NEGLIGIBLE of it counts as settled.
+    ``scale`` is the size of the transient (default: of ``y`` itself); peaks
+    below NEGLIGIBLE of it are ripple and do not count.
     """
     if not np.all(np.isfinite(y)):
         return False
@@ -105,8 +109,15 @@ def is_settling(t: np.ndarray, y: np.ndarray, scale: float | None = None) -> boo
     return rate < -MIN_DECAY_RATE
 
 
+def _saturated_late(u: np.ndarray, limit: float) -> bool:
+    """The actuator is at its limit somewhere in the last third of the window."""
+    tail = u[-max(u.size // 3, 1):]
+    return bool(np.any(np.abs(tail) >= (1.0 - 1e-9) * limit))
+
+
 def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, start: float,
-                        transition_time: float, final: float | None = None) -> LoadChangeMetrics:
+                        transition_time: float, final: float | None = None, u_em: np.ndarray | None = None,
+                        em_limit: float | None = None) -> LoadChangeMetrics:
     """Metrics of one simulated load change (see the module docstring).
 
     Parameters
@@ -118,11 +129,16 @@ def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, 
         ``transition_time`` later.
     final : float, optional
         The final acceleration a_f (see the module docstring).
+    u_em, em_limit : ndarray and float, optional
+        The EM torque and its limit: an EM still hitting its limit in the last
+        third of the window is a limit cycle, not a settling response.
     """
     window = t >= start + transition_time
     transient = y[t >= start]
     scale = float(np.max(np.abs(transient - transient[-1]))) if np.all(np.isfinite(transient)) else 0.0
     if not is_settling(t[window], y[window], scale) or not np.all(np.isfinite(acceleration)):
+        return LoadChangeMetrics(stable=False)
+    if u_em is not None and em_limit is not None and _saturated_late(u_em[window], em_limit):
         return LoadChangeMetrics(stable=False)
     after = t >= start
     ta, a = t[after], acceleration[after]

@@ -129,6 +129,13 @@ class Plant:
             out[:, N_TWIST + 7] += extra / j[:, 7]
         return out
 
+    def input_force(self, u: np.ndarray) -> np.ndarray:
+        """B u (N, 15): the ICE on the first inertia, the EM on its own."""
+        out = np.zeros((u.shape[0], N_STATE))
+        out[:, N_TWIST] = u[:, 0] / self.inertias[:, 0]
+        out[:, N_TWIST + EM_INDEX] = u[:, 1] / self.inertias[:, EM_INDEX]
+        return out
+
     def derivative(self, x: np.ndarray, friction: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Full x' (for tests and reference integrations)."""
         omega = x[:, N_TWIST:]

@@ -25,6 +25,7 @@ from .discretize import whole_and_fraction
 from .driveline import backlash_contact
 from .feedback import CompensatedFeedback
 from .feedforward import Feedforward, fit_transition
+from .metrics import LoadChangeMetrics, load_change_metrics
 from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
@@ -88,6 +89,14 @@ class Trace:
     energy: dict[str, np.ndarray] | None = field(default=None)
 
 
+def trace_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace, row: int) -> LoadChangeMetrics:
+    """The load-change metrics of one simulated case (metrics.py)."""
+    return load_change_metrics(
+        trace.t, trace.acceleration[row], trace.y[row], scenario.start,
+        float(trace.transition_time[row]) or vehicle.controller.transition_time,
+        float(trace.final_acceleration[row]), trace.u_em[row], vehicle.controller.em_torque_limit)
+
+
 def rate_limited(u: np.ndarray, rate: float | None, sample_time: float) -> np.ndarray:
     """The sequence ``u`` (rows = cases) with steps of at most ``rate * T0``."""
     if rate is None:
@@ -130,30 +139,47 @@ def _step_schedule(t0: float, tau_ms: np.ndarray, tau_act: np.ndarray, steps: in
     return h, after_switch, record
 
 
-def _propagators(plant: Plant, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """e^{A h}, h phi1(A h), h phi2(A h) for every case and step (N, steps, 15, 15)."""
-    n, steps = h.shape
-    e = np.empty((n, steps, N_STATE, N_STATE))
-    p1, p2 = np.empty_like(e), np.empty_like(e)
-    cache: dict[tuple[int, float], tuple] = {}
-    eye = np.eye(N_STATE)
-    for i in range(n):
-        for j in range(steps):
-            key = (int(plant.gears[i]), float(h[i, j]))
-            if key not in cache:
+class _Propagators:
+    """e^{A h}, h phi1(A h), h phi2(A h) of every case and step, applied as batched products.
+
+    Cases that share gear and step schedule share their matrices; when there are
+    few such groups (a sweep over whole-sample dead times), each group is one
+    dense matrix product, which beats a product per case.
+    """
+
+    def __init__(self, plant: Plant, h: np.ndarray):
+        keys = [(int(g), tuple(np.round(row, 15))) for g, row in zip(plant.gears, h)]
+        unique = list(dict.fromkeys(keys))
+        index = {k: i for i, k in enumerate(unique)}
+        self.group = np.array([index[k] for k in keys])
+        steps = h.shape[1]
+        mats = np.empty((len(unique), steps, 3, N_STATE, N_STATE))
+        eye = np.eye(N_STATE)
+        for u, (gear, row) in enumerate(unique):
+            a = plant.a[keys.index((gear, row))]
+            for j, hj in enumerate(row):
                 aug = np.zeros((3 * N_STATE, 3 * N_STATE))
-                aug[:N_STATE, :N_STATE] = plant.a[i] * h[i, j]
+                aug[:N_STATE, :N_STATE] = a * hj
                 aug[:N_STATE, N_STATE:2 * N_STATE] = eye
                 aug[N_STATE:2 * N_STATE, 2 * N_STATE:] = eye
                 big = scipy.linalg.expm(aug)
-                cache[key] = (big[:N_STATE, :N_STATE], h[i, j] * big[:N_STATE, N_STATE:2 * N_STATE],
-                              h[i, j] * big[:N_STATE, 2 * N_STATE:])
-            e[i, j], p1[i, j], p2[i, j] = cache[key]
-    return e, p1, p2
+                mats[u, j] = (big[:N_STATE, :N_STATE], hj * big[:N_STATE, N_STATE:2 * N_STATE],
+                              hj * big[:N_STATE, 2 * N_STATE:])
+        self.grouped = len(unique) * 4 <= plant.size
+        if self.grouped:
+            self.members = [np.nonzero(self.group == u)[0] for u in range(len(unique))]
+            self.transposed = np.ascontiguousarray(np.swapaxes(mats, -1, -2))
+        else:
+            self.per_case = mats[self.group]          # (N, steps, 3, 15, 15)
 
-
-def _mv(m: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return np.matmul(m, v[..., None])[..., 0]
+    def apply(self, step: int, which: int, v: np.ndarray) -> np.ndarray:
+        """Matrix ``which`` (0: e^{Ah}, 1: h phi1, 2: h phi2) of step ``step`` times each case's vector."""
+        if not self.grouped:
+            return np.matmul(self.per_case[:, step, which], v[..., None])[..., 0]
+        out = np.empty_like(v)
+        for u, rows in enumerate(self.members):
+            out[rows] = v[rows] @ self.transposed[u, step, which]
+        return out
 
 
 def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
@@ -193,7 +219,7 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     commands = _Commands(vehicle, cases, scenario, models, t)
     steps = max(int(np.ceil(t0 / max_step - 1e-9)) + 2, 3)
     h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
-    e, p1, p2 = _propagators(plant, h)
+    prop = _Propagators(plant, h)
 
     x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
     friction = np.zeros(n)
@@ -225,11 +251,11 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
             break
         for j in range(steps):
             u = np.stack([commands.u_ice[:, k], np.where(after_switch[:, j], em_after, em_before)], axis=1)
-            bu = _mv(plant.b, u)
+            bu = plant.input_force(u)
             f0 = bu + plant.nonlinear_force(x, friction)
-            mid = _mv(e[:, j], x) + _mv(p1[:, j], f0)
+            mid = prop.apply(j, 0, x) + prop.apply(j, 1, f0)
             f1 = bu + plant.nonlinear_force(mid, friction)
-            new = mid + _mv(p2[:, j], f1 - f0)
+            new = mid + prop.apply(j, 2, f1 - f0)
             if track_energy:
                 _accumulate(energy, plant, x, new, friction, u, h[:, j])
             friction = plant.update_friction(friction, new[:, 0] - x[:, 0])
@@ -273,17 +299,18 @@ class _Commands:
         self.transition_time = np.zeros(n)
         self.known = t >= scenario.start - 1e-12       # the ECU knows the load change from its start
         feedforwards: dict[int, Feedforward] = {}
+        signals: dict[int, tuple[np.ndarray, np.ndarray]] = {}      # per gear: held u_FW, r(t_k)
         for i, c in enumerate(cases):
             if c.strategy == "none":
                 self.u_ice[i] = np.where(self.known, u1, u0)
                 continue
             if c.gear not in feedforwards:
-                feedforwards[c.gear] = fit_transition(models[c.gear], u0, u1, scenario.start,
-                                                      ctrl.transition_time, ctrl.ice_torque_rate_limit)
-            ff = feedforwards[c.gear]
-            self.transition_time[i] = ff.duration
-            self.u_ice[i] = np.where(self.known, ff.interval_means(t, t0), u0)
-            self.r_now[i] = ff.evaluate(t).r
+                ff = fit_transition(models[c.gear], u0, u1, scenario.start, ctrl.transition_time,
+                                    ctrl.ice_torque_rate_limit)
+                feedforwards[c.gear] = ff
+                signals[c.gear] = (np.where(self.known, ff.interval_means(t, t0), u0), ff.evaluate(t).r)
+            self.transition_time[i] = feedforwards[c.gear].duration
+            self.u_ice[i], self.r_now[i] = signals[c.gear]
         self.u_ice = rate_limited(self.u_ice, ctrl.ice_torque_rate_limit, t0)
         self.p_rows = np.array([c.strategy == "p_feedback" for c in cases])
         self.gains = np.array([c.gain for c in cases])
@@ -298,9 +325,12 @@ class _Commands:
             horizon = np.array([cases[i].design_ecu(t0).actuator_dead_time for i in self.comp_rows])
             # the reference at t_k + tau_act, from the feedforward's plan
             self.r_ahead = np.zeros((self.comp_rows.size, samples))
+            ahead: dict[tuple[int, float], np.ndarray] = {}
             for row, i in enumerate(self.comp_rows):
-                ff = feedforwards[cases[i].gear]
-                self.r_ahead[row] = ff.evaluate(t + horizon[row]).r
+                key = (cases[i].gear, float(horizon[row]))
+                if key not in ahead:
+                    ahead[key] = feedforwards[cases[i].gear].evaluate(t + horizon[row]).r
+                self.r_ahead[row] = ahead[key]
             plan = self.bank.plan_length
             padded = np.concatenate([self.u_ice[self.comp_rows], np.repeat(self.u_ice[self.comp_rows, -1:], plan, 1)], 1)
             self.plan = np.lib.stride_tricks.sliding_window_view(padded, plan, axis=1)[:, :samples]

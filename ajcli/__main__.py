@@ -1,0 +1,5 @@
+"""``python -m ajcli``: the command line."""
+
+from .cli import main
+
+main()

@@ -1,0 +1,178 @@
+"""Dead-time and gain sweeps over the same pipeline as ``design``, batched and in parallel.
+
+Rows per (gear, measurement dead time, actuator dead time, gain, strategy). The
+strategies that depend neither on the dead times nor on the gain (``none``,
+``feedforward``) are simulated once per gear and reported in every row; the
+``p_feedback`` rows also carry the exact verdict of the sampled detailed loop
+(spectral radius) at their dead time, which the simulation can be checked against.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .design import select_gears
+from .errors import DesignError
+from .metrics import METRIC_NAMES
+from .parallel import default_jobs, parallel_map
+from .ploop import detailed_margin, sampled_radius
+from .simulation import STRATEGIES, Case, simulate, trace_metrics
+from .structure import gear_structure
+from .vehicle import Scenario, Vehicle
+
+MODES = ("matched", "fixed")
+COLUMNS = ("gear", "scenario", "measurement_dead_time", "actuator_dead_time", "total_dead_time", "gain",
+           "strategy") + METRIC_NAMES + ("analysis_stable", "spectral_radius", "delay_margin_detailed")
+
+
+@dataclass(frozen=True)
+class SweepRow:
+    """One row of a sweep. Metrics as in results.json; ``analysis_*`` only for p_feedback.
+
+    ``total_dead_time`` is tau_ms + tau_act + T0/2 (s); ``spectral_radius`` and
+    ``analysis_stable`` are the sampled detailed P loop's at this dead time and
+    gain; ``delay_margin_detailed`` is its continuous delay margin (s).
+    """
+
+    gear: int
+    scenario: str
+    measurement_dead_time: float
+    actuator_dead_time: float
+    total_dead_time: float
+    gain: float
+    strategy: str
+    stable: bool
+    overshoot: float | None
+    settling_time: float | None
+    response_time: float | None
+    peak_jerk: float | None
+    oscillation: float | None
+    analysis_stable: bool | None = None
+    spectral_radius: float | None = None
+    delay_margin_detailed: float | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """The rows of a sweep and what was swept."""
+
+    vehicle: Vehicle
+    mode: str
+    scenario: str
+    rows: tuple[SweepRow, ...]
+
+    def to_dict(self) -> dict:
+        """``{"format": 1, "rows": [...]}`` plus what was swept."""
+        return {"format": 1, "vehicle": {"name": self.vehicle.name, "file": self.vehicle.source},
+                "mode": self.mode, "scenario": self.scenario, "rows": [r.to_dict() for r in self.rows]}
+
+    def columns(self) -> dict[str, list]:
+        """A pandas-free table: column name -> values, in row order."""
+        return {name: [getattr(r, name) for r in self.rows] for name in COLUMNS}
+
+
+def _simulate_chunk(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict]) -> list:
+    """Simulate one chunk of cases and return their metrics (a parallel work item)."""
+    vehicle, cases, scenario, models = job
+    trace = simulate(vehicle, list(cases), scenario, models)
+    return [trace_metrics(vehicle, scenario, trace, i) for i in range(len(cases))]
+
+
+def _chunks(items: Sequence, count: int) -> list[tuple]:
+    """``items`` split into ``count`` contiguous, nearly equal parts (none empty)."""
+    count = max(1, min(count, len(items)))
+    bounds = np.linspace(0, len(items), count + 1).round().astype(int)
+    return [tuple(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+def sweep(vehicle: Vehicle, tau_ms: Iterable[float] | None = None, tau_act: Iterable[float] | None = None,
+          gains: Iterable[float] | None = None, gears: Iterable[int] | None = None, mode: str = "matched",
+          scenario: str | None = None, jobs: int | None = None,
+          progress: Callable[[int], None] | None = None) -> SweepResult:
+    """Sweep dead times and gains for every gear.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    tau_ms, tau_act : iterable of float, optional
+        Measurement and actuator dead times (s); default the file's.
+    gains : iterable of float, optional
+        Feedback gains; default the file's.
+    gears : iterable of int, optional
+        Default every gear.
+    mode : {"matched", "fixed"}
+        ``matched``: the compensator is designed for each swept dead time;
+        ``fixed``: designed for the file's dead times while the plant's vary.
+    scenario : str, optional
+        Name of the scenario to run (default the file's first).
+    jobs : int, optional
+        Processes (default: the machine's cores); results do not depend on it.
+    progress : callable, optional
+        Called with the number of cases finished after each chunk.
+
+    Returns
+    -------
+    SweepResult
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    chosen = select_gears(vehicle, gears)
+    sc = _scenario(vehicle, scenario)
+    ecu, ctrl = vehicle.ecu, vehicle.controller
+    ms = list(tau_ms) if tau_ms is not None else [ecu.measurement_dead_time]
+    act = list(tau_act) if tau_act is not None else [ecu.actuator_dead_time]
+    ks = list(gains) if gains is not None else [ctrl.feedback_gain]
+    structures = {g: gear_structure(vehicle, g) for g in chosen}
+    models = {g: s.three_mass for g, s in structures.items()}
+    fixed = mode == "fixed"
+    cases = [Case(g, s, ecu.measurement_dead_time, ecu.actuator_dead_time, ctrl.feedback_gain)
+             for g in chosen for s in ("none", "feedforward")]
+    grid = list(itertools.product(chosen, ms, act, ks))
+    for g, m, a, k in grid:
+        cases.append(Case(g, "p_feedback", m, a, k))
+        cases.append(Case(g, "compensated", m, a, k,
+                          ecu.measurement_dead_time if fixed else None, ecu.actuator_dead_time if fixed else None))
+    jobs = jobs or default_jobs()
+    work = [(vehicle, chunk, sc, models) for chunk in _chunks(cases, jobs)]
+    metrics = []
+    for chunk_metrics in parallel_map(_simulate_chunk, work, jobs):
+        metrics.extend(chunk_metrics)
+        if progress:
+            progress(len(chunk_metrics))
+    by_case = dict(zip(cases, metrics))
+
+    rows = []
+    margins = {(g, k): detailed_margin(structures[g], k).delay_margin for g in chosen for k in ks}
+    for g, m, a, k in grid:
+        total = m + a + 0.5 * ecu.sample_time
+        rho = sampled_radius(structures[g], k, ecu.sample_time, m + a)
+        margin = margins[(g, k)]
+        for strategy in STRATEGIES:
+            if strategy in ("none", "feedforward"):
+                key = Case(g, strategy, ecu.measurement_dead_time, ecu.actuator_dead_time, ctrl.feedback_gain)
+            elif strategy == "p_feedback":
+                key = Case(g, strategy, m, a, k)
+            else:
+                key = Case(g, strategy, m, a, k, ecu.measurement_dead_time if fixed else None,
+                           ecu.actuator_dead_time if fixed else None)
+            analysis = dict(analysis_stable=bool(rho < 1.0), spectral_radius=rho,
+                            delay_margin_detailed=margin) if strategy == "p_feedback" else {}
+            rows.append(SweepRow(g, sc.name, m, a, total, k, strategy, **by_case[key].to_dict(), **analysis))
+    return SweepResult(vehicle, mode, sc.name, tuple(rows))
+
+
+def _scenario(vehicle: Vehicle, name: str | None) -> Scenario:
+    if name is None:
+        return vehicle.scenarios[0]
+    for s in vehicle.scenarios:
+        if s.name == name:
+            return s
+    raise DesignError(f"no scenario {name!r} in {vehicle.source or vehicle.name}; "
+                      f"it has {', '.join(s.name for s in vehicle.scenarios)}")

@@ -1,0 +1,48 @@
+"""How long `ajcli design` takes on the bundled 8-gear vehicle (JSON output).
+
+Run: python benchmarks/design_speed.py [--repeat N]
+Prints the wall time of the whole command (a fresh process each time, as a user
+or CI runs it) and of the two stages inside one process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # as the command line does
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    times = []
+    with tempfile.TemporaryDirectory() as out:
+        for _ in range(args.repeat):
+            start = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "ajcli", "design", "--out", out, "--format", "json"],
+                           check=True, stdout=subprocess.DEVNULL)
+            times.append(time.perf_counter() - start)
+    print(f"ajcli design, bundled 8-gear vehicle, json: best {min(times):.2f} s, "
+          f"median {sorted(times)[len(times) // 2]:.2f} s over {len(times)} runs (fresh process each)")
+
+    from ajcli import default_vehicle_path, load_vehicle
+    from ajcli.design import design
+    vehicle = load_vehicle(default_vehicle_path())
+    for jobs in (1, 2):
+        stages = []
+        start = time.perf_counter()
+        design(vehicle, jobs=jobs, progress=lambda label: stages.append((label, time.perf_counter() - start)))
+        gears = [t for label, t in stages if label.startswith("gear")][-1]
+        total = stages[-1][1]
+        print(f"  in-process, jobs={jobs}: analysis of 8 gears {gears:.2f} s, "
+              f"simulation of {len(vehicle.scenarios)} scenarios x 32 cases {total - gears:.2f} s, total {total:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
