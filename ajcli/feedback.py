@@ -264,32 +264,37 @@ class CompensatedFeedback:
         return np.concatenate([self.state_feedback_eigenvalues(), self.poles])
 
     def closed_loop_matrix(self, a: np.ndarray | None = None, b: np.ndarray | None = None,
-                           c: np.ndarray | None = None) -> np.ndarray:
+                           c: np.ndarray | None = None, plant_ecu: Ecu | None = None) -> np.ndarray:
         """The linear closed loop of this controller with a plant (default: its own model).
 
         Built by stepping plant and controller from each unit state (ICE torque
         and reference zero), so it is exactly what :meth:`step` does. State: the
-        plant at the measurement instants, the observer, the EM command history
+        plant at its measurement instants, the observer, the EM command history
         (the window term follows from that history, the ICE history is zero).
+        ``plant_ecu`` gives the plant other dead times than the design's (a
+        wrong dead-time estimate); default the design's.
         """
         if a is None:
             a, b, c = self.model.A, self.model.B, self.model.C
-        plant = MeasuredTimeModel.build(a, b, c, self.ecu)
+        plant = MeasuredTimeModel.build(a, b, c, plant_ecu or self.ecu)
         n_p = plant.ad.shape[0]
-        size = n_p + 4 + self.em_length
+        history = max(self.em_length, plant.em.n + 2)
+        size = n_p + 4 + history
         phi = np.empty((size, size))
         zero_plan = np.zeros(self.plan_length)
-        no_ice = np.zeros(self.ice_length)
+        no_ice = np.zeros(max(self.ice_length, plant.ice.n + 2))
         saved = (self.xi, self.window, self.ice_hist, self.em_hist)
         for j in range(size):
             s = np.zeros(size)
             s[j] = 1.0
-            xi_p = s[:n_p]
-            self.xi, self.em_hist, self.ice_hist = s[n_p:n_p + 4].copy(), s[n_p + 4:].copy(), no_ice.copy()
+            xi_p, older = s[:n_p], s[n_p + 4:]
+            self.xi, self.em_hist = s[n_p:n_p + 4].copy(), older[:self.em_length].copy()
+            self.ice_hist = no_ice[:self.ice_length].copy()
             self.window = self.window_from_history(self.ice_hist, self.em_hist)
-            self.step(plant.c @ xi_p, zero_plan, 0.0)
-            xi_p_next = plant.ad @ xi_p + plant.input_term(self.ice_hist, self.em_hist)
-            phi[:, j] = np.concatenate([xi_p_next, self.xi, self.em_hist])
+            u = self.step(plant.c @ xi_p, zero_plan, 0.0)
+            em_hist = np.concatenate([[u], older[:-1]])
+            xi_p_next = plant.ad @ xi_p + plant.input_term(no_ice, em_hist)
+            phi[:, j] = np.concatenate([xi_p_next, self.xi, em_hist])
         self.xi, self.window, self.ice_hist, self.em_hist = saved
         return phi
 

@@ -13,8 +13,8 @@ has not died out yet cannot bias; without it, the mean over the last FINAL_WINDO
 - oscillation: peak-to-peak of y = omega_em / i_g - omega_wheel from the end of
   the transition to the end of the run (rad/s), the same window for every strategy;
 - stable: the response settles. A response is unstable when it is not finite,
-  or when the peaks of y in the window (about its trend: a slow drift from the
-  road load is no oscillation) do not decay at least at MIN_DECAY_RATE and are
+  or when the half-wave swings of y in the window (a slow drift or a slow
+  exponential tail does not change them) do not decay at least at MIN_DECAY_RATE and are
   not negligible against the transient (a growing or sustained oscillation, e.g.
   a limit cycle), or when the EM torque still hits its limit in the last third
   of the window (a limit cycle held by saturation). Metrics of an unstable
@@ -61,29 +61,27 @@ def _detrended(y: np.ndarray) -> np.ndarray:
 
 
 def decay_rate(t: np.ndarray, y: np.ndarray, floor: float = 0.0) -> float | None:
-    """Exponential rate (1/s) of the peaks of ``y`` about its trend; None with fewer than 3 peaks.
+    """Exponential rate (1/s) of the oscillation in ``y``; None with fewer than 3 half-waves.
 
-    Negative: the oscillation decays. From a least-squares line through the
-    logarithm of the half-wave peaks, so that even two periods of a slow mode
-    are judged. Peaks not above ``floor`` are ripple and do not count.
+    Negative: the oscillation decays. The amplitude of each half-wave is half the
+    swing between consecutive extrema, which a slow drift or tail does not
+    change; the rate is a least-squares line through their logarithms, so that
+    even two periods of a slow mode are judged. Swings not above ``floor`` are
+    ripple and do not count.
     """
-    r = _detrended(y)
-    d = np.diff(r)
+    d = np.diff(y)
     extrema = np.nonzero(np.sign(d[1:]) * np.sign(d[:-1]) < 0)[0] + 1
-    extrema = extrema[np.abs(r[extrema]) > floor]
-    # one peak per half-wave: of consecutive extrema on the same side of the trend keep the largest
-    peaks: list[int] = []
-    for i in extrema:
-        if peaks and np.sign(r[i]) == np.sign(r[peaks[-1]]):
-            if abs(r[i]) > abs(r[peaks[-1]]):
-                peaks[-1] = i
-        else:
-            peaks.append(i)
-    if len(peaks) < 3:
+    if extrema.size < 4:
         return None
-    if len(peaks) >= 6:      # judge the later half: a limit cycle after a larger first swing is not decaying
-        peaks = peaks[len(peaks) // 2:]
-    slope, _ = np.polyfit(t[peaks], np.log(np.abs(r[peaks])), 1)
+    swing = 0.5 * np.abs(np.diff(y[extrema]))
+    times = 0.5 * (t[extrema[1:]] + t[extrema[:-1]])
+    keep = swing > floor
+    swing, times = swing[keep], times[keep]
+    if swing.size < 3:
+        return None
+    if swing.size >= 6:      # judge the later half: a limit cycle after a larger first swing is not decaying
+        swing, times = swing[swing.size // 2:], times[times.size // 2:]
+    slope, _ = np.polyfit(times, np.log(swing), 1)
     return float(slope)
 
 
@@ -134,9 +132,11 @@ def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, 
         third of the window is a limit cycle, not a settling response.
     """
     window = t >= start + transition_time
+    if not np.all(np.isfinite(y)) or not np.all(np.isfinite(acceleration)):
+        return LoadChangeMetrics(stable=False)
     transient = y[t >= start]
-    scale = float(np.max(np.abs(transient - transient[-1]))) if np.all(np.isfinite(transient)) else 0.0
-    if not is_settling(t[window], y[window], scale) or not np.all(np.isfinite(acceleration)):
+    scale = float(np.max(np.abs(transient - transient[-1])))
+    if not is_settling(t[window], y[window], scale):
         return LoadChangeMetrics(stable=False)
     if u_em is not None and em_limit is not None and _saturated_late(u_em[window], em_limit):
         return LoadChangeMetrics(stable=False)
