@@ -165,7 +165,7 @@ class _Propagators:
                 big = scipy.linalg.expm(aug)
                 mats[u, j] = (big[:N_STATE, :N_STATE], hj * big[:N_STATE, N_STATE:2 * N_STATE],
                               hj * big[:N_STATE, 2 * N_STATE:])
-        self.grouped = len(unique) * 4 <= plant.size
+        self.grouped = len(unique) * 16 <= plant.size      # dense products pay off for large groups only
         if self.grouped:
             self.members = [np.nonzero(self.group == u)[0] for u in range(len(unique))]
             self.transposed = np.ascontiguousarray(np.swapaxes(mats, -1, -2))
@@ -217,7 +217,9 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     mu_act = np.array([whole_and_fraction(x, t0)[1] for x in tau_act])
 
     commands = _Commands(vehicle, cases, scenario, models, t)
-    steps = max(int(np.ceil(t0 / max_step - 1e-9)) + 2, 3)
+    cuts = max(int(whole_and_fraction(m, t0)[1] > 0) + int(whole_and_fraction(a, t0)[1] > 0)
+               for m, a in zip(tau_ms, tau_act))
+    steps = int(np.ceil(t0 / max_step - 1e-9)) + cuts      # at least one step per piece of the cut interval
     h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
     prop = _Propagators(plant, h)
 

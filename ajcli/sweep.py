@@ -85,6 +85,18 @@ def _simulate_chunk(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict]) -> li
     return [trace_metrics(vehicle, scenario, trace, i) for i in range(len(cases))]
 
 
+def _analyse_chunk(job: tuple[Vehicle, tuple[tuple[int, float, float], ...]]) -> list[float]:
+    """Spectral radius of the sampled detailed P loop for (gear, gain, dead time) triples."""
+    vehicle, triples = job
+    structures = {}
+    out = []
+    for gear, gain, dead in triples:
+        if gear not in structures:
+            structures[gear] = gear_structure(vehicle, gear)
+        out.append(sampled_radius(structures[gear], gain, vehicle.ecu.sample_time, dead))
+    return out
+
+
 def _chunks(items: Sequence, count: int) -> list[tuple]:
     """``items`` split into ``count`` contiguous, nearly equal parts (none empty)."""
     count = max(1, min(count, len(items)))
@@ -148,11 +160,13 @@ def sweep(vehicle: Vehicle, tau_ms: Iterable[float] | None = None, tau_act: Iter
             progress(len(chunk_metrics))
     by_case = dict(zip(cases, metrics))
 
+    triples = [(g, k, m + a) for g, m, a, k in grid]
+    radii = [r for part in parallel_map(_analyse_chunk, [(vehicle, c) for c in _chunks(triples, jobs)], jobs)
+             for r in part]
     rows = []
     margins = {(g, k): detailed_margin(structures[g], k).delay_margin for g in chosen for k in ks}
-    for g, m, a, k in grid:
+    for (g, m, a, k), rho in zip(grid, radii):
         total = m + a + 0.5 * ecu.sample_time
-        rho = sampled_radius(structures[g], k, ecu.sample_time, m + a)
         margin = margins[(g, k)]
         for strategy in STRATEGIES:
             if strategy in ("none", "feedforward"):

@@ -22,6 +22,7 @@ def stability_map(result: SweepResult) -> str:
     totals = {(r.measurement_dead_time, r.actuator_dead_time): r.total_dead_time for r in rows}
     width = max(len(f"{1e3 * t:.0f}") for t in totals.values()) + 1
     lines = [f"{result.vehicle.name}: scenario {result.scenario}, mode {result.mode}",
+             "'P exact': the sampled detailed P loop's eigenvalues at each dead time",
              f"{STABLE} stable, {UNSTABLE} unstable; '|' where the total dead time passes the detailed "
              "chain's continuous delay margin of P feedback",
              ""]
@@ -41,7 +42,7 @@ def stability_map(result: SweepResult) -> str:
                 crossed = margin is not None and math.isfinite(margin) and totals[p] > margin and \
                     (p == pairs[0] or totals[pairs[pairs.index(p) - 1]] <= margin)
                 cells.append(("|" if crossed else " ").rjust(width - 1) + mark)
-            label = f"gear {gear} K={gain:g} {strategy if strategy != 'analysis' else 'P, sampled-loop eig.'}"
+            label = f"gear {gear} K={gain:g} {strategy if strategy != 'analysis' else 'P exact'}"
             lines.append(label.rjust(27)[:27] + " " + "".join(cells))
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"

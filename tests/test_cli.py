@@ -149,3 +149,30 @@ def test_design_bad_second_file_writes_nothing(run, tmp_path):
 def test_design_unknown_format(run, tmp_path):
     result = run("design", "--format", "docx", "--out", tmp_path)
     assert result.exit_code == 2 and "docx" in result.output
+
+
+def test_sweep_json(run):
+    result = run("sweep", SEDAN, "--tau-ms", "0:10:5", "--gear", "2", "--format", "json", "--jobs", "1")
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    assert data["format"] == 1 and len(data["rows"]) == 3 * 4
+    assert {"gear", "measurement_dead_time", "actuator_dead_time", "gain", "strategy", "stable",
+            "overshoot", "settling_time", "response_time", "peak_jerk", "oscillation"} <= set(data["rows"][0])
+    assert sorted({r["measurement_dead_time"] for r in data["rows"]}) == [0.0, 0.005, 0.01]
+
+
+def test_sweep_table_and_out(run, tmp_path):
+    result = run("sweep", SEDAN, "--tau-ms", "5ms,0.01s", "--tau-act", "2", "--gain", "30", "--gear", "8",
+                 "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    assert "total dead time ms" in result.output and "gear 8 K=30" in result.output
+    assert json.loads((tmp_path / "sweep.json").read_text())["rows"][0]["actuator_dead_time"] == 0.002
+    assert (tmp_path / "sweep.csv").read_text().startswith("gear,scenario,")
+
+
+@pytest.mark.parametrize("option, spec", [("--tau-ms", "0:10"), ("--tau-ms", "a"), ("--tau-act", "-3"),
+                                          ("--gain", "0"), ("--tau-ms", "10:0:1")])
+def test_sweep_bad_spec_is_a_usage_error(run, option, spec):
+    result = run("sweep", SEDAN, option, spec)
+    assert result.exit_code == 2
+    assert option in result.output and "Error" in result.output

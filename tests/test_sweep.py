@@ -1,0 +1,81 @@
+import numpy as np
+import pytest
+
+from ajcli.errors import DesignError
+from ajcli.feedback import CompensatedFeedback
+from ajcli.jsonout import dumps
+from ajcli.ploop import sampled_verdict
+from ajcli.structure import gear_structure
+from ajcli.sweep import COLUMNS, sweep
+from ajcli.sweep_table import stability_map, to_csv
+from ajcli.vehicle import Ecu
+
+TAU = [i * 0.005 for i in range(11)]       # 0 to 50 ms
+
+
+@pytest.fixture(scope="module")
+def band_sweep(sedan):
+    """Gear 1 at K = 300: P feedback is stable, unstable, stable again, unstable over the dead time."""
+    return sweep(sedan, tau_ms=TAU, gains=[300.0], gears=[1], jobs=1)
+
+
+def test_rows_cover_the_grid(band_sweep):
+    rows = band_sweep.rows
+    assert len(rows) == len(TAU) * 4
+    assert {r.strategy for r in rows} == {"none", "feedforward", "p_feedback", "compensated"}
+    assert list(band_sweep.columns()) == list(COLUMNS)
+    # strategies that do not depend on the dead time are the same in every row
+    none = [r for r in rows if r.strategy == "none"]
+    assert len({(r.oscillation, r.overshoot) for r in none}) == 1
+
+
+def test_p_feedback_matches_the_sampled_loop_at_every_dead_time(band_sweep, sedan):
+    p = [r for r in band_sweep.rows if r.strategy == "p_feedback"]
+    assert [r.stable for r in p] == [r.analysis_stable for r in p]
+    # the analysis itself: stability returns after an unstable band
+    marks = "".join("o" if r.analysis_stable else "X" for r in p)
+    assert "oX" in marks and "Xo" in marks and marks.endswith("X")
+    intervals = sampled_verdict(gear_structure(sedan, 1), 300.0, sedan.ecu).stable_delay_intervals
+    for r in p:
+        assert r.analysis_stable == any(lo < r.total_dead_time < hi for lo, hi in intervals)
+
+
+def test_matched_compensated_stable_across_the_grid(band_sweep):
+    assert all(r.stable for r in band_sweep.rows if r.strategy == "compensated")
+
+
+def test_fixed_mode_robustness_ends(sedan):
+    """Designed for tau_ms = 10 ms, gear 4, K = 100: holds up to 34 ms of real measurement dead time,
+    fails from 36 ms, as the closed loop with the detailed chain's eigenvalues says."""
+    taus = [0.030, 0.034, 0.036, 0.040]
+    result = sweep(sedan, tau_ms=taus, gains=[100.0], gears=[4], mode="fixed", jobs=1)
+    comp = [r.stable for r in result.rows if r.strategy == "compensated"]
+    assert comp == [True, True, False, False]
+    s = gear_structure(sedan, 4)
+    cf = CompensatedFeedback(s.three_mass, sedan.ecu, 100.0)
+    a, b, c = s.driveline.relative_state_space()
+    rho = [np.max(np.abs(np.linalg.eigvals(cf.closed_loop_matrix(a, b, c, Ecu(0.001, t, 0.008))))) for t in taus]
+    assert [x < 1 for x in rho] == comp
+    matched = sweep(sedan, tau_ms=taus, gains=[100.0], gears=[4], mode="matched", jobs=1)
+    assert all(r.stable for r in matched.rows if r.strategy == "compensated")
+
+
+def test_jobs_do_not_change_results(sedan):
+    kwargs = dict(tau_ms=[0.0, 0.012], tau_act=[0.004, 0.0071], gains=[30.0, 120.0], gears=[2, 7])
+    assert dumps(sweep(sedan, jobs=1, **kwargs).to_dict()) == dumps(sweep(sedan, jobs=2, **kwargs).to_dict())
+
+
+def test_outputs(band_sweep):
+    text = stability_map(band_sweep)
+    assert "gear 1 K=300" in text and "|" in text
+    lines = to_csv(band_sweep).splitlines()
+    assert lines[0] == ",".join(COLUMNS) and len(lines) == 1 + len(band_sweep.rows)
+    data = band_sweep.to_dict()
+    assert data["format"] == 1 and len(data["rows"]) == len(band_sweep.rows)
+
+
+def test_unknown_scenario_and_mode(sedan):
+    with pytest.raises(DesignError, match="no scenario 'kickdown'"):
+        sweep(sedan, scenario="kickdown", gears=[1])
+    with pytest.raises(ValueError, match="mode"):
+        sweep(sedan, mode="loose", gears=[1])
