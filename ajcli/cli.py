@@ -205,7 +205,6 @@ def _margin_table(results: list[GearControl], with_gains: bool) -> str:
 
 
 FORMATS = ("html", "pdf", "json")
-AVAILABLE_FORMATS = ("json",)
 
 
 def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str, ...]:
@@ -234,13 +233,15 @@ def _progress(total: int, label: str):
 @click.argument("files", nargs=-1, type=click.Path(dir_okay=False))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default="reports", show_default=True,
               help="Results go to OUT/<file stem>/.")
-@click.option("--format", "formats", default="json", show_default=True, callback=_formats,
+@click.option("--format", "formats", default="html,pdf,json", show_default=True, callback=_formats,
               help="Comma-separated: html, pdf, json.")
 @gear_option
+@click.option("--template-dir", type=click.Path(file_okay=False, exists=True), default=None,
+              help="Your own report templates (report.html.j2, report.css) instead of the shipped ones.")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @_domain_errors
 def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears: tuple[int, ...],
-           jobs: int | None) -> None:
+           template_dir: str | None, jobs: int | None) -> None:
     """The whole anti-jerk design of every gear, into results files.
 
     Modal analysis, three-mass identification, delay margins of P feedback,
@@ -253,22 +254,30 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
     Example:
       ajcli design vehicles/p2-suv-7at-lash.toml --out reports --format json
     """
-    missing = [f for f in formats if f not in AVAILABLE_FORMATS]
-    if missing:
-        raise click.UsageError(f"--format {', '.join(missing)}: not available yet in this version "
-                               f"(available: {', '.join(AVAILABLE_FORMATS)})")
     paths = list(files) or [str(default_vehicle_path())]
     vehicles = [load_vehicle(p) for p in paths]          # every file is checked before any work
     for vehicle in vehicles:
         select_gears(vehicle, gears)
+    jobs = jobs or default_jobs()
     for path, vehicle in zip(paths, vehicles):
         chosen = select_gears(vehicle, gears)
         with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
-            result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), jobs=jobs or default_jobs())
-        target = Path(out_dir) / Path(path).stem
+            result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), jobs=jobs)
+        outputs = {}                                   # everything is built before anything is written
         if "json" in formats:
-            write_atomic(target / "results.json", dumps(result.to_dict()) + "\n")
-        click.echo(f"{path}: wrote {target}/ ({', '.join(formats)})")
+            outputs["results.json"] = dumps(result.to_dict()) + "\n"
+        if "html" in formats or "pdf" in formats:
+            from .report.build import design_report_html
+            html = design_report_html(result, template_dir, jobs)
+            if "html" in formats:
+                outputs["report.html"] = html
+            if "pdf" in formats:
+                from .report.render import html_to_pdf
+                outputs["report.pdf"] = html_to_pdf(html)
+        target = Path(out_dir) / Path(path).stem
+        for name, data in outputs.items():
+            write_atomic(target / name, data)
+        click.echo(f"{path}: wrote {', '.join(str(target / n) for n in outputs)}")
 
 
 @main.command("sweep", context_settings=CONTEXT)
@@ -287,7 +296,7 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 @click.option("--format", "fmt", type=click.Choice(["table", "json", "csv"]), default="table",
               show_default=True, help="What to print.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="Also write sweep.json and sweep.csv into this folder.")
+              help="Also write sweep.json, sweep.csv and sweep.html into this folder.")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @_domain_errors
 def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario: str | None, fmt: str,
@@ -310,8 +319,11 @@ def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario:
         result = run_sweep(vehicle, tau_ms, tau_act, gains, chosen, mode, scenario, jobs or default_jobs(),
                            progress=bar.update)
     if out_dir:
-        write_atomic(Path(out_dir) / "sweep.json", dumps(result.to_dict()) + "\n")
-        write_atomic(Path(out_dir) / "sweep.csv", to_csv(result))
+        from .report.build import sweep_report_html
+        outputs = {"sweep.json": dumps(result.to_dict()) + "\n", "sweep.csv": to_csv(result),
+                   "sweep.html": sweep_report_html(result)}
+        for name, data in outputs.items():
+            write_atomic(Path(out_dir) / name, data)
     if fmt == "json":
         click.echo(dumps(result.to_dict()))
     elif fmt == "csv":

@@ -13,7 +13,8 @@ from .errors import DesignError
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
 from .parallel import parallel_map
-from .ploop import MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid, margin_curve
+from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid,
+                    loop_response, margin_curve)
 from .reduction import ThreeMassModel
 from .simulation import STRATEGIES, Case, Trace, simulate, trace_metrics
 from .structure import GearStructure, gear_structure
@@ -133,6 +134,7 @@ class GearDesign:
     control: GearControl
     compensated: CompensatedSummary
     scenarios: dict[str, dict[str, LoadChangeMetrics]]
+    loop_response: LoopResponse | None = None
 
     @property
     def structure(self) -> GearStructure:
@@ -168,13 +170,14 @@ class DesignResult:
                 "gears": [g.to_dict() for g in self.gears]}
 
 
-def _analyse_gear(job: tuple[Vehicle, int]) -> tuple[GearControl, CompensatedSummary]:
+def _analyse_gear(job: tuple[Vehicle, int]) -> tuple[GearControl, CompensatedSummary, LoopResponse]:
     """Structure, P-loop and compensated analysis of one gear (one parallel work item)."""
     vehicle, gear = job
     k = vehicle.controller.feedback_gain
     structure = gear_structure(vehicle, gear)
-    return (gear_control(vehicle, structure, (k, 10 * k, 20 * k), curve=True, scan_gains=False),
-            compensated_summary(vehicle, structure))
+    gains = (k, 10 * k, 20 * k)
+    return (gear_control(vehicle, structure, gains, curve=True, scan_gains=False),
+            compensated_summary(vehicle, structure), loop_response(structure, gains))
 
 
 def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int, ThreeMassModel]]) -> Trace:
@@ -208,7 +211,7 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         analysed.append(result)
         if progress:
             progress(f"gear {g}")
-    models = {c.structure.gear: c.structure.three_mass for c, _ in analysed}
+    models = {c.structure.gear: c.structure.three_mass for c, _, _ in analysed}
     cases = tuple(Case(g, s, vehicle.ecu.measurement_dead_time, vehicle.ecu.actuator_dead_time, k)
                   for g in chosen for s in STRATEGIES)
     traces, metrics = {}, {g: {} for g in chosen}
@@ -220,5 +223,5 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
                 vehicle, scenario, trace, i)
         if progress:
             progress(f"scenario {scenario.name}")
-    return DesignResult(vehicle, tuple(GearDesign(c, comp, metrics[c.structure.gear]) for c, comp in analysed),
-                        traces)
+    return DesignResult(vehicle, tuple(GearDesign(c, comp, metrics[c.structure.gear], response)
+                                       for c, comp, response in analysed), traces)

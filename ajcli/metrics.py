@@ -37,6 +37,21 @@ MIN_DECAY_RATE = 0.02
 
 METRIC_NAMES = ("stable", "overshoot", "settling_time", "response_time", "peak_jerk", "oscillation")
 
+#: What each metric means, for reports (a is the vehicle acceleration, t0 the load change).
+METRIC_DEFINITIONS = {
+    "stable": "The response settles: the half-wave swings of y after the transition decay (a slow "
+              "drift does not count) and the EM is not held at its torque limit. Otherwise the other "
+              "metrics are not given.",
+    "overshoot": "Largest excursion of a beyond its final value, in the direction of the change, "
+                 "over the size of the change |a_final - a(t0)|; a_final is the rigid-body "
+                 "acceleration at the end of the run.",
+    "settling_time": "Time from t0 until a stays within 5 % of the change around a_final.",
+    "response_time": "Time from t0 until a first covers 90 % of the change.",
+    "peak_jerk": "Largest |da/dt| after t0 (m/s^3).",
+    "oscillation": "Peak-to-peak of y = omega_em / i_g - omega_wheel from the end of the transition to "
+                   "the end of the run (rad/s), the same window for every strategy.",
+}
+
 
 @dataclass(frozen=True)
 class LoadChangeMetrics:

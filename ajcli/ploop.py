@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .reduction import siso_response
 from .structure import GearStructure
 from .discretize import p_loop_closed, spectral_radius
 from .margins import DelayMargin, state_space_delay_margin
@@ -198,3 +199,25 @@ def affordable_gain(structure: GearStructure, total_dead_time: float, safety: fl
                     break
             return float(lo)
     return float(k_max)
+
+
+@dataclass(frozen=True)
+class LoopResponse:
+    """Frequency responses of the P loop L(j w) on both models, one row per gain."""
+
+    frequency_hz: np.ndarray
+    gains: np.ndarray
+    three_mass: np.ndarray
+    detailed: np.ndarray
+
+
+def loop_response(structure: GearStructure, gains, f_hz: np.ndarray | None = None) -> LoopResponse:
+    """L(j w) = K C (j w I - A)^-1 b_EM of the three-mass model and the detailed chain (the paper's Fig. 6)."""
+    f = np.geomspace(0.1, 200.0, 600) if f_hz is None else np.asarray(f_hz, dtype=float)
+    s = 2j * np.pi * f
+    m = structure.three_mass
+    a, b, c = structure.driveline.relative_state_space()
+    g3 = siso_response(m.A, m.B[:, 1], m.C[0], s)
+    g8 = siso_response(a, b[:, 1], c[0], s)
+    gains = np.asarray(list(gains), dtype=float)
+    return LoopResponse(f, gains, gains[:, None] * g3[None], gains[:, None] * g8[None])

@@ -187,12 +187,12 @@ def frequency_response_error(driveline: LinearDriveline, model: ThreeMassModel,
     """max |G_model - G_detailed| / max |G_detailed| of u_EM -> y over ``band_hz``."""
     s = 1j * TWO_PI * np.geomspace(*band_hz, points)
     a, b, c = driveline.relative_state_space()
-    detailed = _siso_response(a, b[:, 1], c[0], s)
-    reduced = _siso_response(model.A, model.B[:, 1], model.C[0], s)
+    detailed = siso_response(a, b[:, 1], c[0], s)
+    reduced = siso_response(model.A, model.B[:, 1], model.C[0], s)
     return float(np.max(np.abs(reduced - detailed)) / np.max(np.abs(detailed)))
 
 
-def _siso_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+def siso_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
     """c (sI - A)^-1 b at each complex frequency in ``s``, through the eigen-decomposition."""
     lam, vec = np.linalg.eig(a)
     left = c @ vec

@@ -88,6 +88,11 @@ class Trace:
     em_command: np.ndarray
     energy: dict[str, np.ndarray] | None = field(default=None)
 
+    @property
+    def jerk(self) -> np.ndarray:
+        """da/dt (m/s^3), per case."""
+        return np.gradient(self.acceleration, self.t, axis=1)
+
 
 def trace_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace, row: int) -> LoadChangeMetrics:
     """The load-change metrics of one simulated case (metrics.py)."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
@@ -137,6 +137,7 @@ class Vehicle:
     road: Road = Road()
     scenarios: tuple[Scenario, ...] = DEFAULT_SCENARIOS
     source: str = ""
+    source_text: str = field(default="", repr=False, compare=False)
 
     @property
     def vehicle_inertia(self) -> float:
@@ -241,7 +242,7 @@ def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
     )
     if problems:
         raise VehicleFileError(source, problems)
-    return Vehicle(**parts.pop("body"), **parts, source=source)
+    return Vehicle(**parts.pop("body"), **parts, source=source, source_text=text)
 
 
 def _read_body(root: TableReader) -> dict | None:

@@ -1,0 +1,21 @@
+"""Result objects to finished report documents (the entry points of the report package)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..design import DesignResult
+from ..sweep import SweepResult
+from .render import render_html
+from .view import design_view, sweep_view
+
+
+def design_report_html(result: DesignResult, template_dir: str | Path | None = None,
+                       jobs: int | None = None) -> str:
+    """The self-contained HTML report of a design (CSS inlined, plots as inline SVG)."""
+    return render_html("report.html.j2", design_view(result, jobs), template_dir)
+
+
+def sweep_report_html(result: SweepResult, template_dir: str | Path | None = None) -> str:
+    """The self-contained HTML page of a sweep: stability maps and comfort per gear and gain."""
+    return render_html("sweep.html.j2", sweep_view(result), template_dir)

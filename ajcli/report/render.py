@@ -1,0 +1,63 @@
+"""HTML from the shipped (or the user's) jinja2 templates, and PDF from the same HTML."""
+
+from __future__ import annotations
+
+import base64
+import re
+from importlib import resources
+from pathlib import Path
+
+import jinja2
+
+from ..errors import AjcliError
+
+
+class ReportError(AjcliError, RuntimeError):
+    """A report could not be built (a template is missing or broken, the PDF failed)."""
+
+
+def _environment(template_dir: str | Path | None) -> jinja2.Environment:
+    if template_dir is not None:
+        loader = jinja2.FileSystemLoader(str(template_dir))
+    else:
+        loader = jinja2.FileSystemLoader(str(resources.files("ajcli.templates")))
+    return jinja2.Environment(loader=loader, autoescape=True, undefined=jinja2.StrictUndefined,
+                              keep_trailing_newline=True)
+
+
+def render_html(template: str, view: dict, template_dir: str | Path | None = None) -> str:
+    """Render ``template`` (e.g. ``report.html.j2``) with the view model."""
+    try:
+        return _environment(template_dir).get_template(template).render(**view)
+    except jinja2.TemplateNotFound as err:
+        where = template_dir or "the installed package"
+        raise ReportError(f"template {err.name!r} not found in {where}") from err
+    except jinja2.TemplateError as err:
+        raise ReportError(f"template {template}: {err}") from err
+
+
+_INLINE_SVG = re.compile(r"<svg\b.*?</svg>", re.S)
+
+
+def _svg_as_image(match: re.Match) -> str:
+    data = base64.b64encode(match.group(0).encode("utf-8")).decode("ascii")
+    return f'<img class="plot" alt="plot" src="data:image/svg+xml;base64,{data}">'
+
+
+def html_to_pdf(html: str) -> bytes:
+    """The PDF of ``html`` by WeasyPrint (print CSS: A4, page numbers, a page per gear).
+
+    The inline SVG plots are handed to WeasyPrint as data-URI images of the same
+    SVG: it then neither cascades CSS through every plot element nor lays them
+    out as part of the page, which halves the time of an 8-gear report.
+    """
+    import logging
+
+    from weasyprint import HTML
+
+    logging.getLogger("weasyprint").setLevel(logging.ERROR)
+    logging.getLogger("fontTools").setLevel(logging.ERROR)
+    try:
+        return HTML(string=_INLINE_SVG.sub(_svg_as_image, html), base_url=None).write_pdf()
+    except Exception as err:  # WeasyPrint raises many kinds; the user needs the message, not a traceback
+        raise ReportError(f"the PDF could not be rendered: {err}") from err

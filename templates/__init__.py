@@ -1,0 +1,1 @@
+"""Report templates (installed as the data package ajcli.templates); jinja2 files, not code."""
