@@ -47,8 +47,6 @@ def _envelope(t: np.ndarray, y: np.ndarray, points: int = PLOT_POINTS) -> tuple[
 
 _SVG_NS = "http://www.w3.org/2000/svg"
 _XLINK_NS = "http://www.w3.org/1999/xlink"
-ET.register_namespace("", _SVG_NS)
-ET.register_namespace("xlink", _XLINK_NS)
 
 
 def _flatten(element: ET.Element) -> None:
@@ -75,6 +73,9 @@ def _svg(fig) -> str:
     for meta in root.findall(f"{{{_SVG_NS}}}metadata"):
         root.remove(meta)
     _flatten(root)
+    # the prefix table is global to ElementTree and other libraries change it: set ours each time
+    ET.register_namespace("", _SVG_NS)
+    ET.register_namespace("xlink", _XLINK_NS)
     return ET.tostring(root, encoding="unicode")     # no XML prolog inside HTML
 
 
