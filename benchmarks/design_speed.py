@@ -1,8 +1,9 @@
-"""How long `ajcli design` takes on the bundled 8-gear vehicle (JSON output).
+"""How long `ajcli design` takes on the bundled 8-gear vehicle: JSON only, and the full report.
 
 Run: python benchmarks/design_speed.py [--repeat N]
 Prints the wall time of the whole command (a fresh process each time, as a user
-or CI runs it) and of the two stages inside one process.
+or CI runs it) for --format json and for --format html,pdf,json, and the stages
+inside one process.
 """
 
 from __future__ import annotations
@@ -21,15 +22,16 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    times = []
-    with tempfile.TemporaryDirectory() as out:
-        for _ in range(args.repeat):
-            start = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "ajcli", "design", "--out", out, "--format", "json"],
-                           check=True, stdout=subprocess.DEVNULL)
-            times.append(time.perf_counter() - start)
-    print(f"ajcli design, bundled 8-gear vehicle, json: best {min(times):.2f} s, "
-          f"median {sorted(times)[len(times) // 2]:.2f} s over {len(times)} runs (fresh process each)")
+    for formats in ("json", "html,pdf,json"):
+        times = []
+        with tempfile.TemporaryDirectory() as out:
+            for _ in range(args.repeat):
+                start = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "ajcli", "design", "--out", out, "--format", formats],
+                               check=True, stdout=subprocess.DEVNULL)
+                times.append(time.perf_counter() - start)
+        print(f"ajcli design, bundled 8-gear vehicle, --format {formats}: best {min(times):.2f} s, "
+              f"median {sorted(times)[len(times) // 2]:.2f} s over {len(times)} runs (fresh process each)")
 
     from ajcli import default_vehicle_path, load_vehicle
     from ajcli.design import design
@@ -46,3 +48,4 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+

@@ -65,9 +65,12 @@ def _flatten(element: ET.Element) -> None:
     element[:] = children
 
 
-def _svg(fig) -> str:
+def _svg(fig, left: float = 0.11, right: float = 0.98, bottom: float = 0.14, top: float = 0.9,
+         hspace: float | None = None) -> str:
+    # fixed margins: a "tight" bounding box would draw every figure twice
+    fig.subplots_adjust(left=left, right=right, bottom=bottom, top=top, hspace=hspace)
     buffer = io.StringIO()
-    fig.savefig(buffer, format="svg", metadata={"Date": None, "Creator": None}, bbox_inches="tight")
+    fig.savefig(buffer, format="svg", metadata={"Date": None, "Creator": None})
     plt.close(fig)
     root = ET.fromstring(buffer.getvalue())
     for meta in root.findall(f"{{{_SVG_NS}}}metadata"):
@@ -92,7 +95,7 @@ def mode_shapes(gear: GearDesign) -> str:
         ax.set_ylabel("reflected angle (normalised)")
         ax.set_title("Mode shapes of the first two modes")
         ax.legend(loc="best")
-        return _svg(fig)
+        return _svg(fig, bottom=0.24)
 
 
 def bode(gear: GearDesign) -> str:
@@ -117,7 +120,7 @@ def bode(gear: GearDesign) -> str:
         phase.set_xlabel("frequency (Hz)")
         mag.set_title("Open loop of P feedback on the EM (phase: the same for every K)")
         mag.legend(loc="lower left", ncol=2)
-        return _svg(fig)
+        return _svg(fig, bottom=0.11, top=0.93, hspace=0.12)
 
 
 def margin_over_gain(gear: GearDesign, total_dead_time: float, file_gain: float) -> str:
@@ -136,7 +139,7 @@ def margin_over_gain(gear: GearDesign, total_dead_time: float, file_gain: float)
         ax.set_ylabel("delay margin (ms)")
         ax.set_title("Delay margin of P feedback over the gain")
         ax.legend(loc="best")
-        return _svg(fig)
+        return _svg(fig, bottom=0.17)
 
 
 def load_change(cases: tuple[Case, ...], trace: Trace, gear: int, stable: dict[str, bool], title: str) -> str:
@@ -163,7 +166,7 @@ def load_change(cases: tuple[Case, ...], trace: Trace, gear: int, stable: dict[s
         axes[0].set_title(title)
         axes[0].legend(loc="best", ncol=2)
         fig.align_ylabels(axes)
-        return _svg(fig)
+        return _svg(fig, left=0.13, bottom=0.06, top=0.96, hspace=0.15)
 
 
 def sweep_map(axis_ms: np.ndarray, labels: list[str], stable: np.ndarray, title: str) -> str:
@@ -179,7 +182,7 @@ def sweep_map(axis_ms: np.ndarray, labels: list[str], stable: np.ndarray, title:
         ax.set_xlabel("total dead time (ms)")
         ax.set_title(title + " (green stable, red unstable)")
         ax.grid(False)
-        return _svg(fig)
+        return _svg(fig, left=0.22, bottom=0.3 if len(labels) < 4 else 0.18, top=0.85)
 
 
 def sweep_comfort(axis_ms: np.ndarray, series: dict[str, np.ndarray], title: str) -> str:
@@ -193,4 +196,4 @@ def sweep_comfort(axis_ms: np.ndarray, series: dict[str, np.ndarray], title: str
         ax.set_ylabel("oscillation of y (rad/s)")
         ax.set_title(title)
         ax.legend(loc="best", ncol=2)
-        return _svg(fig)
+        return _svg(fig, left=0.13, bottom=0.17)
