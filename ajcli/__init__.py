@@ -2,15 +2,29 @@
 
 The method is Pham, Seifried, Scholz, "Anti-Jerk Control of a Parallel Hybrid
 Electrified Vehicle with Dead Time", IFAC PapersOnLine 50-1 (2017).
+
+>>> import ajcli
+>>> vehicle = ajcli.load_vehicle(ajcli.default_vehicle_path())
+>>> result = ajcli.design(vehicle, gears=[1])           # doctest: +SKIP
+>>> rows = ajcli.sweep(vehicle, tau_ms=[0.0, 0.02]).rows  # doctest: +SKIP
 """
 
-from importlib.metadata import PackageNotFoundError, version
+import os
 
-from .vehicle import Vehicle, default_vehicle_path, load_vehicle
+# The matrices here are small (15 x 15): BLAS threads cost more than they give, and the work
+# is spread over processes instead (jobs=). Only takes effect if numpy is not imported yet.
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
+from importlib.metadata import PackageNotFoundError, version  # noqa: E402
 
 try:
     __version__ = version("ajcli")
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
-__all__ = ["Vehicle", "load_vehicle", "default_vehicle_path", "__version__"]
+from .vehicle import Vehicle, default_vehicle_path, load_vehicle  # noqa: E402
+from .design import design  # noqa: E402  (the function; the module stays importable as ajcli.design)
+from .sweep import sweep  # noqa: E402
+
+__all__ = ["Vehicle", "load_vehicle", "default_vehicle_path", "design", "sweep", "__version__"]

@@ -9,17 +9,11 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+from collections.abc import Callable
+from functools import wraps
+from pathlib import Path
 
-# The matrices here are small (15 x 15): BLAS threads cost more than they give, and the
-# work is spread over processes instead (--jobs). Must happen before numpy is imported.
-for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_variable, "1")
-
-from collections.abc import Callable  # noqa: E402
-from functools import wraps  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import click  # noqa: E402
+import click
 
 from . import __version__
 from .design import (GearControl, GearStructure, design as run_design, ecu_header, gear_control, gear_structure,

@@ -9,13 +9,11 @@ inside one process.
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
 import time
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # as the command line does
 
 
 def main() -> None:

@@ -11,15 +11,13 @@ ECU in Python, scipy's solve_ivp between samples on the same plant equations.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # as the command line does
+from ajcli import default_vehicle_path, load_vehicle  # first: it sets BLAS to one thread before numpy loads
 
 import numpy as np  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
-from ajcli import default_vehicle_path, load_vehicle  # noqa: E402
 from ajcli.parallel import default_jobs  # noqa: E402
 from ajcli.plant import Plant  # noqa: E402
 from ajcli.simulation import INITIAL_SPEED  # noqa: E402
@@ -64,6 +62,8 @@ def main() -> None:
           f"({simulated / wall:.0f} cases/s, {1e3 * per_case:.1f} ms per case)")
     loop = [per_case_loop(vehicle, 1 + 3 * i % 8, taus[2 + i], vehicle.ecu.actuator_dead_time,
                           vehicle.controller.feedback_gain) for i in range(args.loop_cases)]
+    if not loop:
+        return
     mean = float(np.mean(loop))
     print(f"per-case loop (solve_ivp between samples): {mean:.2f} s per case over {len(loop)} cases")
     print(f"speed-up: {mean / per_case:.0f}x per case")
