@@ -15,8 +15,11 @@ import numpy as np
 from .vehicle import EM_INDEX, GRAVITY, DamperCharacteristic, Road, Vehicle
 
 #: The friction element of the damper sticks with this multiple of the damper
-#: stiffness before it slips at the hysteresis torque (a play operator).
-HYSTERESIS_STICK_FACTOR = 10.0
+#: stiffness before it slips at the hysteresis torque (a play operator, i.e. a Jenkins
+#: element). A stiffer stick locks the damper at small amplitudes and moves its mode:
+#: at 10 x, P feedback on the SUV showed stick-slip limit cycles in 6 clear-cut cases
+#: where the nominal linear loop is stable; at 1 x in none.
+HYSTERESIS_STICK_FACTOR = 1.0
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,8 @@ RESPONSE_LEVEL = 0.9
 NEGLIGIBLE = 1e-3
 #: Peaks must decay at least this fast (1/s) to count as decaying.
 MIN_DECAY_RATE = 0.02
+#: With too few half-waves for a fit, the second half must stay below this part of the first.
+HALF_DECAY = 0.98
 
 METRIC_NAMES = ("stable", "overshoot", "settling_time", "response_time", "peak_jerk", "oscillation")
 
@@ -75,25 +77,49 @@ def _detrended(y: np.ndarray) -> np.ndarray:
     return y - (slope * k + offset)
 
 
+#: Turning points closer than this fraction of the window's range are wiggles (a lash
+#: crossing, friction), not half-waves of the oscillation.
+TURN_FRACTION = 0.05
+
+
+def turning_points(y: np.ndarray, threshold: float) -> np.ndarray:
+    """Indices of the alternating extrema of ``y`` that retrace by more than ``threshold``."""
+    points: list[int] = []
+    extreme, rising = 0, None
+    for i in range(1, y.size):
+        if rising is None:
+            if abs(y[i] - y[0]) > threshold:
+                rising = y[i] > y[0]
+                points.append(0)
+                extreme = i
+            continue
+        if (y[i] > y[extreme]) == rising and y[i] != y[extreme]:
+            extreme = i
+        elif abs(y[i] - y[extreme]) > threshold:
+            points.append(extreme)
+            rising, extreme = not rising, i
+    return np.array(points[1:], dtype=int)      # the start and the unfinished last swing are no turns
+
+
 def decay_rate(t: np.ndarray, y: np.ndarray, floor: float = 0.0) -> float | None:
-    """Exponential rate (1/s) of the oscillation in ``y``; None with fewer than 3 half-waves.
+    """Exponential rate (1/s) of the oscillation in ``y``; None with fewer than 4 whole half-waves.
 
     Negative: the oscillation decays. The amplitude of each half-wave is half the
-    swing between consecutive extrema, which a slow drift or tail does not
+    swing between consecutive turning points, which a slow drift or tail does not
     change; the rate is a least-squares line through their logarithms, so that
-    even two periods of a slow mode are judged. Swings not above ``floor`` are
-    ripple and do not count.
+    even two periods of a slow mode are judged. Turning points must retrace by
+    more than ``floor`` and TURN_FRACTION of the range of the window's later two thirds.
     """
-    d = np.diff(y)
-    extrema = np.nonzero(np.sign(d[1:]) * np.sign(d[:-1]) < 0)[0] + 1
-    if extrema.size < 4:
+    if y.size < 4:
         return None
-    swing = 0.5 * np.abs(np.diff(y[extrema]))
-    times = 0.5 * (t[extrema[1:]] + t[extrema[:-1]])
-    keep = swing > floor
-    swing, times = swing[keep], times[keep]
-    if swing.size < 3:
+    # the range of the later two thirds: the tail of the transient at the window's start must not
+    # raise the bar above the oscillation that follows it
+    threshold = max(floor, TURN_FRACTION * float(np.ptp(y[y.size // 3:])))
+    turns = turning_points(y, threshold)
+    if turns.size < 5:
         return None
+    swing = 0.5 * np.abs(np.diff(y[turns]))
+    times = 0.5 * (t[turns[1:]] + t[turns[:-1]])
     if swing.size >= 6:      # judge the later half: a limit cycle after a larger first swing is not decaying
         swing, times = swing[swing.size // 2:], times[times.size // 2:]
     slope, _ = np.polyfit(times, np.log(swing), 1)
@@ -117,8 +143,9 @@ def is_settling(t: np.ndarray, y: np.ndarray, scale: float | None = None) -> boo
     if tail <= NEGLIGIBLE * max(scale, 1e-300):
         return True
     rate = decay_rate(t, y, NEGLIGIBLE * scale)
-    if rate is None:                       # no oscillation: unstable only if it runs away
-        return bool(np.argmax(np.abs(r)) < r.size - 1)
+    if rate is None:                       # too few half-waves to fit: it must not grow from half to half
+        half = y.size // 2
+        return bool(np.ptp(y[half:]) < HALF_DECAY * np.ptp(y[:half]))
     return rate < -MIN_DECAY_RATE
 
 
