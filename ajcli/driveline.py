@@ -9,6 +9,7 @@ Also the nonlinear coupling torques and the road load used by the simulation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -91,7 +92,7 @@ class LinearDriveline:
         return down / down[shaft]
 
     def relative_state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The chain in twists and twist rates, without its rigid-body mode.
+        """The chain in twists and twist rates, without its rigid-body mode (computed once; read-only).
 
         State ``x = [delta_1..7, delta_1'..7']`` (14 for a vehicle), inputs ``[u_ICE, u_EM]``,
         output y. Only twists carry torque, so with no road load this realisation
@@ -103,6 +104,10 @@ class LinearDriveline:
         B : ndarray (2(n-1), 2)
         C : ndarray (1, 2(n-1))
         """
+        return self._relative_state_space
+
+    @cached_property
+    def _relative_state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         g = self.twist_matrix
         n = g.shape[1]
         minv_g = g / self.inertias[:, None]          # M^-1 G
@@ -118,6 +123,8 @@ class LinearDriveline:
         weights, *_ = np.linalg.lstsq(g, self.y_weights, rcond=None)
         c = np.zeros((1, 2 * n))
         c[0, n:] = weights
+        for m in (a, b, c):
+            m.setflags(write=False)     # shared by every caller
         return a, b, c
 
 
