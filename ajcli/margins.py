@@ -22,6 +22,8 @@ from functools import cached_property
 import numpy as np
 from scipy.optimize import brentq
 
+from .freqresp import TransferFunction
+
 TWO_PI = 2.0 * np.pi
 
 
@@ -114,29 +116,11 @@ class _Loop:
     def response(self, w: np.ndarray) -> np.ndarray:
         """L at the frequencies ``w`` (rad/s)."""
         w = np.atleast_1d(np.asarray(w, dtype=float))
-        s = np.exp(1j * w * self.dt) if self.dt else 1j * w
-        if self.a.size == 0:
-            return np.full(w.shape, self.d, dtype=complex)
-        modal = self._modal
-        if modal is not None:
-            lam, residues = modal
-            return (residues[None, :] / (s[:, None] - lam[None, :])).sum(axis=1) + self.d
-        n = self.a.shape[0]
-        out = np.empty(s.shape, dtype=complex)
-        chunk = max(1, 2_000_000 // (n * n))
-        for i in range(0, s.size, chunk):
-            part = s[i:i + chunk]
-            lhs = part[:, None, None] * np.eye(n)[None] - self.a[None]
-            out[i:i + chunk] = np.linalg.solve(lhs, np.broadcast_to(self.b, (part.size, n))[..., None])[..., 0] @ self.c
-        return out + self.d
+        return self._transfer(np.exp(1j * w * self.dt) if self.dt else 1j * w)
 
     @cached_property
-    def _modal(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Poles and residues when A is safely diagonalisable (not for delay chains)."""
-        lam, vec = np.linalg.eig(self.a)
-        if np.linalg.cond(vec) > 1e6:
-            return None
-        return lam, (self.c @ vec) * np.linalg.solve(vec, self.b)
+    def _transfer(self) -> TransferFunction:
+        return TransferFunction(self.a, self.b, self.c, self.d)
 
     @property
     def nyquist(self) -> float:

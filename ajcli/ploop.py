@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reduction import siso_response
+from .freqresp import siso_response
 from .structure import GearStructure
 from .discretize import p_loop_closed, spectral_radius
 from .margins import DelayMargin, state_space_delay_margin

@@ -14,6 +14,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .driveline import LinearDriveline
+from .freqresp import siso_response
 from .errors import DesignError
 from .modal import TWO_PI, ModalAnalysis
 
@@ -190,14 +191,6 @@ def frequency_response_error(driveline: LinearDriveline, model: ThreeMassModel,
     detailed = siso_response(a, b[:, 1], c[0], s)
     reduced = siso_response(model.A, model.B[:, 1], model.C[0], s)
     return float(np.max(np.abs(reduced - detailed)) / np.max(np.abs(detailed)))
-
-
-def siso_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """c (sI - A)^-1 b at each complex frequency in ``s``, through the eigen-decomposition."""
-    lam, vec = np.linalg.eig(a)
-    left = c @ vec
-    right = np.linalg.solve(vec, b)
-    return (left * right) @ (1.0 / (s[None, :] - lam[:, None]))
 
 
 def identify(driveline: LinearDriveline, modal: ModalAnalysis) -> Identification:
