@@ -157,3 +157,16 @@ def test_with_ecu_returns_a_copy(sedan):
     assert other.ecu.measurement_dead_time == 0.02
     assert sedan.ecu.measurement_dead_time == 0.010
     assert math.isclose(other.ecu.dead_time, 0.028)
+
+
+def test_a_value_where_a_table_belongs(vehicle_from):
+    found, message = problems(vehicle_from, ("format = 1", "format = 1\ncontroller = 5"),
+                              ("[controller]", "[controller_settings]"))
+    assert ("controller", "must be a table, got 5") in found
+    assert any(k == "controller_settings" and "did you mean 'controller'" in w for k, w in found)
+
+
+def test_scenarios_must_be_an_array_of_tables(sedan_text):
+    text = sedan_text[: sedan_text.index("[[scenario]]")].replace("format = 1", "format = 1\nscenario = 3")
+    with pytest.raises(VehicleFileError, match=r"scenario: must be an array of tables"):
+        parse_vehicle(text)
