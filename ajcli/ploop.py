@@ -20,8 +20,10 @@ from .margins import DelayMargin, state_space_delay_margin
 from .vehicle import Ecu
 
 #: Delays are scanned up to this multiple of the file's dead time (and at least SCAN_MIN).
-SCAN_FACTOR = 3.0
+SCAN_FACTOR = 2.0
 SCAN_MIN = 0.05
+#: At most this many delays are scanned (then the step is coarser than a sample).
+SCAN_POINTS = 100
 #: Boundaries of stable intervals are located to this fraction of a sample.
 BOUNDARY_TOLERANCE = 1e-4
 
@@ -98,9 +100,9 @@ def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
                     scan_to: float | None = None) -> SampledVerdict:
     """Stability of the sampled detailed loop at the ECU's dead times and over a delay scan.
 
-    The scan steps one sample at a time (a stable band narrower than a sample
-    can be missed) and bisects each change of stability to BOUNDARY_TOLERANCE
-    of a sample.
+    The scan steps one sample at a time, or coarser when that would take more
+    than SCAN_POINTS steps (a stable band narrower than the step can be missed),
+    and bisects each change of stability to BOUNDARY_TOLERANCE of a sample.
     """
     t0 = ecu.sample_time
     a, b, c = structure.driveline.relative_state_space()
@@ -110,7 +112,8 @@ def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
 
     rho = radius(ecu.dead_time)
     limit = scan_to if scan_to is not None else max(SCAN_FACTOR * ecu.dead_time, SCAN_MIN)
-    grid = np.arange(0.0, limit + 0.5 * t0, t0)
+    step = max(t0, limit / SCAN_POINTS)          # long dead times: bounded work, coarser than a sample
+    grid = np.arange(0.0, limit + 0.5 * step, step)
     stable = np.array([radius(d) < 1.0 for d in grid])
     edges = []
     for i in np.nonzero(stable[1:] != stable[:-1])[0]:
