@@ -65,6 +65,20 @@ class Plant:
     def twist_rates(self, omega: np.ndarray) -> np.ndarray:
         return omega[:, :-1] / self.ratios - omega[:, 1:]
 
+    def _damper_torque(self, delta: np.ndarray, rate: np.ndarray, friction: np.ndarray) -> np.ndarray:
+        """Torque of the torsional damper: characteristic (or nominal spring), damping, friction."""
+        damper = self.vehicle.coupling("torsional_damper")
+        spring = (damper_spring_torque(damper.characteristic, delta) if damper.characteristic is not None
+                  else self.stiffness[:, 0] * delta)
+        torque = spring + self.damping[:, 0] * rate
+        return torque + friction if damper.hysteresis > 0 else torque
+
+    def _shaft_torque(self, delta: np.ndarray, rate: np.ndarray) -> np.ndarray:
+        """Torque of the drive shaft through its lash (spring and damping act in contact only)."""
+        lash = self.vehicle.coupling("drive_shaft").backlash
+        return (self.stiffness[:, 6] * backlash_twist(delta, lash)
+                + self.damping[:, 6] * backlash_contact(delta, lash) * rate)
+
     def coupling_torques(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
         """Torque of every coupling (N, 7) at state ``x`` with damper friction torque ``friction``.
 
@@ -73,16 +87,8 @@ class Plant:
         delta, omega = x[:, :N_TWIST], x[:, N_TWIST:]
         rate = self.twist_rates(omega)
         torque = self.stiffness * delta + self.damping * rate
-        v = self.vehicle
-        damper = v.coupling("torsional_damper")
-        if damper.characteristic is not None:
-            torque[:, 0] = damper_spring_torque(damper.characteristic, delta[:, 0]) + self.damping[:, 0] * rate[:, 0]
-        if damper.hysteresis > 0:
-            torque[:, 0] += friction
-        lash = v.coupling("drive_shaft").backlash
-        if lash > 0:
-            torque[:, 6] = (self.stiffness[:, 6] * backlash_twist(delta[:, 6], lash)
-                            + self.damping[:, 6] * backlash_contact(delta[:, 6], lash) * rate[:, 6])
+        torque[:, 0] = self._damper_torque(delta[:, 0], rate[:, 0], friction)
+        torque[:, 6] = self._shaft_torque(delta[:, 6], rate[:, 6])
         return torque
 
     def load_torque(self, omega_vehicle: np.ndarray) -> np.ndarray:
@@ -113,18 +119,14 @@ class Plant:
         v = self.vehicle
         damper = v.coupling("torsional_damper")
         if damper.characteristic is not None or damper.hysteresis > 0:
-            extra = friction if damper.hysteresis > 0 else np.zeros(x.shape[0])
-            if damper.characteristic is not None:
-                extra = extra + damper_spring_torque(damper.characteristic, x[:, 0]) - self.stiffness[:, 0] * x[:, 0]
+            delta, rate = x[:, 0], x[:, N_TWIST] / self.ratios[:, 0] - x[:, N_TWIST + 1]
+            extra = self._damper_torque(delta, rate, friction) - (self.stiffness[:, 0] * delta
+                                                                   + self.damping[:, 0] * rate)
             out[:, N_TWIST] -= extra / (self.ratios[:, 0] * j[:, 0])
             out[:, N_TWIST + 1] += extra / j[:, 1]
-        lash = v.coupling("drive_shaft").backlash
-        if lash > 0:
-            delta = x[:, 6]
-            rate = x[:, N_TWIST + 6] / self.ratios[:, 6] - x[:, N_TWIST + 7]
-            true = (self.stiffness[:, 6] * backlash_twist(delta, lash)
-                    + self.damping[:, 6] * backlash_contact(delta, lash) * rate)
-            extra = true - (self.stiffness[:, 6] * delta + self.damping[:, 6] * rate)
+        if v.coupling("drive_shaft").backlash > 0:
+            delta, rate = x[:, 6], x[:, N_TWIST + 6] / self.ratios[:, 6] - x[:, N_TWIST + 7]
+            extra = self._shaft_torque(delta, rate) - (self.stiffness[:, 6] * delta + self.damping[:, 6] * rate)
             out[:, N_TWIST + 6] -= extra / (self.ratios[:, 6] * j[:, 6])
             out[:, N_TWIST + 7] += extra / j[:, 7]
         return out

@@ -105,10 +105,9 @@ def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
     and bisects each change of stability to BOUNDARY_TOLERANCE of a sample.
     """
     t0 = ecu.sample_time
-    a, b, c = structure.driveline.relative_state_space()
 
     def radius(d: float) -> float:
-        return spectral_radius(p_loop_closed(a, b[:, 1], c, t0, d, gain))
+        return sampled_radius(structure, gain, t0, d)
 
     rho = radius(ecu.dead_time)
     limit = scan_to if scan_to is not None else max(SCAN_FACTOR * ecu.dead_time, SCAN_MIN)

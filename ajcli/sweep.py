@@ -144,13 +144,17 @@ def sweep(vehicle: Vehicle, tau_ms: Iterable[float] | None = None, tau_act: Iter
     structures = {g: gear_structure(vehicle, g) for g in chosen}
     models = {g: s.three_mass for g, s in structures.items()}
     fixed = mode == "fixed"
-    cases = [Case(g, s, ecu.measurement_dead_time, ecu.actuator_dead_time, ctrl.feedback_gain)
-             for g in chosen for s in ("none", "feedforward")]
+
+    def case_of(g: int, strategy: str, m: float, a: float, k: float) -> Case:
+        """The simulated case behind a row: the swept values matter to the feedbacks only."""
+        if strategy in ("none", "feedforward"):
+            return Case(g, strategy, ecu.measurement_dead_time, ecu.actuator_dead_time, ctrl.feedback_gain)
+        if strategy == "compensated" and fixed:
+            return Case(g, strategy, m, a, k, ecu.measurement_dead_time, ecu.actuator_dead_time)
+        return Case(g, strategy, m, a, k)
+
     grid = list(itertools.product(chosen, ms, act, ks))
-    for g, m, a, k in grid:
-        cases.append(Case(g, "p_feedback", m, a, k))
-        cases.append(Case(g, "compensated", m, a, k,
-                          ecu.measurement_dead_time if fixed else None, ecu.actuator_dead_time if fixed else None))
+    cases = list(dict.fromkeys(case_of(g, s, m, a, k) for g, m, a, k in grid for s in STRATEGIES))
     jobs = jobs or default_jobs()
     work = [(vehicle, chunk, sc, models) for chunk in _chunks(cases, jobs)]
     metrics = []
@@ -169,13 +173,7 @@ def sweep(vehicle: Vehicle, tau_ms: Iterable[float] | None = None, tau_act: Iter
         total = m + a + 0.5 * ecu.sample_time
         margin = margins[(g, k)]
         for strategy in STRATEGIES:
-            if strategy in ("none", "feedforward"):
-                key = Case(g, strategy, ecu.measurement_dead_time, ecu.actuator_dead_time, ctrl.feedback_gain)
-            elif strategy == "p_feedback":
-                key = Case(g, strategy, m, a, k)
-            else:
-                key = Case(g, strategy, m, a, k, ecu.measurement_dead_time if fixed else None,
-                           ecu.actuator_dead_time if fixed else None)
+            key = case_of(g, strategy, m, a, k)
             analysis = dict(analysis_stable=bool(rho < 1.0), spectral_radius=rho,
                             delay_margin_detailed=margin) if strategy == "p_feedback" else {}
             rows.append(SweepRow(g, sc.name, m, a, total, k, strategy, **by_case[key].to_dict(), **analysis))

@@ -183,8 +183,8 @@ def sweep_view(result: SweepResult) -> dict:
                            for p in pairs]) * 1e3
         pick = {(r.strategy, r.measurement_dead_time, r.actuator_dead_time): r for r in mine}
         labels = list(STRATEGIES) + ["P exact (eigenvalues)"]
-        grid = np.array([[pick[(s if s in STRATEGIES else "p_feedback",) + p].stable if s in STRATEGIES
-                          else pick[("p_feedback",) + p].analysis_stable for p in pairs] for s in labels])
+        grid = np.array([[pick[(s,) + p].stable for p in pairs] for s in STRATEGIES]
+                        + [[pick[("p_feedback",) + p].analysis_stable for p in pairs]])
         osc = {s: np.array([pick[(s,) + p].oscillation if pick[(s,) + p].stable else np.nan for p in pairs],
                            dtype=float) for s in STRATEGIES}
         title = f"Gear {gear}, K = {gain:g}"
