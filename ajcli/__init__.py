@@ -6,7 +6,7 @@ Electrified Vehicle with Dead Time", IFAC PapersOnLine 50-1 (2017).
 >>> import ajcli
 >>> vehicle = ajcli.load_vehicle(ajcli.default_vehicle_path())
 >>> result = ajcli.design(vehicle, gears=[1])           # doctest: +SKIP
->>> rows = ajcli.sweep(vehicle, tau_ms=[0.0, 0.02]).rows  # doctest: +SKIP
+>>> rows = ajcli.sweep(vehicle, measurement_dead_times=[0.0, 0.02]).rows  # doctest: +SKIP
 """
 
 import os
@@ -24,7 +24,7 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle  # noqa: E402
-from .design import design  # noqa: E402  (the function; the module stays importable as ajcli.design)
-from .sweep import sweep  # noqa: E402
+from .pipeline import design  # noqa: E402
+from .sweeps import sweep  # noqa: E402
 
 __all__ = ["Vehicle", "load_vehicle", "default_vehicle_path", "design", "sweep", "__version__"]

@@ -16,14 +16,14 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .design import (GearControl, GearStructure, design as run_design, ecu_header, gear_control, gear_structure,
+from .pipeline import (GearControl, GearStructure, design as run_design, ecu_header, gear_control, gear_structure,
                      select_gears, vehicle_header)
 from .errors import AjcliError
 from .jsonout import dumps
 from .output import write_atomic
 from .parallel import default_jobs
 from .specs import SpecError, parse_spec
-from .sweep import MODES, sweep as run_sweep
+from .sweeps import MODES, sweep as run_sweep
 from .sweep_table import stability_map, to_csv
 from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
@@ -310,7 +310,8 @@ def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario:
     chosen = select_gears(vehicle, gears)
     total = len(chosen) * (2 + 2 * len(tau_ms or [0]) * len(tau_act or [0]) * len(gains or [0]))
     with _progress(total, Path(file).name) as bar:
-        result = run_sweep(vehicle, tau_ms, tau_act, gains, chosen, mode, scenario, jobs or default_jobs(),
+        result = run_sweep(vehicle, measurement_dead_times=tau_ms, actuator_dead_times=tau_act, gains=gains,
+                           gears=chosen, mode=mode, scenario=scenario, jobs=jobs or default_jobs(),
                            progress=bar.update)
     if out_dir:
         from .report.build import sweep_report_html

@@ -6,7 +6,7 @@ import csv
 import io
 import math
 
-from .sweep import COLUMNS, SweepResult
+from .sweeps import COLUMNS, SweepResult
 
 STABLE, UNSTABLE = "o", "X"
 

@@ -32,7 +32,7 @@ def main() -> None:
               f"median {sorted(times)[len(times) // 2]:.2f} s over {len(times)} runs (fresh process each)")
 
     from ajcli import default_vehicle_path, load_vehicle
-    from ajcli.design import design
+    from ajcli.pipeline import design
     vehicle = load_vehicle(default_vehicle_path())
     for jobs in (1, 2):
         stages = []

@@ -21,7 +21,7 @@ from scipy.integrate import solve_ivp  # noqa: E402
 from ajcli.parallel import default_jobs  # noqa: E402
 from ajcli.plant import Plant  # noqa: E402
 from ajcli.simulation import INITIAL_SPEED  # noqa: E402
-from ajcli.sweep import sweep  # noqa: E402
+from ajcli.sweeps import sweep  # noqa: E402
 
 
 def per_case_loop(vehicle, gear: int, tau_ms: float, tau_act: float, gain: float) -> float:
@@ -51,9 +51,9 @@ def main() -> None:
     args = parser.parse_args()
     vehicle = load_vehicle(default_vehicle_path())
     taus = [i * 0.005 for i in range(21)]
-    sweep(vehicle, tau_ms=taus[:2], gears=[1], jobs=1)            # warm-up (imports, caches)
+    sweep(vehicle, measurement_dead_times=taus[:2], gears=[1], jobs=1)            # warm-up (imports, caches)
     start = time.perf_counter()
-    result = sweep(vehicle, tau_ms=taus, jobs=args.jobs)
+    result = sweep(vehicle, measurement_dead_times=taus, jobs=args.jobs)
     wall = time.perf_counter() - start
     simulated = len(vehicle.gears) * (2 + 2 * len(taus))           # none + ff once per gear, p + comp per row
     per_case = wall / simulated

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from ajcli.design import design
+from ajcli.pipeline import design
 from ajcli.jsonout import dumps
 from ajcli.vehicle import parse_vehicle
 

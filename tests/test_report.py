@@ -8,12 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from ajcli.design import design
+from ajcli.pipeline import design
 from ajcli.errors import AjcliError
 from ajcli.report import plots
 from ajcli.report.build import design_report_html, sweep_report_html
 from ajcli.report.render import html_to_pdf
-from ajcli.sweep import sweep
+from ajcli.sweeps import sweep
 from ajcli.vehicle import parse_vehicle
 
 from conftest import ROOT, SEDAN, edited
@@ -117,7 +117,7 @@ def test_missing_template_is_a_clean_error(result, tmp_path):
 
 
 def test_sweep_page(sedan):
-    page_html = sweep_report_html(sweep(sedan, tau_ms=[0.0, 0.02, 0.04], gains=[300.0], gears=[1], jobs=1))
+    page_html = sweep_report_html(sweep(sedan, measurement_dead_times=[0.0, 0.02, 0.04], gains=[300.0], gears=[1], jobs=1))
     page = Outline()
     page.feed(page_html)
     assert page.urls == [] and page_html.count("<svg") == 2 and "Gear 1, K = 300" in page_html

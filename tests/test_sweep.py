@@ -6,7 +6,7 @@ from ajcli.feedback import CompensatedFeedback
 from ajcli.jsonout import dumps
 from ajcli.ploop import sampled_verdict
 from ajcli.structure import gear_structure
-from ajcli.sweep import COLUMNS, sweep
+from ajcli.sweeps import COLUMNS, sweep
 from ajcli.sweep_table import stability_map, to_csv
 from ajcli.vehicle import Ecu
 
@@ -16,7 +16,7 @@ TAU = [i * 0.005 for i in range(11)]       # 0 to 50 ms
 @pytest.fixture(scope="module")
 def band_sweep(sedan):
     """Gear 1 at K = 300: P feedback is stable, unstable, stable again, unstable over the dead time."""
-    return sweep(sedan, tau_ms=TAU, gains=[300.0], gears=[1], jobs=1)
+    return sweep(sedan, measurement_dead_times=TAU, gains=[300.0], gears=[1], jobs=1)
 
 
 def test_rows_cover_the_grid(band_sweep):
@@ -48,7 +48,7 @@ def test_fixed_mode_robustness_ends(sedan):
     """Designed for tau_ms = 10 ms, gear 4, K = 100: holds up to 34 ms of real measurement dead time,
     fails from 36 ms, as the closed loop with the detailed chain's eigenvalues says."""
     taus = [0.030, 0.034, 0.036, 0.040]
-    result = sweep(sedan, tau_ms=taus, gains=[100.0], gears=[4], mode="fixed", jobs=1)
+    result = sweep(sedan, measurement_dead_times=taus, gains=[100.0], gears=[4], mode="fixed", jobs=1)
     comp = [r.stable for r in result.rows if r.strategy == "compensated"]
     assert comp == [True, True, False, False]
     s = gear_structure(sedan, 4)
@@ -56,12 +56,12 @@ def test_fixed_mode_robustness_ends(sedan):
     a, b, c = s.driveline.relative_state_space()
     rho = [np.max(np.abs(np.linalg.eigvals(cf.closed_loop_matrix(a, b, c, Ecu(0.001, t, 0.008))))) for t in taus]
     assert [x < 1 for x in rho] == comp
-    matched = sweep(sedan, tau_ms=taus, gains=[100.0], gears=[4], mode="matched", jobs=1)
+    matched = sweep(sedan, measurement_dead_times=taus, gains=[100.0], gears=[4], mode="matched", jobs=1)
     assert all(r.stable for r in matched.rows if r.strategy == "compensated")
 
 
 def test_jobs_do_not_change_results(sedan):
-    kwargs = dict(tau_ms=[0.0, 0.012], tau_act=[0.004, 0.0071], gains=[30.0, 120.0], gears=[2, 7])
+    kwargs = dict(measurement_dead_times=[0.0, 0.012], actuator_dead_times=[0.004, 0.0071], gains=[30.0, 120.0], gears=[2, 7])
     assert dumps(sweep(sedan, jobs=1, **kwargs).to_dict()) == dumps(sweep(sedan, jobs=2, **kwargs).to_dict())
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..design import DesignResult
-from ..sweep import SweepResult
+from ..pipeline import DesignResult
+from ..sweeps import SweepResult
 from .render import render_html
 from .view import design_view, sweep_view
 

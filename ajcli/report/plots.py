@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..design import GearDesign  # noqa: E402
+from ..pipeline import GearDesign  # noqa: E402
 from ..simulation import Case, Trace  # noqa: E402
 from ..vehicle import INERTIA_NAMES  # noqa: E402
 

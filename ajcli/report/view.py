@@ -9,11 +9,11 @@ import os
 from markupsafe import Markup
 
 from .. import __version__
-from ..design import DesignResult, GearDesign
+from ..pipeline import DesignResult, GearDesign
 from ..metrics import METRIC_DEFINITIONS, METRIC_NAMES, LoadChangeMetrics
 from ..parallel import parallel_map
 from ..simulation import STRATEGIES
-from ..sweep import SweepResult
+from ..sweeps import SweepResult
 from . import plots
 
 METHOD = (

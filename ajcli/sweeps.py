@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .design import select_gears
+from .pipeline import select_gears
 from .errors import DesignError
 from .metrics import METRIC_NAMES
 from .parallel import default_jobs, parallel_map
@@ -104,8 +104,8 @@ def _chunks(items: Sequence, count: int) -> list[tuple]:
     return [tuple(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
-def sweep(vehicle: Vehicle, tau_ms: Iterable[float] | None = None, tau_act: Iterable[float] | None = None,
-          gains: Iterable[float] | None = None, gears: Iterable[int] | None = None, mode: str = "matched",
+def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = None,
+          actuator_dead_times: Iterable[float] | None = None, gains: Iterable[float] | None = None, gears: Iterable[int] | None = None, mode: str = "matched",
           scenario: str | None = None, jobs: int | None = None,
           progress: Callable[[int], None] | None = None) -> SweepResult:
     """Sweep dead times and gains for every gear.
@@ -113,8 +113,9 @@ def sweep(vehicle: Vehicle, tau_ms: Iterable[float] | None = None, tau_act: Iter
     Parameters
     ----------
     vehicle : Vehicle
-    tau_ms, tau_act : iterable of float, optional
-        Measurement and actuator dead times (s); default the file's.
+    measurement_dead_times, actuator_dead_times : iterable of float, optional
+        Measurement dead times tau_ms and actuator dead times tau_act, in
+        seconds; default the file's.
     gains : iterable of float, optional
         Feedback gains; default the file's.
     gears : iterable of int, optional
@@ -138,8 +139,8 @@ def sweep(vehicle: Vehicle, tau_ms: Iterable[float] | None = None, tau_act: Iter
     chosen = select_gears(vehicle, gears)
     sc = _scenario(vehicle, scenario)
     ecu, ctrl = vehicle.ecu, vehicle.controller
-    ms = list(tau_ms) if tau_ms is not None else [ecu.measurement_dead_time]
-    act = list(tau_act) if tau_act is not None else [ecu.actuator_dead_time]
+    ms = list(measurement_dead_times) if measurement_dead_times is not None else [ecu.measurement_dead_time]
+    act = list(actuator_dead_times) if actuator_dead_times is not None else [ecu.actuator_dead_time]
     ks = list(gains) if gains is not None else [ctrl.feedback_gain]
     structures = {g: gear_structure(vehicle, g) for g in chosen}
     models = {g: s.three_mass for g, s in structures.items()}
