@@ -3,7 +3,7 @@
 An input delayed by ``tau = (n + mu) T`` switches inside each sample interval at
 ``mu T``: over ``[kT, (k+1)T]`` it is ``u[k-n-1]`` before the switching instant and
 ``u[k-n]`` after it. Two input matrices carry the two parts, so no dead time is
-ever rounded to whole samples (method.md section 5).
+ever rounded to whole samples (docs/method.md section 5).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The detailed eight-inertia driveline of one gear.
 
-Linear model ``M phi'' + D phi' + K phi = F`` (method.md section 1) with the
-twist convention of vehicle-format.md: coupling k joins inertia k and k+1
+Linear model ``M phi'' + D phi' + K phi = F`` (docs/method.md section 1) with the
+twist convention of docs/vehicle-format.md: coupling k joins inertia k and k+1
 through the ratio r_k, its twist is ``delta_k = phi_k / r_k - phi_{k+1}``.
 Also the nonlinear coupling torques and the road load used by the simulation.
 """

@@ -1,4 +1,4 @@
-"""Dead-time compensated P feedback on the EM (method.md section 5).
+"""Dead-time compensated P feedback on the EM (docs/method.md section 5).
 
 The ECU task runs every T0. It measures ``y(t_k - tau_ms)`` and its EM command
 acts from ``t_k + tau_act``. Both dead times may be fractions of a sample.

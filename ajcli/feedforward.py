@@ -1,4 +1,4 @@
-"""Flatness-based feedforward on the ICE (method.md section 4, paper eq. 8/9).
+"""Flatness-based feedforward on the ICE (docs/method.md section 4, paper eq. 8/9).
 
 For a controllable single-input pair (A, b) of order n, the flat output is
 ``z = lambda^T x`` with ``lambda^T = e_n^T P^-1`` (P the controllability matrix),
@@ -24,7 +24,7 @@ from .reduction import ThreeMassModel
 
 @dataclass(frozen=True)
 class FlatOutput:
-    """``z = lam @ x``; ``T`` maps x to [z, z', ...]; ``kappa``, ``beta`` as in method.md."""
+    """``z = lam @ x``; ``T`` maps x to [z, z', ...]; ``kappa``, ``beta`` as in docs/method.md section 4."""
 
     lam: np.ndarray
     beta: float

@@ -3,7 +3,7 @@
 ``control.margin()`` reports a single crossover and a phase margin that can be
 negative after wrapping; on driveline loops, whose resonances give several gain
 crossovers, dividing it by its frequency gives wrong (even negative) delays. Here
-every crossover is found (method.md section 3) and
+every crossover is found (docs/method.md section 3) and
 
     tau_i = wrap_[0, 2 pi)(pi + arg L(j w_i)) / w_i,   delay margin = min_i tau_i
 

@@ -1,4 +1,4 @@
-"""Quality of a load change from a simulated response (method.md section 7).
+"""Quality of a load change from a simulated response (docs/method.md section 7).
 
 Definitions (shown in the report too), with a the vehicle acceleration, t0 the
 start of the load change, a0 its value at t0, a_f the final value and

@@ -1,4 +1,4 @@
-"""Modal analysis of the detailed driveline (method.md section 1)."""
+"""Modal analysis of the detailed driveline (docs/method.md section 1)."""
 
 from __future__ import annotations
 

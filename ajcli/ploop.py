@@ -1,4 +1,4 @@
-"""Analysis of plain P feedback on the EM with dead time (method.md section 3).
+"""Analysis of plain P feedback on the EM with dead time (docs/method.md section 3).
 
 Three views, because each alone misled on realistic vehicles: the continuous
 delay margin on the three-mass model (the paper's analysis), the same on the

@@ -1,6 +1,6 @@
 """The three-mass control model (paper eq. 2) and its identification by modal analysis.
 
-method.md section 2: J1 is the ICE, J2 everything between damper and drive shaft
+docs/method.md section 2: J1 is the ICE, J2 everything between damper and drive shaft
 reflected to EM speed, J3 the vehicle at the wheel. c1, c2 (and d1, d2) are chosen
 so that the model's two flexible modes have the frequencies (and damping ratios)
 of the detailed chain's first two modes.
@@ -24,7 +24,7 @@ FRF_BAND_HZ = (0.1, 50.0)
 
 @dataclass(frozen=True)
 class ThreeMassModel:
-    """Parameters of the three-mass model; ``A``, ``B``, ``C`` as in method.md section 2.
+    """Parameters of the three-mass model; ``A``, ``B``, ``C`` as in docs/method.md section 2.
 
     State ``x = [dphi1, dphi2, dw1, dw2]``, inputs ``[u_ICE, u_EM]``,
     output ``y = w2 / i_g - w3``.

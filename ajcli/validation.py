@@ -72,6 +72,7 @@ class TableReader:
             return self.data[key]
         if default is _REQUIRED:
             self.problem(key, "missing (required)")
+            return None
         return default
 
     def number(self, key: str, default: Any = _REQUIRED, *, minimum: str | None = None,

@@ -1,7 +1,7 @@
 """Vehicle files (format 1) read into frozen, validated dataclasses.
 
 No numerics here: this module only knows what a valid file looks like
-(``shared/design/vehicle-format.md``). Every problem of a file is collected and
+(``docs/vehicle-format.md``). Every problem of a file is collected and
 reported at once by :class:`ajcli.errors.VehicleFileError`.
 """
 

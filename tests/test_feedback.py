@@ -40,7 +40,7 @@ def test_uncompensated_p_feedback_fails_where_compensation_holds(sedan3):
 
 @pytest.mark.parametrize("gear", [1, 4, 8])
 def test_compensated_on_detailed_chain_long_dead_times(sedan, gear):
-    """method.md: stable on the detailed linear plant up to 100 ms + 50 ms with K = 100."""
+    """docs/method.md: stable on the detailed linear plant up to 100 ms + 50 ms with K = 100."""
     s = gear_structure(sedan, gear)
     cf = CompensatedFeedback(s.three_mass, Ecu(0.001, 0.100, 0.050), gain=100.0)
     assert spectral_radius(cf.closed_loop_matrix(*s.driveline.relative_state_space())) < 1.0

@@ -98,7 +98,7 @@ def test_pade_confirms_the_margin(case, sedan, suv):
 
 
 def test_driveline_loop_has_several_crossovers(sedan):
-    """The pitfall of method.md: control.margin's phase margin over its frequency is a negative delay."""
+    """The pitfall of docs/method.md: control.margin's phase margin over its frequency is a negative delay."""
     s = gear_structure(sedan, 8)
     loop = em_loop(*s.driveline.relative_state_space(), 300.0)
     dm = delay_margin(loop)

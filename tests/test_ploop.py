@@ -8,7 +8,7 @@ from ajcli.vehicle import Ecu
 
 
 def test_stability_returns_after_an_unstable_band(sedan):
-    """Sedan, gear 1, K = 300: stable, unstable, stable again, unstable (method.md section 3)."""
+    """Sedan, gear 1, K = 300: stable, unstable, stable again, unstable (docs/method.md section 3)."""
     s = gear_structure(sedan, 1)
     ecu = sedan.ecu
     v = sampled_verdict(s, 300.0, ecu)
