@@ -21,7 +21,7 @@ from .pipeline import (GearControl, GearStructure, design as run_design, ecu_hea
 from .errors import AjcliError
 from .jsonout import dumps
 from .output import write_atomic
-from .parallel import default_jobs
+from .executor import SchedulerError, default_jobs, parse_scheduler
 from .specs import SpecError, parse_spec
 from .sweeps import MODES, sweep as run_sweep
 from .sweep_table import stability_map, to_csv
@@ -49,6 +49,20 @@ def _vehicle(path: str | None) -> Vehicle:
 file_argument = click.argument("file", required=False, type=click.Path(dir_okay=False))
 gear_option = click.option("--gear", "gears", type=int, multiple=True, metavar="N",
                            help="Only this gear (repeatable); default all.")
+def _scheduler(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    """A malformed --scheduler is a usage error (exit 2); an unreachable one is found when used."""
+    if value is not None:
+        try:
+            parse_scheduler(value)
+        except SchedulerError as err:
+            raise click.BadParameter(str(err)) from err
+    return value
+
+
+scheduler_option = click.option(
+    "--scheduler", metavar="ADDRESS", default=None, callback=_scheduler,
+    help="Run on Dask: tcp://HOST:PORT of a running scheduler, or local[:N] for a LocalCluster of N "
+         "worker processes (needs ajcli[dask]); the results are the same as without.")
 
 
 @click.group(context_settings=CONTEXT)
@@ -292,9 +306,10 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Also write sweep.json, sweep.csv and sweep.html into this folder.")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
+@scheduler_option
 @_domain_errors
 def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario: str | None, fmt: str,
-                  out_dir: str | None, jobs: int | None) -> None:
+                  out_dir: str | None, jobs: int | None, scheduler: str | None) -> None:
     """How stability and comfort change with the dead times and the gain.
 
     Every gear, every combination of the swept values, the four strategies on
@@ -312,7 +327,7 @@ def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario:
     with _progress(total, Path(file).name) as bar:
         result = run_sweep(vehicle, measurement_dead_times=tau_ms, actuator_dead_times=tau_act, gains=gains,
                            gears=chosen, mode=mode, scenario=scenario, jobs=jobs or default_jobs(),
-                           progress=bar.update)
+                           progress=bar.update, scheduler=scheduler)
     if out_dir:
         from .report.build import sweep_report_html
         outputs = {"sweep.json": dumps(result.to_dict()) + "\n", "sweep.csv": to_csv(result),

@@ -12,7 +12,7 @@ from .discretize import spectral_radius
 from .errors import DesignError
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
-from .parallel import parallel_map
+from .executor import parallel_map
 from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid,
                     loop_response, margin_curve)
 from .reduction import ThreeMassModel

@@ -10,15 +10,13 @@ strategies that depend neither on the dead times nor on the gain (``none``,
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 
-import numpy as np
-
-from .pipeline import select_gears
 from .errors import DesignError
+from .executor import open_executor, split
 from .metrics import METRIC_NAMES
-from .parallel import default_jobs, parallel_map
+from .pipeline import select_gears
 from .ploop import detailed_margin, sampled_radius
 from .simulation import STRATEGIES, Case, simulate, trace_metrics
 from .structure import gear_structure
@@ -97,17 +95,10 @@ def _analyse_chunk(job: tuple[Vehicle, tuple[tuple[int, float, float], ...]]) ->
     return out
 
 
-def _chunks(items: Sequence, count: int) -> list[tuple]:
-    """``items`` split into ``count`` contiguous, nearly equal parts (none empty)."""
-    count = max(1, min(count, len(items)))
-    bounds = np.linspace(0, len(items), count + 1).round().astype(int)
-    return [tuple(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-
-
 def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = None,
           actuator_dead_times: Iterable[float] | None = None, gains: Iterable[float] | None = None, gears: Iterable[int] | None = None, mode: str = "matched",
           scenario: str | None = None, jobs: int | None = None,
-          progress: Callable[[int], None] | None = None) -> SweepResult:
+          progress: Callable[[int], None] | None = None, scheduler: str | None = None) -> SweepResult:
     """Sweep dead times and gains for every gear.
 
     Parameters
@@ -129,6 +120,9 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
         Processes (default: the machine's cores); results do not depend on it.
     progress : callable, optional
         Called with the number of cases finished after each chunk.
+    scheduler : str, optional
+        Run on Dask instead of local processes: ``local[:N]`` or ``tcp://HOST:PORT``
+        (:func:`ajcli.executor.open_executor`); the results are the same.
 
     Returns
     -------
@@ -156,18 +150,18 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
 
     grid = list(itertools.product(chosen, ms, act, ks))
     cases = list(dict.fromkeys(case_of(g, s, m, a, k) for g, m, a, k in grid for s in STRATEGIES))
-    jobs = jobs or default_jobs()
-    work = [(vehicle, chunk, sc, models) for chunk in _chunks(cases, jobs)]
-    metrics = []
-    for chunk_metrics in parallel_map(_simulate_chunk, work, jobs):
-        metrics.extend(chunk_metrics)
-        if progress:
-            progress(len(chunk_metrics))
-    by_case = dict(zip(cases, metrics))
-
     triples = [(g, k, m + a) for g, m, a, k in grid]
-    radii = [r for part in parallel_map(_analyse_chunk, [(vehicle, c) for c in _chunks(triples, jobs)], jobs)
-             for r in part]
+    metrics = []
+    with open_executor(jobs, scheduler) as executor:
+        # one chunk per worker: the cases of a chunk are simulated as one batch
+        work = [(vehicle, chunk, sc, models) for chunk in split(cases, executor.workers)]
+        for chunk_metrics in executor.map(_simulate_chunk, work):
+            metrics.extend(chunk_metrics)
+            if progress:
+                progress(len(chunk_metrics))
+        radii = [r for part in executor.map(_analyse_chunk, [(vehicle, c) for c in split(triples, executor.workers)])
+                 for r in part]
+    by_case = dict(zip(cases, metrics))
     rows = []
     margins = {(g, k): detailed_margin(structures[g], k).delay_margin for g in chosen for k in ks}
     for (g, m, a, k), rho in zip(grid, radii):

@@ -18,7 +18,7 @@ from ajcli import default_vehicle_path, load_vehicle  # first: it sets BLAS to o
 import numpy as np  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
-from ajcli.parallel import default_jobs  # noqa: E402
+from ajcli.executor import default_jobs  # noqa: E402
 from ajcli.plant import Plant  # noqa: E402
 from ajcli.simulation import INITIAL_SPEED  # noqa: E402
 from ajcli.sweeps import sweep  # noqa: E402

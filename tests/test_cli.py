@@ -176,3 +176,10 @@ def test_sweep_bad_spec_is_a_usage_error(run, option, spec):
     result = run("sweep", SEDAN, option, spec)
     assert result.exit_code == 2
     assert option in result.output and "Error" in result.output
+
+
+@pytest.mark.parametrize("spec", ["local:0", "127.0.0.1:8786", "http://host:1"])
+def test_sweep_malformed_scheduler_is_a_usage_error(run, spec):
+    result = run("sweep", SEDAN, "--scheduler", spec)
+    assert result.exit_code == 2
+    assert "--scheduler" in result.output and ("tcp://HOST:PORT" in result.output or "local:N" in result.output)

@@ -79,3 +79,10 @@ def test_unknown_scenario_and_mode(sedan):
         sweep(sedan, scenario="kickdown", gears=[1])
     with pytest.raises(ValueError, match="mode"):
         sweep(sedan, mode="loose", gears=[1])
+
+
+def test_sweep_on_a_local_dask_cluster_equals_the_local_run(sedan):
+    pytest.importorskip("distributed", reason="the dask extra is not installed")
+    args = dict(measurement_dead_times=[0.005, 0.02], gains=[300.0], gears=[1])
+    here = sweep(sedan, jobs=2, **args)
+    assert dumps(sweep(sedan, scheduler="local:2", **args).to_dict()) == dumps(here.to_dict())

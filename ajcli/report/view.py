@@ -11,7 +11,7 @@ from markupsafe import Markup
 from .. import __version__
 from ..pipeline import DesignResult, GearDesign
 from ..metrics import METRIC_DEFINITIONS, METRIC_NAMES, LoadChangeMetrics
-from ..parallel import parallel_map
+from ..executor import parallel_map
 from ..simulation import STRATEGIES
 from ..sweeps import SweepResult
 from . import plots

@@ -1,0 +1,230 @@
+"""One way to run batches of independent tasks: here, over local processes, or on a Dask cluster.
+
+Every batch (sweep chunks, robustness samples, report plots) goes through
+:func:`open_executor`, whose :meth:`Executor.map` yields the results in the
+order of the tasks, each as soon as it and every task before it are done. A
+bounded number of tasks is in flight, so a long batch streams with memory that
+does not grow with its length. Tasks and their results must be picklable
+(module-level functions, dataclasses). Where a task runs never changes its
+result: the tasks are pure and their order is kept.
+
+Backends:
+
+- ``jobs=1``: in this process;
+- ``jobs=N``: N local processes (fork where available);
+- ``scheduler="local"`` or ``"local:N"``: a ``dask.distributed`` LocalCluster of
+  N single-threaded worker processes on 127.0.0.1 (default: the cores);
+- ``scheduler="tcp://HOST:PORT"``: an existing Dask scheduler and its workers,
+  which need ajcli (the same version) installed. Dask is the optional extra
+  ``ajcli[dask]``. A task whose worker dies is run again elsewhere (Dask's own
+  rescheduling, plus ``TASK_RETRIES`` retries of a task that failed).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import logging
+import multiprocessing
+import os
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Executor as _FuturesExecutor
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, TypeVar
+
+from .errors import AjcliError
+
+__all__ = ["Executor", "SchedulerError", "default_jobs", "open_executor", "parallel_map", "parse_scheduler",
+           "split", "CONNECT_TIMEOUT", "DASK_EXTRA"]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+#: Seconds to wait for a Dask scheduler before giving up.
+CONNECT_TIMEOUT = 5.0
+#: Times Dask runs a task again after it raised (lost workers are rescheduled anyway).
+TASK_RETRIES = 2
+#: The extra that brings Dask: ``pip install "ajcli[dask]"``.
+DASK_EXTRA = "ajcli[dask]"
+
+
+class SchedulerError(AjcliError, RuntimeError):
+    """A ``--scheduler`` cannot be used: malformed, unreachable, or Dask not installed."""
+
+
+def default_jobs() -> int:
+    """The machine's cores available to this process."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # not on Linux
+        return max(os.cpu_count() or 1, 1)
+
+
+def split(items: Sequence[T], count: int) -> list[tuple[T, ...]]:
+    """``items`` cut into ``count`` contiguous, nearly equal parts (none empty)."""
+    count = max(1, min(count, len(items)))
+    bounds = [round(i * len(items) / count) for i in range(count + 1)]
+    return [tuple(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+def parse_scheduler(spec: str) -> tuple[str, Any]:
+    """``("local", workers or None)`` or ``("remote", address)`` from a ``--scheduler`` value.
+
+    Raises
+    ------
+    SchedulerError
+        If ``spec`` is neither ``local``, ``local:N`` (N >= 1) nor ``tcp://HOST:PORT``
+        (or another Dask protocol such as ``tls://``).
+    """
+    spec = spec.strip()
+    if spec == "local":
+        return "local", None
+    if spec.startswith("local:"):
+        count = spec[len("local:"):]
+        if not count.isdigit() or int(count) < 1:
+            raise SchedulerError(f"{spec!r}: local:N needs a whole number of workers N >= 1")
+        return "local", int(count)
+    protocol, sep, rest = spec.partition("://")
+    host, colon, port = rest.rpartition(":")
+    if not sep or protocol not in ("tcp", "tls", "ucx", "inproc") or not colon or not host or not port.isdigit():
+        raise SchedulerError(f"{spec!r}: expected tcp://HOST:PORT, local or local:N")
+    return "remote", spec
+
+
+class Executor:
+    """Runs ``func`` over items; results in task order, streamed (see the module docstring)."""
+
+    #: How many tasks may run at once (to size chunks).
+    workers: int = 1
+
+    def map(self, func: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
+        """``map(func, items)``, in order, each result yielded as soon as its predecessors are."""
+        return map(func, items)
+
+    def _window(self) -> int:
+        return 2 * self.workers + 2
+
+
+class _FuturesBackend(Executor):
+    """Shared by the local pool and Dask: a bounded window of futures, yielded in order."""
+
+    def _submit(self, func: Callable[[T], R], item: T) -> Any:
+        raise NotImplementedError
+
+    def _result(self, future: Any) -> Any:
+        return future.result()
+
+    def map(self, func: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
+        pending: collections.deque = collections.deque()
+        iterator = iter(items)
+        try:
+            for item in iterator:
+                pending.append(self._submit(func, item))
+                if len(pending) >= self._window():
+                    yield self._result(pending.popleft())
+            while pending:
+                yield self._result(pending.popleft())
+        finally:
+            for future in pending:         # an abandoned or failed batch leaves nothing running
+                future.cancel()
+
+
+class _LocalProcesses(_FuturesBackend):
+    def __init__(self, pool: _FuturesExecutor, workers: int):
+        self.pool, self.workers = pool, workers
+
+    def _submit(self, func, item):
+        return self.pool.submit(func, item)
+
+
+class _Dask(_FuturesBackend):
+    def __init__(self, client: Any, describe: str):
+        self.client, self.describe = client, describe
+        threads = sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values())
+        self.workers = max(threads, 1)
+
+    def _submit(self, func, item):
+        return self.client.submit(func, item, pure=False, retries=TASK_RETRIES)
+
+    def _result(self, future):
+        try:
+            return future.result()
+        except AjcliError:
+            raise
+        except (OSError, TimeoutError) as err:
+            raise SchedulerError(f"the Dask cluster at {self.describe} failed: {err}") from err
+        finally:
+            future.release()
+
+
+def _import_dask():
+    try:
+        import distributed
+    except ImportError as err:
+        raise SchedulerError(f"--scheduler needs Dask, which is not installed: pip install \"{DASK_EXTRA}\""
+                             ) from err
+    return distributed
+
+
+@contextlib.contextmanager
+def _dask_client(kind: str, target: Any) -> Iterator[_Dask]:
+    distributed = _import_dask()
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    with contextlib.ExitStack() as stack:
+        if kind == "local":
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=target or default_jobs(), threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, silence_logs=logging.ERROR))
+            address, describe = cluster, f"local:{target or default_jobs()}"
+        else:
+            address, describe = target, target
+        try:
+            client = stack.enter_context(distributed.Client(address, timeout=CONNECT_TIMEOUT,
+                                                            set_as_default=False))
+        except (OSError, TimeoutError, ValueError) as err:
+            raise SchedulerError(f"cannot reach the Dask scheduler at {describe} within "
+                                 f"{CONNECT_TIMEOUT:g} s: {err}") from err
+        if kind == "remote":
+            try:
+                client.wait_for_workers(1, timeout=CONNECT_TIMEOUT)
+            except (OSError, TimeoutError) as err:
+                raise SchedulerError(f"the Dask scheduler at {describe} has no workers") from err
+        yield _Dask(client, describe)
+
+
+@contextlib.contextmanager
+def open_executor(jobs: int | None = None, scheduler: str | None = None) -> Iterator[Executor]:
+    """An executor for a batch of tasks, closed (workers stopped) on leaving the block.
+
+    Parameters
+    ----------
+    jobs : int, optional
+        Local processes (default: the machine's cores; 1 runs in this process).
+        Ignored with ``scheduler``.
+    scheduler : str, optional
+        ``local``, ``local:N`` or ``tcp://HOST:PORT`` (see :func:`parse_scheduler`).
+
+    Raises
+    ------
+    SchedulerError
+        If the scheduler is malformed or unreachable, or Dask is not installed.
+    """
+    if scheduler:
+        with _dask_client(*parse_scheduler(scheduler)) as executor:
+            yield executor
+        return
+    jobs = jobs or default_jobs()
+    if jobs <= 1:
+        yield Executor()
+        return
+    methods = multiprocessing.get_all_start_methods()
+    context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        yield _LocalProcesses(pool, jobs)
+
+
+def parallel_map(func: Callable[[T], R], items: Iterable[T], jobs: int | None = None) -> Iterator[R]:
+    """``map(func, items)`` in order over up to ``jobs`` local processes (1: in this process)."""
+    items = list(items)
+    with open_executor(min(jobs or default_jobs(), max(len(items), 1))) as executor:
+        yield from executor.map(func, items)

@@ -1,0 +1,103 @@
+"""The executor: order and results independent of the backend, bounded streaming, scheduler errors."""
+
+import os
+import sys
+import time
+
+import pytest
+
+from ajcli.executor import (CONNECT_TIMEOUT, SchedulerError, open_executor, parallel_map, parse_scheduler,
+                            split)
+
+
+def square_and_pid(x: int) -> tuple[int, int]:
+    return x * x, os.getpid()
+
+
+def slow_first(x: int) -> int:
+    """The first task finishes last: results must still come back in task order."""
+    time.sleep(0.3 if x == 0 else 0.01)
+    return x
+
+
+def test_split_keeps_order_and_covers_everything():
+    items = list(range(10))
+    for count in (1, 3, 4, 10, 20):
+        parts = split(items, count)
+        assert [x for p in parts for x in p] == items
+        assert len(parts) == min(count, 10) and all(parts)
+        assert max(map(len, parts)) - min(map(len, parts)) <= 1
+    assert split([], 3) == []
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_local_backends_keep_task_order(jobs):
+    with open_executor(jobs) as ex:
+        assert ex.workers == jobs
+        assert list(ex.map(slow_first, range(12))) == list(range(12))
+        out = list(ex.map(square_and_pid, range(20)))
+    assert [v for v, _ in out] == [x * x for x in range(20)]
+    pids = {p for _, p in out}
+    assert (pids == {os.getpid()}) if jobs == 1 else (os.getpid() not in pids)
+
+
+def test_parallel_map_equals_map():
+    assert list(parallel_map(slow_first, range(6), 2)) == list(range(6))
+
+
+def test_map_streams_with_a_bounded_window():
+    """The executor does not read the whole (possibly huge) input before yielding results."""
+    consumed = []
+
+    def items():
+        for i in range(1000):
+            consumed.append(i)
+            yield i
+
+    with open_executor(2) as ex:
+        results = ex.map(square_and_pid, items())
+        first = next(results)
+        assert first[0] == 0
+        assert len(consumed) <= 2 * ex.workers + 3
+        results.close()
+
+
+@pytest.mark.parametrize("spec, expected", [
+    ("local", ("local", None)), ("local:3", ("local", 3)),
+    ("tcp://127.0.0.1:8786", ("remote", "tcp://127.0.0.1:8786")),
+    ("tls://scheduler.example:8786", ("remote", "tls://scheduler.example:8786")),
+])
+def test_parse_scheduler(spec, expected):
+    assert parse_scheduler(spec) == expected
+
+
+@pytest.mark.parametrize("spec", ["", "local:0", "local:x", "127.0.0.1:8786", "tcp://127.0.0.1", "http://a:1",
+                                  "tcp://:80"])
+def test_parse_scheduler_refuses(spec):
+    with pytest.raises(SchedulerError, match="expected tcp://HOST:PORT|local:N"):
+        parse_scheduler(spec)
+
+
+def test_unreachable_scheduler_fails_fast():
+    start = time.monotonic()
+    with pytest.raises(SchedulerError, match="cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        with open_executor(scheduler="tcp://127.0.0.1:9"):
+            pass
+    assert time.monotonic() - start < CONNECT_TIMEOUT + 5
+
+
+def test_without_dask_the_error_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)       # import distributed -> ImportError
+    with pytest.raises(SchedulerError, match=r'pip install "ajcli\[dask\]"'):
+        with open_executor(scheduler="local:1"):
+            pass
+
+
+def test_local_cluster_gives_the_same_results_in_order():
+    pytest.importorskip("distributed", reason="the dask extra is not installed")
+    with open_executor(scheduler="local:2") as ex:
+        assert ex.workers == 2
+        out = list(ex.map(square_and_pid, range(8)))
+        assert list(ex.map(slow_first, range(6))) == list(range(6))
+    assert [v for v, _ in out] == [x * x for x in range(8)]
+    assert os.getpid() not in {p for _, p in out}
