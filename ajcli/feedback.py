@@ -24,7 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import place_poles
 
 from .discretize import DelayedInput, delayed_input, propagate, whole_and_fraction, zoh
 from .reduction import ThreeMassModel
@@ -51,6 +50,31 @@ def observer_poles(model: ThreeMassModel, bandwidth: float, sample_time: float) 
         pc = wn * (-zeta + 1j * np.sqrt(1 - zeta ** 2))
         poles += [pc, np.conj(pc)]
     return np.exp(np.array(poles) * sample_time)
+
+
+def observer_gain(ad: np.ndarray, c: np.ndarray, poles: np.ndarray) -> np.ndarray:
+    """The single-output observer gain L with eig(ad - L c) = ``poles`` (Ackermann's formula).
+
+    ``L = phi(M) O^-1 e_n`` with ``M = ad - I``, phi the characteristic polynomial
+    of ``poles - 1`` and O the observability matrix of (M, c). The shift by I is
+    the point: ``ad = e^{A T0}`` is close to I at fast sampling and the
+    observability matrix of ``ad`` itself is about 20 x worse conditioned
+    (5e4-9e4 against 3e3-5e3 on the bundled vehicles). The gain of a single-output
+    placement is unique; this agrees with ``scipy.signal.place_poles`` to 5e-14
+    there, and keeps scipy.signal (most of the import time) out of ajcli.
+    """
+    n = ad.shape[0]
+    m = ad - np.eye(n)
+    coefficients = np.real(np.poly(np.asarray(poles) - 1.0))
+    phi = np.eye(n)
+    for coefficient in coefficients[1:]:                 # Horner: M^n + a_1 M^(n-1) + ... + a_n I
+        phi = phi @ m + coefficient * np.eye(n)
+    observability = np.empty((n, n))
+    row = np.asarray(c, dtype=float)
+    for i in range(n):
+        observability[i] = row
+        row = row @ m
+    return phi @ np.linalg.solve(observability, np.eye(n)[-1])
 
 
 @dataclass(frozen=True)
@@ -340,7 +364,7 @@ def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
 
     ice_length, em_length = plant.ice.n + 2, plant.em.n + 2
     return CompensatorDesign(
-        ad=ad, c=c, observer_gain=place_poles(ad.T, c[:, None], poles).gain_matrix.ravel(),
+        ad=ad, c=c, observer_gain=observer_gain(ad, c, poles),
         e_horizon=e_horizon, plan_matrix=np.column_stack(cols), ice_step=e_act @ bd[:, 0], em_step=bd[:, 1],
         history_ice=history(b[:, 0], ice_length, 0.0), history_em=history(b[:, 1], em_length, tau_act),
         ice_n=np.array(plant.ice.n), em_n=np.array(plant.em.n),

@@ -24,6 +24,13 @@ class TransferFunction:
             if np.linalg.cond(vec) <= MODAL_CONDITION_LIMIT:
                 self.modal = (lam, (self.c @ vec) * np.linalg.solve(vec, self.b))
 
+    def at(self, s: complex) -> complex:
+        """The response at one complex frequency, without the array set-up (root finders call this)."""
+        if self.modal is not None:
+            lam, residues = self.modal
+            return complex((residues / (s - lam)).sum() + self.d)
+        return complex(self(np.array([s]))[0])
+
     def __call__(self, s: np.ndarray) -> np.ndarray:
         s = np.atleast_1d(np.asarray(s, dtype=complex))
         if self.a.size == 0:

@@ -116,7 +116,14 @@ class _Loop:
     def response(self, w: np.ndarray) -> np.ndarray:
         """L at the frequencies ``w`` (rad/s)."""
         w = np.atleast_1d(np.asarray(w, dtype=float))
-        return self._transfer(np.exp(1j * w * self.dt) if self.dt else 1j * w)
+        return self._transfer(self._variable(w))
+
+    def value(self, w: float) -> complex:
+        """L at one frequency ``w`` (rad/s): the root finders' inner loop."""
+        return self._transfer.at(complex(self._variable(w)))
+
+    def _variable(self, w):
+        return np.exp(1j * w * self.dt) if self.dt else 1j * w
 
     @cached_property
     def _transfer(self) -> TransferFunction:
@@ -142,12 +149,13 @@ def _as_loop(system) -> _Loop:
                  np.asarray(sys.C, float).ravel(), float(np.asarray(sys.D).ravel()[0]), float(dt))
 
 
-def _closed_loop_stable(loop: _Loop) -> bool:
+def _closed_loop_stable(loop: _Loop, gain: float = 1.0) -> bool:
+    """Stability of ``gain * L`` closed with negative unit feedback."""
     if loop.a.size == 0:
         return True
-    if abs(1.0 + loop.d) < 1e-14:
+    if abs(1.0 + gain * loop.d) < 1e-14:
         return False
-    acl = loop.a - np.outer(loop.b, loop.c) / (1.0 + loop.d)
+    acl = loop.a - gain * np.outer(loop.b, loop.c) / (1.0 + gain * loop.d)
     eig = np.linalg.eigvals(acl)
     return bool(np.max(np.abs(eig)) < 1.0) if loop.dt else bool(np.max(eig.real) < 0.0)
 
@@ -158,7 +166,10 @@ def _hamiltonian_candidates(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: floa
     if abs(dphi) < 1e-12 or a.size == 0:
         return np.empty(0)
     n = a.shape[0]
-    a_phi = np.block([[a, np.zeros((n, n))], [-np.outer(c, c), -a.T]])
+    a_phi = np.zeros((2 * n, 2 * n))              # [[a, 0], [-c c^T, -a^T]], assembled directly
+    a_phi[:n, :n] = a
+    a_phi[n:, :n] = -np.outer(c, c)
+    a_phi[n:, n:] = -a.T
     b_phi = np.concatenate([b, -c * d])
     c_phi = np.concatenate([-d * c, -b])
     h = a_phi - np.outer(b_phi, c_phi) / dphi
@@ -221,10 +232,10 @@ def _polish(f, w: np.ndarray, values: np.ndarray) -> list[float]:
     return roots
 
 
-def _refine_candidate(loop: _Loop, f, w0: float) -> float | None:
+def _refine_candidate(f, w0: float, nyquist: float) -> float | None:
     """A root of ``f`` in a small bracket around a Hamiltonian candidate ``w0``."""
     for rel in (1e-9, 1e-7, 1e-5, 1e-3):
-        lo, hi = w0 * (1 - rel), min(w0 * (1 + rel), loop.nyquist)
+        lo, hi = w0 * (1 - rel), min(w0 * (1 + rel), nyquist)
         flo, fhi = f(lo), f(hi)
         if flo == 0:
             return lo
@@ -241,33 +252,89 @@ def _merge(values: list[float], rel: float = 1e-7) -> np.ndarray:
     return np.array(out)
 
 
+class GainFamily:
+    """The open loops ``K L0`` (gains K > 0) of one loop ``L0``: delay margins over the gain.
+
+    What does not depend on K is done once: the modal form of L0, the frequency
+    grid (set by L0's poles), L0 on that grid and, for a discrete L0, its
+    bilinear continuous realisation. Per gain remain the closed loop's
+    eigenvalues, the Hamiltonian's (the exact crossover candidates) and the root
+    polishing of ``log K + log|L0| = 0``.
+    """
+
+    def __init__(self, loop: _Loop):
+        self.loop = loop
+        self.grid = _frequency_grid(loop)
+        self.grid_response = loop.response(self.grid)
+        self.log_magnitude = np.log(np.abs(self.grid_response))
+        self.realisation = (loop.a, loop.b, loop.c, loop.d) if not loop.dt else _bilinear_to_continuous(loop)
+
+    @classmethod
+    def of(cls, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float = 0.0, dt: float = 0.0) -> GainFamily:
+        """The family of the SISO loop ``(a, b, c, d)`` (``dt`` = 0: continuous)."""
+        return cls(_Loop(np.asarray(a, float), np.ravel(b).astype(float), np.ravel(c).astype(float),
+                         float(d), float(dt)))
+
+    def closed_loop_stable(self, gain: float) -> bool:
+        """Stability of ``gain * L0`` closed with negative unit feedback."""
+        return _closed_loop_stable(self.loop, gain)
+
+    def crossover_frequencies(self, gain: float) -> np.ndarray:
+        """Every w > 0 (up to Nyquist for discrete loops) with |gain * L0(j w)| = 1."""
+        loop, log_gain = self.loop, float(np.log(gain))
+
+        def f(w: float) -> float:
+            return log_gain + float(np.log(abs(loop.value(w))))
+
+        candidates: list[float] = []
+        if self.realisation is not None:
+            a, b, c, d = self.realisation
+            nu = _hamiltonian_candidates(a, b, gain * c, gain * d)
+            w_h = nu if not loop.dt else 2.0 * np.arctan(nu) / loop.dt
+            for w0 in w_h[(w_h > 0) & (w_h < loop.nyquist)]:
+                root = _refine_candidate(f, float(w0), loop.nyquist)
+                if root is not None:
+                    candidates.append(root)
+        candidates += _polish(f, self.grid, log_gain + self.log_magnitude)
+        return _merge(candidates)
+
+    def crossovers(self, gain: float) -> tuple[Crossover, ...]:
+        """Every gain crossover of ``gain * L0`` with its phase margin and delay."""
+        out = []
+        for w in self.crossover_frequencies(gain):
+            value = gain * self.loop.value(w)
+            pm = float(np.degrees(np.angle(-value)))  # arg L + 180 deg, wrapped to (-180, 180]
+            out.append(Crossover(float(w), pm, _delay_of(value, w)))
+        return tuple(out)
+
+    def delay_margin(self, gain: float) -> float:
+        """Delay margin (s) of ``gain * L0``: 0 when its closed loop is unstable, inf without a crossover.
+
+        The same number as ``delay_margin(gain * L0).delay_margin``.
+        """
+        if not self.closed_loop_stable(gain):
+            return 0.0
+        return min((c.delay for c in self.crossovers(gain)), default=np.inf)
+
+    def phase_crossover_frequencies(self) -> np.ndarray:
+        """Every w > 0 where L0 is real and negative (the same for every gain K > 0)."""
+        loop = self.loop
+
+        def f(w: float) -> float:
+            return loop.value(w).imag
+
+        roots = _polish(f, self.grid, self.grid_response.imag)
+        return _merge([w for w in roots if loop.value(w).real < 0])
+
+
 def gain_crossover_frequencies(loop: _Loop) -> np.ndarray:
     """Every w > 0 (up to Nyquist for discrete loops) with |L(j w)| = 1."""
-    def f(w: float) -> float:
-        return float(np.log(np.abs(loop.response(w)[0])))
-
-    candidates: list[float] = []
-    realisation = (loop.a, loop.b, loop.c, loop.d) if not loop.dt else _bilinear_to_continuous(loop)
-    if realisation is not None:
-        nu = _hamiltonian_candidates(*realisation)
-        w_h = nu if not loop.dt else 2.0 * np.arctan(nu) / loop.dt
-        for w0 in w_h[(w_h > 0) & (w_h < loop.nyquist)]:
-            root = _refine_candidate(loop, f, float(w0))
-            if root is not None:
-                candidates.append(root)
-    grid = _frequency_grid(loop)
-    candidates += _polish(f, grid, np.log(np.abs(loop.response(grid))))
-    return _merge(candidates)
+    return GainFamily(loop).crossover_frequencies(1.0)
 
 
 def phase_crossover_frequencies(loop: _Loop) -> np.ndarray:
     """Every w > 0 where L is real and negative."""
-    def f(w: float) -> float:
-        return float(loop.response(w)[0].imag)
-
-    grid = _frequency_grid(loop)
-    roots = _polish(f, grid, loop.response(grid).imag)
-    return _merge([w for w in roots if loop.response(w)[0].real < 0])
+    return GainFamily(loop).phase_crossover_frequencies()
 
 
 def _delay_of(value: complex, w: float) -> float:
@@ -332,15 +399,11 @@ def delay_margin(system) -> DelayMargin:
 
 
 def _margins(loop: _Loop) -> DelayMargin:
-    stable = _closed_loop_stable(loop)
-    w_gc = gain_crossover_frequencies(loop)
-    crossovers = []
-    for w in w_gc:
-        value = loop.response(w)[0]
-        pm = float(np.degrees(np.angle(-value)))  # arg L + 180 deg, wrapped to (-180, 180]
-        crossovers.append(Crossover(float(w), pm, _delay_of(value, w)))
-    phase = tuple(PhaseCrossover(float(w), float(1.0 / abs(loop.response(w)[0])))
-                  for w in phase_crossover_frequencies(loop))
+    family = GainFamily(loop)
+    stable = family.closed_loop_stable(1.0)
+    crossovers = family.crossovers(1.0)
+    phase = tuple(PhaseCrossover(float(w), float(1.0 / abs(loop.value(w))))
+                  for w in family.phase_crossover_frequencies())
     if not stable:
         margin, freq = 0.0, np.nan
     elif crossovers:
@@ -351,4 +414,4 @@ def _margins(loop: _Loop) -> DelayMargin:
     samples = None
     if loop.dt and stable and np.isfinite(margin):
         samples = _smallest_unstable_samples(loop, margin)
-    return DelayMargin(margin, freq, samples, stable, tuple(crossovers), phase, loop.dt)
+    return DelayMargin(margin, freq, samples, stable, crossovers, phase, loop.dt)

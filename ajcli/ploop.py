@@ -16,7 +16,7 @@ import numpy as np
 from .freqresp import siso_response
 from .structure import GearStructure
 from .discretize import p_loop_closed, spectral_radius
-from .margins import DelayMargin, state_space_delay_margin
+from .margins import DelayMargin, GainFamily, state_space_delay_margin
 from .vehicle import Ecu
 
 #: Delays are scanned up to this multiple of the file's dead time (and at least SCAN_MIN).
@@ -35,16 +35,28 @@ def em_loop(a: np.ndarray, b: np.ndarray, c: np.ndarray, gain: float):
     return control.ss(a, np.asarray(b)[:, 1:2], gain * np.atleast_2d(c), 0.0)
 
 
+def _three_mass_loop(structure: GearStructure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, b_EM, C)`` of the three-mass model: the P loop at unit gain."""
+    m = structure.three_mass
+    return m.A, m.B[:, 1], m.C[0]
+
+
+def _detailed_loop(structure: GearStructure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, b_EM, C)`` of the detailed chain: the P loop at unit gain."""
+    a, b, c = structure.driveline.relative_state_space()
+    return a, b[:, 1], c[0]
+
+
 def three_mass_margin(structure: GearStructure, gain: float) -> DelayMargin:
     """Continuous delay margin of P feedback on the three-mass model."""
-    m = structure.three_mass
-    return state_space_delay_margin(m.A, m.B[:, 1], gain * m.C[0])
+    a, b, c = _three_mass_loop(structure)
+    return state_space_delay_margin(a, b, gain * c)
 
 
 def detailed_margin(structure: GearStructure, gain: float) -> DelayMargin:
     """Continuous delay margin of P feedback on the detailed eight-inertia chain."""
-    a, b, c = structure.driveline.relative_state_space()
-    return state_space_delay_margin(a, b[:, 1], gain * c[0])
+    a, b, c = _detailed_loop(structure)
+    return state_space_delay_margin(a, b, gain * c)
 
 
 @dataclass(frozen=True)
@@ -164,12 +176,17 @@ class MarginCurve:
 
 
 def margin_curve(structure: GearStructure, gains: np.ndarray) -> MarginCurve:
-    """Delay margin vs gain (the paper's argument for dead-time compensation)."""
+    """Delay margin vs gain (the paper's argument for dead-time compensation).
+
+    Equal to :func:`three_mass_margin` and :func:`detailed_margin` at every gain;
+    what does not depend on the gain is computed once per model (:class:`GainFamily`).
+    """
     gains = np.asarray(gains, dtype=float)
+    three_mass, detailed = GainFamily.of(*_three_mass_loop(structure)), GainFamily.of(*_detailed_loop(structure))
     return MarginCurve(
         gains,
-        np.array([three_mass_margin(structure, k).delay_margin for k in gains]),
-        np.array([detailed_margin(structure, k).delay_margin for k in gains]),
+        np.array([three_mass.delay_margin(k) for k in gains]),
+        np.array([detailed.delay_margin(k) for k in gains]),
     )
 
 
@@ -185,9 +202,10 @@ def affordable_gain(structure: GearStructure, total_dead_time: float, safety: fl
     Scans a log grid of gains and bisects the first failure; ``k_max`` when none fails.
     """
     need = safety * total_dead_time
+    family = GainFamily.of(*_detailed_loop(structure))
 
     def ok(k: float) -> bool:
-        return detailed_margin(structure, k).delay_margin > need
+        return family.delay_margin(k) > need
 
     grid = np.geomspace(k_min, k_max, 71)
     if not ok(grid[0]):

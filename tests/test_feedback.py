@@ -1,9 +1,11 @@
 import numpy as np
 import pytest
+import scipy.linalg
 from numpy.testing import assert_allclose
 
 from ajcli.discretize import p_loop_closed, spectral_radius
-from ajcli.feedback import CompensatedFeedback, MeasuredTimeModel
+from ajcli.discretize import zoh
+from ajcli.feedback import CompensatedFeedback, MeasuredTimeModel, observer_gain, observer_poles
 from ajcli.structure import gear_structure
 from ajcli.vehicle import Ecu
 
@@ -15,14 +17,55 @@ def sedan3(sedan):
     return gear_structure(sedan, 3)
 
 
+@pytest.mark.parametrize("vehicle", ["sedan", "suv"])
+def test_observer_gain_places_the_poles(vehicle, request):
+    """Ackermann on ad - I against scipy's place_poles (an independent algorithm) and the eigenvalues.
+
+    The single-output gain is unique; both errors are bounded by cond(O) * eps with the
+    observability matrix's condition about 5e3 here, so 1e-11 leaves a margin of ~10x.
+    """
+    from scipy.signal import place_poles
+
+    v = request.getfixturevalue(vehicle)
+    for gear in (1, len(v.gears)):
+        model = gear_structure(v, gear).three_mass
+        for t0 in (0.001, v.ecu.sample_time):
+            ad = zoh(model.A, model.B, t0)[0]
+            c = np.ravel(model.C)
+            poles = observer_poles(model, v.controller.observer_bandwidth, t0)
+            gain = observer_gain(ad, c, poles)
+            reference = place_poles(ad.T, c[:, None], poles).gain_matrix.ravel()
+            assert_allclose(gain, reference, rtol=0, atol=1e-11 * np.max(np.abs(reference)))
+            placed = np.linalg.eigvals(ad - np.outer(gain, c))
+            assert_allclose(np.sort_complex(placed), np.sort_complex(poles), rtol=0, atol=1e-11)
+
+
+def assert_eigenvalues_of(m: np.ndarray, expected: np.ndarray) -> None:
+    """Each of ``expected`` is an eigenvalue of ``m``, to the accuracy its conditioning allows.
+
+    Backward (strict, conditioning-free): z is an exact eigenvalue of a matrix within
+    1e-14 ||m|| of m (smallest singular value of z I - m). Forward: the computed
+    eigenvalue nearest to z within 10 kappa eps ||m||, the first-order bound of an
+    eigen-solver with backward error eps ||m||, kappa = 1 / |l^H r| from the unit left
+    and right eigenvectors. kappa is 6e3-7e4 for short dead times (bounds of 1e-9 to 1e-7)
+    and 2e10 with 150 samples of delay history (the chain's powers z^-150), where the
+    forward check is loose and the backward one does the work.
+    """
+    norm = np.linalg.norm(m, 2)
+    eig, left, right = scipy.linalg.eig(m, left=True, right=True)
+    for z in expected:
+        assert np.linalg.svd(z * np.eye(m.shape[0]) - m, compute_uv=False)[-1] <= 1e-14 * norm
+        i = np.argmin(np.abs(eig - z))
+        kappa = 1.0 / abs(np.vdot(left[:, i], right[:, i]))
+        assert abs(eig[i] - z) <= 10 * kappa * np.finfo(float).eps * norm
+
+
 @pytest.mark.parametrize("tau_ms, tau_act", DEAD_TIMES)
 def test_closed_loop_eigenvalues_independent_of_dead_time(sedan3, tau_ms, tau_act):
     """Perfect model: eig = eig(Ad - Bd K C) and the observer's, plus zeros of the delay chains."""
     cf = CompensatedFeedback(sedan3.three_mass, Ecu(0.001, tau_ms, tau_act), gain=100.0)
-    eig = np.linalg.eigvals(cf.closed_loop_matrix())
     expected = cf.expected_eigenvalues()
-    for z in expected:
-        assert np.min(np.abs(eig - z)) < 1e-7
+    assert_eigenvalues_of(cf.closed_loop_matrix(), expected)
     # nothing else outside the (numerically smeared) nilpotent part
     assert spectral_radius(cf.closed_loop_matrix()) == pytest.approx(np.max(np.abs(expected)), abs=1e-7)
     # the same for every dead time

@@ -4,7 +4,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from ajcli.jsonout import plain
-from ajcli.margins import delay_margin, state_space_delay_margin
+from ajcli.margins import GainFamily, delay_margin, state_space_delay_margin
 from ajcli.ploop import em_loop
 from ajcli.structure import gear_structure
 
@@ -149,6 +149,30 @@ def test_state_space_entry_matches(sedan):
     a, b, c = s.driveline.relative_state_space()
     assert state_space_delay_margin(a, b[:, 1], 50 * c[0]).delay_margin == pytest.approx(
         delay_margin(em_loop(a, b, c, 50.0)).delay_margin, rel=1e-12)
+
+
+@pytest.mark.parametrize("dt", [0.0, 0.0005])
+@pytest.mark.parametrize("shape", ["resonant", "third_order"])
+def test_gain_family_equals_margins_of_the_scaled_loops(dt, shape):
+    """Work done once for all gains gives what a full analysis of each K L0 gives (continuous and discrete).
+
+    The resonant loop has no crossover at low gain; 1/(s+1)^3 closes unstably above K = 8.
+    """
+    loop = control.ss(resonant_loop() if shape == "resonant" else control.tf([1], [1, 3, 3, 1]))
+    if dt:
+        loop = control.c2d(loop, dt)
+    a, b, c = (np.asarray(m, float) for m in (loop.A, loop.B, loop.C))
+    family = GainFamily.of(a, b, c, dt=dt)
+    margins = []
+    for k in (0.01, 0.3, 1.0, 3.0, 30.0, 3000.0):
+        full = state_space_delay_margin(a, b, k * c, dt=dt)
+        assert family.closed_loop_stable(k) == full.closed_loop_stable
+        assert_allclose([x.frequency for x in family.crossovers(k)], [x.frequency for x in full.crossovers],
+                        rtol=1e-9)
+        assert family.delay_margin(k) == pytest.approx(full.delay_margin, rel=1e-9, abs=0)
+        margins.append(full.delay_margin)
+    assert 0.0 in margins or shape == "resonant"
+    assert np.inf in margins and any(0 < m < np.inf for m in margins)
 
 
 def test_rejects_mimo():

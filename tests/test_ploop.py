@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from ajcli.ploop import (affordable_gain, analyse_p_loop, detailed_margin, margin_curve,
+from ajcli.ploop import (affordable_gain, analyse_p_loop, default_gain_grid, detailed_margin, margin_curve,
                          sampled_radius, sampled_verdict, three_mass_margin)
 from ajcli.structure import gear_structure
 from ajcli.vehicle import Ecu
@@ -64,6 +64,19 @@ def test_margin_curve_falls_with_gain(sedan):
     s = gear_structure(sedan, 3)
     curve = margin_curve(s, [10.0, 30.0, 100.0, 300.0])
     assert np.all(np.diff(curve.detailed) < 0) and np.all(np.diff(curve.three_mass) < 0)
+
+
+@pytest.mark.parametrize("vehicle,gear", [("sedan", 1), ("sedan", 8), ("suv", 3)])
+def test_margin_curve_equals_the_margin_of_each_gain(vehicle, gear, request):
+    """Gain-independent work shared over the curve: the numbers of a full analysis per gain."""
+    v = request.getfixturevalue(vehicle)
+    s = gear_structure(v, gear)
+    gains = np.concatenate([default_gain_grid(v.controller.feedback_gain, 9), [1e-3, 1e5]])
+    curve = margin_curve(s, gains)
+    for k, m3, m8 in zip(gains, curve.three_mass, curve.detailed):
+        assert m3 == pytest.approx(three_mass_margin(s, k).delay_margin, rel=1e-9, abs=0)
+        assert m8 == pytest.approx(detailed_margin(s, k).delay_margin, rel=1e-9, abs=0)
+    assert np.isfinite(curve.detailed).any()
 
 
 def test_analysis_fields(sedan):
