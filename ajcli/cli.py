@@ -15,7 +15,7 @@ from pathlib import Path
 
 import click
 
-from . import __version__
+from . import __version__, strategies
 from .pipeline import (GearControl, GearStructure, design as run_design, ecu_header, gear_control, gear_structure,
                      select_gears, vehicle_header)
 from .errors import AjcliError
@@ -23,7 +23,7 @@ from .jsonout import dumps
 from .output import write_atomic
 from .executor import SchedulerError, default_jobs, parse_scheduler
 from .specs import SpecError, parse_spec
-from .sweeps import MODES, sweep as run_sweep
+from .sweeps import MODES, sweep as run_sweep, sweep_cases
 from .sweep_table import stability_map, to_csv
 from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
@@ -40,6 +40,12 @@ def _domain_errors(func: Callable) -> Callable:
         except AjcliError as err:
             raise click.ClickException(str(err)) from err
     return wrapper
+
+
+def _lists_strategies(func: Callable) -> Callable:
+    """Fill ``{strategies}`` in a command's help with the registered strategies' names."""
+    func.__doc__ = func.__doc__.replace("{strategies}", ", ".join(strategies.names()))
+    return func
 
 
 def _vehicle(path: str | None) -> Vehicle:
@@ -248,15 +254,15 @@ def _progress(total: int, label: str):
               help="Your own report templates (report.html.j2, report.css) instead of the shipped ones.")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @_domain_errors
+@_lists_strategies
 def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears: tuple[int, ...],
            template_dir: str | None, jobs: int | None) -> None:
     """The whole anti-jerk design of every gear, into results files.
 
     Modal analysis, three-mass identification, delay margins of P feedback,
     flatness feedforward and dead-time compensated feedback, and load changes of
-    every scenario with four strategies (none, feedforward, p_feedback,
-    compensated) on the detailed nonlinear plant. With no FILE: the bundled
-    reference vehicle.
+    every scenario with every strategy ({strategies}) on the detailed
+    nonlinear plant. With no FILE: the bundled reference vehicle.
 
     \b
     Example:
@@ -308,13 +314,14 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @scheduler_option
 @_domain_errors
+@_lists_strategies
 def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario: str | None, fmt: str,
                   out_dir: str | None, jobs: int | None, scheduler: str | None) -> None:
     """How stability and comfort change with the dead times and the gain.
 
-    Every gear, every combination of the swept values, the four strategies on
-    the detailed nonlinear plant; p_feedback rows also carry the exact verdict of
-    the sampled detailed loop.
+    Every gear, every combination of the swept values, every strategy
+    ({strategies}) on the detailed nonlinear plant; the P-loop strategy's rows
+    also carry the exact verdict of the sampled detailed loop.
 
     \b
     Example:
@@ -323,7 +330,7 @@ def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario:
     """
     vehicle = load_vehicle(file)
     chosen = select_gears(vehicle, gears)
-    total = len(chosen) * (2 + 2 * len(tau_ms or [0]) * len(tau_act or [0]) * len(gains or [0]))
+    total = len(sweep_cases(vehicle, tau_ms, tau_act, gains, chosen, mode))
     with _progress(total, Path(file).name) as bar:
         result = run_sweep(vehicle, measurement_dead_times=tau_ms, actuator_dead_times=tau_act, gains=gains,
                            gears=chosen, mode=mode, scenario=scenario, jobs=jobs or default_jobs(),

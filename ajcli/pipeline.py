@@ -16,7 +16,8 @@ from .executor import parallel_map
 from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid,
                     loop_response, margin_curve)
 from .reduction import ThreeMassModel
-from .simulation import STRATEGIES, Case, Trace, simulate, trace_metrics
+from . import strategies
+from .simulation import Case, Trace, simulate, trace_metrics
 from .structure import GearStructure, gear_structure
 from .vehicle import Scenario, Vehicle
 
@@ -148,8 +149,8 @@ class GearDesign:
         out["affordable_gain"] = control["affordable_gain"]
         out["margin_curve"] = control.get("margin_curve")
         out["compensated"] = self.compensated.to_dict()
-        out["scenarios"] = {name: {k: m.to_dict() for k, m in strategies.items()}
-                            for name, strategies in self.scenarios.items()}
+        out["scenarios"] = {name: {k: m.to_dict() for k, m in by_strategy.items()}
+                            for name, by_strategy in self.scenarios.items()}
         return out
 
 
@@ -167,6 +168,7 @@ class DesignResult:
         return {"format": 1, "ajcli_version": __version__, "vehicle": vehicle_header(self.vehicle),
                 "ecu": ecu_header(self.vehicle),
                 "controller": dataclasses.asdict(self.vehicle.controller),
+                "strategies": {s.name: s.definition for s in strategies.strategies()},
                 "gears": [g.to_dict() for g in self.gears]}
 
 
@@ -191,8 +193,8 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
 
     Per gear: modal analysis, three-mass identification, P-loop margins (file's
     gain K, 10 K and 20 K, the curve over the gain, the affordable gain), the
-    compensated feedback; then every scenario with the four strategies on the
-    detailed nonlinear plant.
+    compensated feedback; then every scenario with every registered strategy
+    (strategies.py) on the detailed nonlinear plant.
 
     Parameters
     ----------
@@ -213,7 +215,7 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
             progress(f"gear {g}")
     models = {c.structure.gear: c.structure.three_mass for c, _, _ in analysed}
     cases = tuple(Case(g, s, vehicle.ecu.measurement_dead_time, vehicle.ecu.actuator_dead_time, k)
-                  for g in chosen for s in STRATEGIES)
+                  for g in chosen for s in strategies.names())
     traces, metrics = {}, {g: {} for g in chosen}
     work = [(vehicle, cases, scenario, models) for scenario in vehicle.scenarios]
     for scenario, trace in zip(vehicle.scenarios, parallel_map(_simulate_scenario, work, jobs)):

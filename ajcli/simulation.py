@@ -16,21 +16,20 @@ of one vehicle and scenario advance together as arrays. Per ECU sample T0:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
 
+from . import strategies
 from .discretize import whole_and_fraction
 from .driveline import backlash_contact
-from .feedback import CompensatedFeedback
-from .feedforward import Feedforward, fit_transition
 from .metrics import LoadChangeMetrics, load_change_metrics
 from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
-STRATEGIES = ("none", "feedforward", "p_feedback", "compensated")
 #: Vehicle speed when the load change starts (m/s).
 INITIAL_SPEED = 10.0
 #: Largest integration step (s); each sample is cut into at least this fine steps.
@@ -41,7 +40,8 @@ MAX_STEP = 0.5e-3
 class Case:
     """One simulated load change.
 
-    ``design_*_dead_time`` are the dead times the compensator is designed for
+    ``strategy`` is the name of a registered strategy (strategies.py); dead times
+    are in s, ``gain`` in N m s/rad. ``design_*_dead_time`` are the dead times the compensator is designed for
     (default: the plant's, i.e. a matched design).
     """
 
@@ -54,8 +54,7 @@ class Case:
     design_actuator_dead_time: float | None = None
 
     def __post_init__(self):
-        if self.strategy not in STRATEGIES:
-            raise ValueError(f"unknown strategy {self.strategy!r}; one of {', '.join(STRATEGIES)}")
+        strategies.get(self.strategy)              # a ValueError naming the registered ones
 
     def design_ecu(self, sample_time: float) -> Ecu:
         tau_ms = self.measurement_dead_time if self.design_measurement_dead_time is None \
@@ -246,7 +245,7 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     for k in range(samples + 1):
         y_meas = np.where(k - n_ms - 1 >= 0, y_rec[rows, np.maximum(k - n_ms - 1, 0)], y0)
         y_seen[:, k] = y_meas
-        em_cmd[:, k] = np.clip(commands.em_command(k, y_meas), -limit, limit)
+        em_cmd[:, k] = np.clip(commands.em_command(y_meas), -limit, limit)
         em_before = em_at(k - n_act - 1)
         em_after = em_at(k - n_act)
         out["acceleration"][:, k] = plant.vehicle_acceleration(x, friction)
@@ -294,64 +293,26 @@ def _accumulate(energy: dict, plant: Plant, x0: np.ndarray, x1: np.ndarray, fric
 
 
 class _Commands:
-    """ICE torques, references and EM controllers of every case."""
+    """ICE torques and EM controllers of every case, from the strategies' registry entries."""
 
     def __init__(self, vehicle: Vehicle, cases: list[Case], scenario: Scenario,
                  models: dict[int, ThreeMassModel], t: np.ndarray):
-        ctrl, t0 = vehicle.controller, vehicle.ecu.sample_time
-        u0, u1 = scenario.ice_torque
-        n, samples = len(cases), t.size
-        self.u_ice = np.empty((n, samples))
-        self.r_now = np.zeros((n, samples))
-        self.transition_time = np.zeros(n)
-        self.known = t >= scenario.start - 1e-12       # the ECU knows the load change from its start
-        feedforwards: dict[int, Feedforward] = {}
-        signals: dict[int, tuple[np.ndarray, np.ndarray]] = {}      # per gear: held u_FW, r(t_k)
-        for i, c in enumerate(cases):
-            if c.strategy == "none":
-                self.u_ice[i] = np.where(self.known, u1, u0)
-                continue
-            if c.gear not in feedforwards:
-                ff = fit_transition(models[c.gear], u0, u1, scenario.start, ctrl.transition_time,
-                                    ctrl.ice_torque_rate_limit)
-                feedforwards[c.gear] = ff
-                signals[c.gear] = (np.where(self.known, ff.interval_means(t, t0), u0), ff.evaluate(t).r)
-            self.transition_time[i] = feedforwards[c.gear].duration
-            self.u_ice[i], self.r_now[i] = signals[c.gear]
-        self.u_ice = rate_limited(self.u_ice, ctrl.ice_torque_rate_limit, t0)
-        self.p_rows = np.array([c.strategy == "p_feedback" for c in cases])
-        self.gains = np.array([c.gain for c in cases])
-        self.comp_rows = np.nonzero([c.strategy == "compensated" for c in cases])[0]
-        self.bank = None
-        if self.comp_rows.size:
-            controllers = [CompensatedFeedback(models[cases[i].gear], cases[i].design_ecu(t0), cases[i].gain,
-                                               ctrl.observer_bandwidth, ctrl.em_torque_limit)
-                           for i in self.comp_rows]
-            self.bank = CompensatedFeedback.stack(controllers)
-            self.bank.reset(self.u_ice[self.comp_rows, 0])
-            horizon = np.array([cases[i].design_ecu(t0).actuator_dead_time for i in self.comp_rows])
-            # the reference at t_k + tau_act, from the feedforward's plan
-            self.r_ahead = np.zeros((self.comp_rows.size, samples))
-            ahead: dict[tuple[int, float], np.ndarray] = {}
-            for row, i in enumerate(self.comp_rows):
-                key = (cases[i].gear, float(horizon[row]))
-                if key not in ahead:
-                    ahead[key] = feedforwards[cases[i].gear].evaluate(t + horizon[row]).r
-                self.r_ahead[row] = ahead[key]
-            plan = self.bank.plan_length
-            padded = np.concatenate([self.u_ice[self.comp_rows], np.repeat(self.u_ice[self.comp_rows, -1:], plan, 1)], 1)
-            self.plan = np.lib.stride_tricks.sliding_window_view(padded, plan, axis=1)[:, :samples]
-        self.t = t
+        context = strategies.StrategyContext(vehicle, scenario, models, t)
+        plans = [strategies.get(c.strategy).plan(context, c) for c in cases]
+        rate, t0 = vehicle.controller.ice_torque_rate_limit, vehicle.ecu.sample_time
+        self.u_ice = rate_limited(np.array([p.ice_torque for p in plans], dtype=float), rate, t0)
+        self.transition_time = np.array([p.transition_time for p in plans], dtype=float)
+        plans = [dataclasses.replace(p, ice_torque=u) for p, u in zip(plans, self.u_ice)]
+        self.controllers = []                 # (rows, controller) per strategy with an EM controller
+        for entry in strategies.strategies():
+            rows = np.array([i for i, c in enumerate(cases) if c.strategy == entry.name], dtype=int)
+            if rows.size and entry.controller is not None:
+                self.controllers.append((rows, entry.controller(context, [cases[i] for i in rows],
+                                                                [plans[i] for i in rows])))
 
-    def em_command(self, k: int, y_meas: np.ndarray) -> np.ndarray:
+    def em_command(self, y_meas: np.ndarray) -> np.ndarray:
+        """The EM commands of this sample (call once per sample, in order)."""
         u = np.zeros(y_meas.shape)
-        if self.p_rows.any():
-            u[self.p_rows] = self.gains[self.p_rows] * (self.r_now[self.p_rows, k] - y_meas[self.p_rows])
-        if self.bank is not None:
-            rows = self.comp_rows
-            if self.known[k]:
-                plan, r = self.plan[:, k], self.r_ahead[:, k]
-            else:                                      # nothing planned yet: the torque stays
-                plan, r = np.repeat(self.u_ice[rows, k:k + 1], self.bank.plan_length, 1), self.r_now[rows, k]
-            u[rows] = self.bank.step(y_meas[rows], plan, r)
+        for rows, controller in self.controllers:
+            u[rows] = controller.step(y_meas[rows])
         return u

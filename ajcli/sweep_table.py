@@ -31,12 +31,13 @@ def stability_map(result: SweepResult) -> str:
     keys = list(dict.fromkeys((r.gear, r.gain) for r in rows))
     index = {(r.gear, r.gain, r.strategy, r.measurement_dead_time, r.actuator_dead_time): r for r in rows}
     strategies = list(dict.fromkeys(r.strategy for r in rows))
+    analysed = next((r.strategy for r in rows if r.analysis_stable is not None), None)   # the P-loop strategy
     for gear, gain in keys:
-        margin = index[(gear, gain, "p_feedback") + pairs[0]].delay_margin_detailed
-        for strategy in strategies + ["analysis"]:
+        margin = index[(gear, gain, analysed) + pairs[0]].delay_margin_detailed if analysed else None
+        for strategy in strategies + (["analysis"] if analysed else []):
             cells = []
             for p in pairs:
-                row = index[(gear, gain, "p_feedback" if strategy == "analysis" else strategy) + p]
+                row = index[(gear, gain, analysed if strategy == "analysis" else strategy) + p]
                 ok = row.analysis_stable if strategy == "analysis" else row.stable
                 mark = STABLE if ok else UNSTABLE
                 crossed = margin is not None and math.isfinite(margin) and totals[p] > margin and \

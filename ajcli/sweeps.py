@@ -1,10 +1,11 @@
 """Dead-time and gain sweeps over the same pipeline as ``design``, batched and in parallel.
 
-Rows per (gear, measurement dead time, actuator dead time, gain, strategy). The
-strategies that depend neither on the dead times nor on the gain (``none``,
-``feedforward``) are simulated once per gear and reported in every row; the
-``p_feedback`` rows also carry the exact verdict of the sampled detailed loop
-(spectral radius) at their dead time, which the simulation can be checked against.
+Rows per (gear, measurement dead time, actuator dead time, gain, strategy). A
+strategy is simulated once per combination of the swept values it depends on
+(its registry entry's ``swept``): ``none`` and ``feedforward`` once per gear,
+reported in every row. The rows of the P-loop strategy (``p_feedback``) also
+carry the exact verdict of the sampled detailed loop (spectral radius) at their
+dead time, which the simulation can be checked against.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from .executor import open_executor, split
 from .metrics import METRIC_NAMES
 from .pipeline import select_gears
 from .ploop import detailed_margin, sampled_radius
-from .simulation import STRATEGIES, Case, simulate, trace_metrics
+from . import strategies
+from .simulation import Case, simulate, trace_metrics
 from .structure import gear_structure
 from .vehicle import Scenario, Vehicle
 
@@ -29,7 +31,7 @@ COLUMNS = ("gear", "scenario", "measurement_dead_time", "actuator_dead_time", "t
 
 @dataclass(frozen=True)
 class SweepRow:
-    """One row of a sweep. Metrics as in results.json; ``analysis_*`` only for p_feedback.
+    """One row of a sweep. Metrics as in results.json; the analysis fields only for the P-loop strategy.
 
     ``total_dead_time`` is tau_ms + tau_act + T0/2 (s); ``spectral_radius`` and
     ``analysis_stable`` are the sampled detailed P loop's at this dead time and
@@ -95,10 +97,65 @@ def _analyse_chunk(job: tuple[Vehicle, tuple[tuple[int, float, float], ...]]) ->
     return out
 
 
+@dataclass(frozen=True)
+class _Grid:
+    """The swept values of a sweep, defaults filled in from the vehicle file."""
+
+    vehicle: Vehicle
+    gears: tuple[int, ...]
+    measurement_dead_times: tuple[float, ...]
+    actuator_dead_times: tuple[float, ...]
+    gains: tuple[float, ...]
+    fixed: bool
+
+    @classmethod
+    def of(cls, vehicle: Vehicle, measurement_dead_times: Iterable[float] | None,
+           actuator_dead_times: Iterable[float] | None, gains: Iterable[float] | None,
+           gears: Iterable[int] | None, mode: str) -> _Grid:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        ecu = vehicle.ecu
+
+        def values(given: Iterable[float] | None, default: float) -> tuple[float, ...]:
+            return tuple(given) if given is not None else (default,)
+        return cls(vehicle, select_gears(vehicle, gears), values(measurement_dead_times, ecu.measurement_dead_time),
+                   values(actuator_dead_times, ecu.actuator_dead_time),
+                   values(gains, vehicle.controller.feedback_gain), mode == "fixed")
+
+    def points(self) -> list[tuple[int, float, float, float]]:
+        """(gear, tau_ms, tau_act, gain) of every row group, in row order."""
+        return list(itertools.product(self.gears, self.measurement_dead_times, self.actuator_dead_times,
+                                      self.gains))
+
+    def case(self, gear: int, name: str, m: float, a: float, k: float) -> Case:
+        """The simulated case behind a row: only the swept values the strategy depends on are used."""
+        ecu, entry = self.vehicle.ecu, strategies.get(name)
+        if "dead_time" not in entry.swept:
+            m, a = ecu.measurement_dead_time, ecu.actuator_dead_time
+        if "gain" not in entry.swept:
+            k = self.vehicle.controller.feedback_gain
+        if self.fixed and entry.designed_for_dead_time:
+            return Case(gear, name, m, a, k, ecu.measurement_dead_time, ecu.actuator_dead_time)
+        return Case(gear, name, m, a, k)
+
+    def cases(self) -> list[Case]:
+        """The distinct cases to simulate, in order of first use."""
+        return list(dict.fromkeys(self.case(g, s, m, a, k) for g, m, a, k in self.points()
+                                  for s in strategies.names()))
+
+
+def sweep_cases(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = None,
+                actuator_dead_times: Iterable[float] | None = None, gains: Iterable[float] | None = None,
+                gears: Iterable[int] | None = None, mode: str = "matched") -> tuple[Case, ...]:
+    """The cases :func:`sweep` simulates with the same arguments (e.g. for a progress bar)."""
+    return tuple(_Grid.of(vehicle, measurement_dead_times, actuator_dead_times, gains, gears, mode).cases())
+
+
 def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = None,
-          actuator_dead_times: Iterable[float] | None = None, gains: Iterable[float] | None = None, gears: Iterable[int] | None = None, mode: str = "matched",
-          scenario: str | None = None, jobs: int | None = None,
-          progress: Callable[[int], None] | None = None, scheduler: str | None = None) -> SweepResult:
+          actuator_dead_times: Iterable[float] | None = None, gains: Iterable[float] | None = None,
+          gears: Iterable[int] | None = None, mode: str = "matched", scenario: str | None = None,
+          jobs: int | None = None, progress: Callable[[int], None] | None = None,
+          scheduler: str | None = None) -> SweepResult:
     """Sweep dead times and gains for every gear.
 
     Parameters
@@ -108,7 +165,7 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
         Measurement dead times tau_ms and actuator dead times tau_act, in
         seconds; default the file's.
     gains : iterable of float, optional
-        Feedback gains; default the file's.
+        Feedback gains (N m s/rad); default the file's.
     gears : iterable of int, optional
         Default every gear.
     mode : {"matched", "fixed"}
@@ -128,29 +185,14 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     -------
     SweepResult
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    chosen = select_gears(vehicle, gears)
+    grid = _Grid.of(vehicle, measurement_dead_times, actuator_dead_times, gains, gears, mode)
     sc = _scenario(vehicle, scenario)
-    ecu, ctrl = vehicle.ecu, vehicle.controller
-    ms = list(measurement_dead_times) if measurement_dead_times is not None else [ecu.measurement_dead_time]
-    act = list(actuator_dead_times) if actuator_dead_times is not None else [ecu.actuator_dead_time]
-    ks = list(gains) if gains is not None else [ctrl.feedback_gain]
-    structures = {g: gear_structure(vehicle, g) for g in chosen}
+    ecu = vehicle.ecu
+    structures = {g: gear_structure(vehicle, g) for g in grid.gears}
     models = {g: s.three_mass for g, s in structures.items()}
-    fixed = mode == "fixed"
-
-    def case_of(g: int, strategy: str, m: float, a: float, k: float) -> Case:
-        """The simulated case behind a row: the swept values matter to the feedbacks only."""
-        if strategy in ("none", "feedforward"):
-            return Case(g, strategy, ecu.measurement_dead_time, ecu.actuator_dead_time, ctrl.feedback_gain)
-        if strategy == "compensated" and fixed:
-            return Case(g, strategy, m, a, k, ecu.measurement_dead_time, ecu.actuator_dead_time)
-        return Case(g, strategy, m, a, k)
-
-    grid = list(itertools.product(chosen, ms, act, ks))
-    cases = list(dict.fromkeys(case_of(g, s, m, a, k) for g, m, a, k in grid for s in STRATEGIES))
-    triples = [(g, k, m + a) for g, m, a, k in grid]
+    cases = grid.cases()
+    points = grid.points()
+    triples = [(g, k, m + a) for g, m, a, k in points]
     metrics = []
     with open_executor(jobs, scheduler) as executor:
         # one chunk per worker: the cases of a chunk are simulated as one batch
@@ -163,15 +205,14 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
                  for r in part]
     by_case = dict(zip(cases, metrics))
     rows = []
-    margins = {(g, k): detailed_margin(structures[g], k).delay_margin for g in chosen for k in ks}
-    for (g, m, a, k), rho in zip(grid, radii):
+    margins = {(g, k): detailed_margin(structures[g], k).delay_margin for g in grid.gears for k in grid.gains}
+    for (g, m, a, k), rho in zip(points, radii):
         total = m + a + 0.5 * ecu.sample_time
-        margin = margins[(g, k)]
-        for strategy in STRATEGIES:
-            key = case_of(g, strategy, m, a, k)
+        for entry in strategies.strategies():
             analysis = dict(analysis_stable=bool(rho < 1.0), spectral_radius=rho,
-                            delay_margin_detailed=margin) if strategy == "p_feedback" else {}
-            rows.append(SweepRow(g, sc.name, m, a, total, k, strategy, **by_case[key].to_dict(), **analysis))
+                            delay_margin_detailed=margins[(g, k)]) if entry.p_loop else {}
+            metrics_of = by_case[grid.case(g, entry.name, m, a, k)].to_dict()
+            rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name, **metrics_of, **analysis))
     return SweepResult(vehicle, mode, sc.name, tuple(rows))
 
 

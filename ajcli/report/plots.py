@@ -13,13 +13,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..pipeline import GearDesign  # noqa: E402
+from .. import strategies as registry  # noqa: E402
 from ..simulation import Case, Trace  # noqa: E402
 from ..vehicle import INERTIA_NAMES  # noqa: E402
 
-#: One colour per strategy in every plot.
-STRATEGY_COLOURS = {"none": "#7f7f7f", "feedforward": "#1f77b4", "p_feedback": "#d62728",
-                    "compensated": "#2ca02c"}
-GAIN_STYLES = ("-", "--", ":")
 _RC = {"svg.hashsalt": "ajcli", "svg.fonttype": "none", "font.size": 8, "axes.grid": True,
        "grid.alpha": 0.3, "axes.titlesize": 9, "legend.fontsize": 7, "figure.dpi": 100,
        "lines.linewidth": 1.2}
@@ -153,10 +150,10 @@ def load_change(cases: tuple[Case, ...], trace: Trace, gear: int, stable: dict[s
         for ax, (label, data) in zip(axes, signals):
             settled = [data[i] for i in rows if stable.get(cases[i].strategy, True)]
             for i in rows:
-                strategy = cases[i].strategy
-                name = strategy + ("" if stable.get(strategy, True) else " (unstable)")
-                ax.plot(*_envelope(trace.t, data[i]), color=STRATEGY_COLOURS[strategy], label=name,
-                        linewidth=1.6 if strategy == "compensated" else 1.0)
+                strategy = registry.get(cases[i].strategy)
+                name = strategy.name + ("" if stable.get(strategy.name, True) else " (unstable)")
+                ax.plot(*_envelope(trace.t, data[i]), color=strategy.colour, linestyle=strategy.line_style,
+                        linewidth=strategy.line_width, label=name)
             if settled:                       # scale to the settling responses; an unstable one is clipped
                 lo, hi = np.min(settled), np.max(settled)
                 pad = 0.08 * (hi - lo) if hi > lo else 1.0
@@ -189,8 +186,10 @@ def sweep_comfort(axis_ms: np.ndarray, series: dict[str, np.ndarray], title: str
     """Oscillation over the total dead time per strategy (gaps where unstable)."""
     with plt.rc_context(_RC):
         fig, ax = plt.subplots(figsize=(6.4, 2.4))
-        for strategy, values in series.items():
-            ax.semilogy(axis_ms, values, marker=".", color=STRATEGY_COLOURS.get(strategy), label=strategy)
+        for name, values in series.items():
+            strategy = registry.get(name)
+            ax.semilogy(axis_ms, values, marker=".", color=strategy.colour, linestyle=strategy.line_style,
+                        label=name)
         ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.set_xlabel("total dead time (ms)")
         ax.set_ylabel("oscillation of y (rad/s)")

@@ -8,11 +8,10 @@ import os
 
 from markupsafe import Markup
 
-from .. import __version__
+from .. import __version__, strategies as registry
 from ..pipeline import DesignResult, GearDesign
 from ..metrics import METRIC_DEFINITIONS, METRIC_NAMES, LoadChangeMetrics
 from ..executor import parallel_map
-from ..simulation import STRATEGIES
 from ..sweeps import SweepResult
 from . import plots
 
@@ -69,7 +68,7 @@ def _strategy_cell(m: LoadChangeMetrics, reference: LoadChangeMetrics | None) ->
 def _metrics_table(strategies: dict[str, LoadChangeMetrics]) -> dict:
     headers = ["strategy", "stable", "overshoot", "settling time", "response time", "peak jerk", "oscillation"]
     rows = []
-    for name in STRATEGIES:
+    for name in registry.names():
         m = strategies[name]
         rows.append([_cell(name), _cell("yes" if m.stable else "no", m.stable),
                      _cell(_num(m.overshoot, ".1f", 100, "%")), _cell(_num(m.settling_time, ".3f", 1, "s")),
@@ -124,6 +123,11 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
             "figures": figures, "scenarios": scenarios}
 
 
+def _strategy_definitions() -> list[tuple[str, str]]:
+    """(name, one-line definition) of every strategy, from the registry."""
+    return [(s.name, s.definition) for s in registry.strategies()]
+
+
 def _gear_view_job(job: tuple[DesignResult, int]) -> dict:
     result, index = job
     return _gear_view(result, result.gears[index])
@@ -136,6 +140,7 @@ def design_view(result: DesignResult, jobs: int | None = None) -> dict:
     total = e.total_dead_time
     summary = []
     comfort = []
+    baseline = registry.baseline().name if registry.baseline() else None
     for gear in result.gears:
         s, p = gear.structure, gear.control.p_control
         f = s.modal.frequencies_hz
@@ -148,9 +153,10 @@ def design_view(result: DesignResult, jobs: int | None = None) -> dict:
             _cell(f"{gear.control.affordable_gain:.3g}"),
             _cell("stable" if gear.compensated.stable else "unstable", gear.compensated.stable)])
         for name, strategies in gear.scenarios.items():
-            none = strategies["none"]
+            reference = strategies[baseline] if baseline else None
             comfort.append([_cell(str(s.gear)), _cell(name)] +
-                           [_strategy_cell(strategies[k], None if k == "none" else none) for k in STRATEGIES])
+                           [_strategy_cell(strategies[k], None if k == baseline else reference)
+                            for k in registry.names()])
     return {
         "title": f"Anti-jerk design: {v.name}",
         "vehicle_name": v.name, "vehicle_file": v.source, "version": __version__, "date": _report_date(),
@@ -162,7 +168,9 @@ def design_view(result: DesignResult, jobs: int | None = None) -> dict:
                 ("observer bandwidth", f"{v.controller.observer_bandwidth:g} rad/s")],
         "summary": {"headers": ["gear", "f1 Hz", "f2 Hz", "c1 / c2 N m/rad", "DM 3-mass ms", "DM detailed ms",
                                 "P at dead time", "K affordable", "compensated"], "rows": summary},
-        "comfort": {"headers": ["gear", "scenario"] + list(STRATEGIES), "rows": comfort},
+        "comfort": {"headers": ["gear", "scenario"] + list(registry.names()), "rows": comfort},
+        "baseline": baseline or "",
+        "strategy_definitions": _strategy_definitions(),
         "gears": list(parallel_map(_gear_view_job, [(result, i) for i in range(len(result.gears))], jobs)),
         "metric_definitions": [(name.replace("_", " "), METRIC_DEFINITIONS[name]) for name in METRIC_NAMES],
         "method": METHOD,
@@ -182,15 +190,18 @@ def sweep_view(result: SweepResult) -> dict:
         totals = np.array([next(r.total_dead_time for r in mine if (r.measurement_dead_time, r.actuator_dead_time) == p)
                            for p in pairs]) * 1e3
         pick = {(r.strategy, r.measurement_dead_time, r.actuator_dead_time): r for r in mine}
-        labels = list(STRATEGIES) + ["P exact (eigenvalues)"]
-        grid = np.array([[pick[(s,) + p].stable for p in pairs] for s in STRATEGIES]
-                        + [[pick[("p_feedback",) + p].analysis_stable for p in pairs]])
+        names = list(dict.fromkeys(r.strategy for r in mine))
+        analysed = next((r.strategy for r in mine if r.analysis_stable is not None), None)   # the P-loop strategy
+        labels = names + (["P exact (eigenvalues)"] if analysed else [])
+        grid = np.array([[pick[(s,) + p].stable for p in pairs] for s in names]
+                        + ([[pick[(analysed,) + p].analysis_stable for p in pairs]] if analysed else []))
         osc = {s: np.array([pick[(s,) + p].oscillation if pick[(s,) + p].stable else np.nan for p in pairs],
-                           dtype=float) for s in STRATEGIES}
+                           dtype=float) for s in names}
         title = f"Gear {gear}, K = {gain:g}"
         sections.append({"title": title,
                          "map": Markup(plots.sweep_map(totals, labels, grid, title)),
                          "comfort": Markup(plots.sweep_comfort(totals, osc, title + ": oscillation"))})
     return {"title": f"Dead-time sweep: {result.vehicle.name}", "vehicle_name": result.vehicle.name,
             "vehicle_file": result.vehicle.source, "mode": result.mode, "scenario": result.scenario,
-            "version": __version__, "date": _report_date(), "sections": sections}
+            "version": __version__, "date": _report_date(), "sections": sections,
+            "strategy_definitions": _strategy_definitions()}

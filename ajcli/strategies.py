@@ -1,0 +1,288 @@
+"""The anti-jerk strategies, each declared once: the registry everything else reads.
+
+A strategy is a :class:`Strategy` entry of :data:`REGISTRY`: its name, a one-line
+definition for reports, which swept values change its result, how it plans the
+ICE torque of a case, how it builds the EM controller of a batch of cases, and
+how plots draw it. The simulation, the design pipeline, sweeps, the CLI, the
+report and results.json take the list of strategies, their order and their
+looks from here; adding a strategy is a new entry in this module.
+
+How the simulation uses an entry (simulation.py), per scenario and batch of cases:
+
+1. ``plan(context, case) -> Plan``: the ICE torque per ECU sample (held over the
+   sample), the reference r of y and the length of the planned transition. The
+   simulation then applies the ICE rate limit to every plan's ICE torque.
+2. ``controller(context, cases, plans) -> EmController`` (``None``: no EM torque),
+   once for all cases of this strategy in the batch, with the rate-limited plans.
+3. Every ECU sample: ``em = controller.step(y_measured)``, one value per case, from
+   ``y(t_k - tau_ms)``; the simulation clips it to the EM torque limit and applies
+   it from ``t_k + tau_act``.
+
+A strategy that needs more than a :class:`Plan` (an EM feedforward part, the
+planned lash crossing, ...) returns a subclass of :class:`Plan` from its ``plan``
+and reads the extra fields in its own ``controller``; a controller may keep any
+state of its own and reads the vehicle (lash, gear ratios) from the context.
+
+>>> [s.name for s in strategies()]
+['none', 'feedforward', 'p_feedback', 'compensated']
+>>> get("p_feedback").swept
+frozenset({'dead_time', 'gain'})
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from .feedback import CompensatedFeedback
+from .feedforward import Feedforward, fit_transition
+from .reduction import ThreeMassModel
+from .vehicle import Scenario, Vehicle
+
+if TYPE_CHECKING:                    # simulation.py imports this module
+    from .simulation import Case
+
+__all__ = ["SWEPT_VALUES", "Strategy", "Plan", "EmController", "StrategyContext", "PFeedbackBatch",
+           "CompensatedBatch", "REGISTRY", "strategies", "names", "get", "baseline", "p_loop_strategy",
+           "step_plan", "feedforward_plan"]
+
+#: The swept values a strategy's result may depend on (``ajcli sweep``).
+SWEPT_VALUES = frozenset({"dead_time", "gain"})
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a strategy plans for one case, per ECU sample ``t_k``.
+
+    ``ice_torque`` (N m) is held over ``[t_k, t_k+1)``; ``reference`` is r(t_k),
+    the reference of y = omega_em / i_g - omega_wheel (rad/s) from the plan;
+    ``transition_time`` is the length of the planned transition (s), 0 for a step.
+    """
+
+    ice_torque: np.ndarray
+    reference: np.ndarray
+    transition_time: float = 0.0
+
+
+class EmController(Protocol):
+    """The EM feedback of a batch of cases, stepped like an ECU task.
+
+    ``step`` is called once per ECU sample, in order from the first, with
+    ``y(t_k - tau_ms)`` of each case (rad/s, shape (cases,)) and returns each case's
+    EM torque command (N m) for ``t_k``; the object keeps its own state.
+    """
+
+    def step(self, y_measured: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass
+class StrategyContext:
+    """What the factories of a strategy may read: one vehicle, one scenario, one time grid.
+
+    ``t`` are the ECU sample instants (s); ``known`` marks the samples at which the
+    ECU knows the load change (from its start on); ``models`` the identified
+    three-mass model (the controllers' design model) of every simulated gear.
+    Work shared by strategies (the feedforward of a gear) is done once per context.
+    """
+
+    vehicle: Vehicle
+    scenario: Scenario
+    models: Mapping[int, ThreeMassModel]
+    t: np.ndarray
+    _feedforwards: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def sample_time(self) -> float:
+        return self.vehicle.ecu.sample_time
+
+    @cached_property
+    def known(self) -> np.ndarray:
+        return self.t >= self.scenario.start - 1e-12
+
+    def feedforward(self, gear: int) -> tuple[Feedforward, Plan]:
+        """The flatness feedforward of ``gear`` and its plan (method.md section 4), computed once."""
+        if gear not in self._feedforwards:
+            ctrl = self.vehicle.controller
+            u0, u1 = self.scenario.ice_torque
+            ff = fit_transition(self.models[gear], u0, u1, self.scenario.start, ctrl.transition_time,
+                                ctrl.ice_torque_rate_limit)
+            held = np.where(self.known, ff.interval_means(self.t, self.sample_time), u0)
+            self._feedforwards[gear] = (ff, Plan(held, ff.evaluate(self.t).r, ff.duration))
+        return self._feedforwards[gear]
+
+
+@dataclass(frozen=True)
+class Strategy:
+    """One registry entry.
+
+    Parameters
+    ----------
+    name : str
+        The key in results.json, sweep rows and reports.
+    definition : str
+        One line for reports and the README: what the strategy does.
+    swept : frozenset of str
+        The swept values (:data:`SWEPT_VALUES`) that change its result; a sweep
+        simulates it once per combination of these only.
+    plan : callable
+        ``plan(context, case) -> Plan``.
+    controller : callable or None
+        ``controller(context, cases, plans) -> EmController``; ``None``: the EM stays at 0.
+    colour, line_style : str
+        Matplotlib colour and line style in every plot.
+    line_width : float
+        Relative line width in plots (the recommended strategy drawn bolder).
+    designed_for_dead_time : bool
+        Its controller is designed for a dead time (a predictor): ``sweep --mode
+        fixed`` builds it for the file's dead times while the plant's vary.
+    p_loop : bool
+        Its closed loop is the P loop of the margin analysis: the sweep's exact
+        verdict (spectral radius) and the delay margin go on its rows.
+    baseline : bool
+        The uncontrolled reference others are compared with in reports.
+    """
+
+    name: str
+    definition: str
+    swept: frozenset[str]
+    plan: Callable[[StrategyContext, Case], Plan]
+    controller: Callable[[StrategyContext, Sequence[Case], Sequence[Plan]], EmController] | None
+    colour: str
+    line_style: str = "-"
+    line_width: float = 1.0
+    designed_for_dead_time: bool = False
+    p_loop: bool = False
+    baseline: bool = False
+
+    def __post_init__(self):
+        unknown = set(self.swept) - SWEPT_VALUES
+        if unknown:
+            raise ValueError(f"strategy {self.name!r}: unknown swept values {sorted(unknown)}")
+        if self.controller is None and self.swept:
+            raise ValueError(f"strategy {self.name!r} has no EM controller, so no swept value can matter")
+
+
+# ---------------------------------------------------------------------------- plans
+def step_plan(context: StrategyContext, case: Case) -> Plan:
+    """The ICE torque steps to its new value when the load change starts; r stays 0."""
+    u0, u1 = context.scenario.ice_torque
+    return Plan(np.where(context.known, u1, u0), np.zeros(context.t.size))
+
+
+def feedforward_plan(context: StrategyContext, case: Case) -> Plan:
+    """The flat ICE transition of the case's gear and the reference r it implies."""
+    return context.feedforward(case.gear)[1]
+
+
+# ---------------------------------------------------------------------------- controllers
+class PFeedbackBatch:
+    """``u_EM[k] = K (r(t_k) - y(t_k - tau_ms))`` for each case: P feedback on the delayed measurement."""
+
+    def __init__(self, gains: np.ndarray, references: np.ndarray):
+        self.gains = np.asarray(gains, dtype=float)
+        self.references = np.asarray(references, dtype=float)       # (cases, samples)
+        self.k = 0
+
+    def step(self, y_measured: np.ndarray) -> np.ndarray:
+        u = self.gains * (self.references[:, self.k] - y_measured)
+        self.k += 1
+        return u
+
+
+def p_feedback_controller(context: StrategyContext, cases: Sequence[Case], plans: Sequence[Plan]
+                          ) -> PFeedbackBatch:
+    return PFeedbackBatch(np.array([c.gain for c in cases]), np.array([p.reference for p in plans]))
+
+
+class CompensatedBatch:
+    """The dead-time compensated feedback (feedback.py) of a batch of cases, fed with its plans.
+
+    Each step hands the compensator the ICE torque applied now and planned for
+    the next ``tau_act`` and the reference at ``t_k + tau_act``; before the ECU
+    knows of the load change, nothing is planned: the ICE torque stays.
+    """
+
+    def __init__(self, context: StrategyContext, cases: Sequence[Case], plans: Sequence[Plan]):
+        ctrl, t0, t = context.vehicle.controller, context.sample_time, context.t
+        self.known = context.known
+        self.ice = np.array([p.ice_torque for p in plans])
+        self.reference = np.array([p.reference for p in plans])
+        ecus = [c.design_ecu(t0) for c in cases]
+        self.bank = CompensatedFeedback.stack([
+            CompensatedFeedback(context.models[c.gear], ecu, c.gain, ctrl.observer_bandwidth, ctrl.em_torque_limit)
+            for c, ecu in zip(cases, ecus)])
+        self.bank.reset(self.ice[:, 0])
+        samples = t.size
+        ahead: dict[tuple[int, float], np.ndarray] = {}          # r(t + tau_act) per gear and horizon
+        self.reference_ahead = np.empty((len(cases), samples))
+        for row, (c, ecu) in enumerate(zip(cases, ecus)):
+            key = (c.gear, float(ecu.actuator_dead_time))
+            if key not in ahead:
+                ahead[key] = context.feedforward(c.gear)[0].evaluate(t + ecu.actuator_dead_time).r
+            self.reference_ahead[row] = ahead[key]
+        length = self.bank.plan_length
+        padded = np.concatenate([self.ice, np.repeat(self.ice[:, -1:], length, 1)], 1)
+        self.ice_plan = np.lib.stride_tricks.sliding_window_view(padded, length, axis=1)[:, :samples]
+        self.k = 0
+
+    def step(self, y_measured: np.ndarray) -> np.ndarray:
+        k = self.k
+        self.k += 1
+        if self.known[k]:
+            plan, r = self.ice_plan[:, k], self.reference_ahead[:, k]
+        else:
+            plan, r = np.repeat(self.ice[:, k:k + 1], self.bank.plan_length, 1), self.reference[:, k]
+        return self.bank.step(y_measured, plan, r)
+
+
+# ---------------------------------------------------------------------------- the registry
+REGISTRY: dict[str, Strategy] = {s.name: s for s in (
+    Strategy("none", "no anti-jerk control: the ICE torque steps, the EM gives no torque",
+             frozenset(), step_plan, None, colour="#7f7f7f", baseline=True),
+    Strategy("feedforward", "flatness-based ICE transition (paper eq. 8/9) alone, no EM torque",
+             frozenset(), feedforward_plan, None, colour="#1f77b4"),
+    Strategy("p_feedback", "the ICE feedforward plus P feedback on the EM, u_EM = K (r - y) on the delayed "
+             "measurement, no dead-time compensation", frozenset({"dead_time", "gain"}), feedforward_plan,
+             p_feedback_controller, colour="#d62728", p_loop=True),
+    Strategy("compensated", "the ICE feedforward plus P feedback on the EM applied to the output predicted "
+             "over the dead times by an observer of the delayed state", frozenset({"dead_time", "gain"}),
+             feedforward_plan, CompensatedBatch, colour="#2ca02c", line_width=1.6, designed_for_dead_time=True),
+)}
+
+
+def strategies() -> tuple[Strategy, ...]:
+    """Every registered strategy, in the order reports show them."""
+    return tuple(REGISTRY.values())
+
+
+def names() -> tuple[str, ...]:
+    """The registered strategies' names, in order."""
+    return tuple(REGISTRY)
+
+
+def get(name: str) -> Strategy:
+    """The entry called ``name``.
+
+    Raises
+    ------
+    ValueError
+        If no strategy has that name.
+    """
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown strategy {name!r}; one of {', '.join(REGISTRY)}") from None
+
+
+def baseline() -> Strategy | None:
+    """The strategy reports compare the others with (no control), if one is registered."""
+    return next((s for s in REGISTRY.values() if s.baseline), None)
+
+
+def p_loop_strategy() -> Strategy | None:
+    """The strategy whose loop the P-loop analysis describes, if one is registered."""
+    return next((s for s in REGISTRY.values() if s.p_loop), None)
