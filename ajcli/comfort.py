@@ -1,0 +1,218 @@
+"""Ride comfort of a load change in the units of the field (ISO 2631-1:1997).
+
+The longitudinal vehicle acceleration is weighted with ISO 2631-1's Wd (the
+weighting for x and y at a seated person, Annex A, Table A.2; parameters as in
+ISO 8041): band-limiting 2nd-order Butterworth high-pass at f1 = 0.4 Hz and
+low-pass at f2 = 100 Hz, acceleration-velocity transition
+(1 + s/w3) / (1 + s/(Q4 w4) + s²/w4²) with f3 = f4 = 2 Hz, Q4 = 0.63, no upward
+step (f5 = f6 = ∞). From the weighted acceleration a_w(t):
+
+- ``a_w``: its r.m.s. over the load change, from t0 to the end of the run (m/s²);
+- ``mtvv``: the maximum transient vibration value, the largest running r.m.s.
+  over MTVV_WINDOW = 1 s (linear integration, ISO 2631-1 eq. 2) (m/s²);
+- ``vdv``: the vibration dose value (∫ a_w⁴ dt)^(1/4) (m/s^1.75).
+
+Besides: ``peak_jerk_filtered``, the largest |da/dt| after a 2nd-order
+Butterworth low-pass at JERK_LOWPASS_HZ (the unfiltered jerk is dominated by the
+ECU's torque steps, which nobody feels); ``kick``, the first peak of the
+acceleration change a - a0 in the direction of the load change (m/s²) and
+``response_delay``, the time from t0 until a has covered DELAY_LEVEL of the change.
+
+The filters act on a - a(t0), at rest before t0 (which is their steady state for a
+constant acceleration), and are discretised with a first-order hold: exact for
+the linearly interpolated samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import scipy.signal
+
+__all__ = ["WD_PARAMETERS", "MTVV_WINDOW", "JERK_LOWPASS_HZ", "DELAY_LEVEL", "COMFORT_DEFINITIONS",
+           "ComfortMetrics", "wd_transfer_function", "wd_weighting", "frequency_weighted",
+           "running_rms", "vibration_dose_value", "low_passed", "kick", "response_delay", "comfort_metrics"]
+
+#: ISO 2631-1:1997 Table A.2 / ISO 8041 Table 3.1, weighting Wd (Hz; Q dimensionless).
+WD_PARAMETERS = {"f1": 0.4, "f2": 100.0, "f3": 2.0, "f4": 2.0, "Q4": 0.63}
+#: Integration time of the running r.m.s. for the MTVV (s), ISO 2631-1 6.3.1.
+MTVV_WINDOW = 1.0
+#: Corner frequency of the low-pass before the jerk is taken (Hz).
+JERK_LOWPASS_HZ = 20.0
+#: Share of the acceleration change that ends the response delay.
+DELAY_LEVEL = 0.1
+#: A turn of a - a0 must retrace this share of the change to be the kick's peak.
+KICK_RETRACE = 0.05
+
+#: What each comfort metric means, for reports.
+COMFORT_DEFINITIONS = {
+    "a_w": "r.m.s. of the ISO 2631-1 Wd-weighted longitudinal acceleration from t0 to the end of the "
+           "run (m/s²).",
+    "mtvv": f"Maximum transient vibration value: the largest running r.m.s. of the Wd-weighted "
+            f"acceleration over {MTVV_WINDOW:g} s (m/s²).",
+    "vdv": "Vibration dose value (∫ a_w⁴ dt)^¼ of the Wd-weighted acceleration (m/s^1.75).",
+    "peak_jerk_filtered": f"Largest |da/dt| after a 2nd-order Butterworth low-pass at "
+                          f"{JERK_LOWPASS_HZ:g} Hz (m/s³).",
+    "kick": "First peak of the acceleration change a − a(t0) in the direction of the load change (m/s²).",
+    "response_delay": f"Time from t0 until a has covered {100 * DELAY_LEVEL:g} % of the change (s).",
+}
+
+
+@dataclass(frozen=True)
+class ComfortMetrics:
+    """The comfort figures of one load change (see the module docstring); None where unstable."""
+
+    a_w: float | None = None
+    mtvv: float | None = None
+    vdv: float | None = None
+    peak_jerk_filtered: float | None = None
+    kick: float | None = None
+    response_delay: float | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _sections() -> list[tuple[list[float], list[float]]]:
+    """The Wd weighting as (numerator, denominator) sections in s: high-pass, low-pass, transition."""
+    p = WD_PARAMETERS
+    w1, w2, w3, w4 = (2 * math.pi * p[k] for k in ("f1", "f2", "f3", "f4"))
+    q = 1 / math.sqrt(2)                           # Butterworth band limits
+    return [([1.0, 0.0, 0.0], [1.0, w1 / q, w1 ** 2]),
+            ([w2 ** 2], [1.0, w2 / q, w2 ** 2]),
+            ([w4 ** 2 / w3, w4 ** 2], [1.0, w4 / p["Q4"], w4 ** 2])]
+
+
+def wd_transfer_function() -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator (descending powers of s) of the Wd weighting H_h H_l H_t."""
+    num, den = np.array([1.0]), np.array([1.0])
+    for b, a in _sections():
+        num, den = np.polymul(num, b), np.polymul(den, a)
+    return num, den
+
+
+def wd_weighting(frequency_hz: np.ndarray | float) -> np.ndarray:
+    """|Wd| at ``frequency_hz`` (the factor by which a sine of that frequency is weighted)."""
+    num, den = wd_transfer_function()
+    s = 2j * math.pi * np.asarray(frequency_hz, dtype=float)
+    return np.abs(np.polyval(num, s) / np.polyval(den, s))
+
+
+def _series(sections: list[tuple[list[float], list[float]]]) -> tuple[np.ndarray, ...]:
+    """A state space of the sections in series (each realised on its own: well conditioned)."""
+    a, b, c, d = (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1)))
+    for num, den in sections:
+        a2, b2, c2, d2 = scipy.signal.tf2ss(num, den)
+        n, m = a.shape[0], a2.shape[0]
+        a = np.block([[a, np.zeros((n, m))], [b2 @ c, a2]])
+        b = np.vstack([b, b2 @ d])
+        c = np.hstack([d2 @ c, c2])
+        d = d2 @ d
+    return a, b, c, d
+
+
+def _filtered(sections: list[tuple[list[float], list[float]]], t: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The response of the sections in series (at rest) to ``u`` sampled uniformly at ``t``.
+
+    First-order hold: exact for the linearly interpolated input.
+    """
+    dt = float(t[1] - t[0])
+    ad, bd, cd, dd, _ = scipy.signal.cont2discrete(_series(sections), dt, method="foh")
+    x = np.zeros(ad.shape[0])
+    bd, cd, dd = bd[:, 0], cd[0], float(dd[0, 0])
+    out = np.empty(u.size)
+    for k, uk in enumerate(u.tolist()):
+        out[k] = cd @ x + dd * uk
+        x = ad @ x + bd * uk
+    return out
+
+
+def _uniform(t: np.ndarray) -> None:
+    steps = np.diff(t)
+    if t.size < 2 or not np.allclose(steps, steps[0], rtol=1e-6, atol=0.0):
+        raise ValueError("comfort metrics need at least two uniformly spaced samples")
+
+
+def frequency_weighted(t: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
+    """Wd-weighted acceleration of uniformly sampled ``acceleration`` (filter at rest at t[0])."""
+    _uniform(t)
+    return _filtered(_sections(), t, acceleration)
+
+
+def running_rms(t: np.ndarray, x: np.ndarray, window: float = MTVV_WINDOW) -> np.ndarray:
+    """sqrt(1/window ∫_{t-window}^{t} x² dt) at each sample from t[0] + window on (trapezoids).
+
+    A record shorter than ``window`` gives its r.m.s. over the whole record.
+    """
+    _uniform(t)
+    dt = float(t[1] - t[0])
+    energy = np.concatenate(([0.0], np.cumsum(0.5 * (x[1:] ** 2 + x[:-1] ** 2) * dt)))
+    n = int(round(window / dt))
+    if n >= x.size:
+        return np.array([math.sqrt(energy[-1] / (t[-1] - t[0]))])
+    return np.sqrt(np.maximum(energy[n:] - energy[:-n], 0.0) / (n * dt))
+
+
+def vibration_dose_value(t: np.ndarray, x: np.ndarray) -> float:
+    """(∫ x⁴ dt)^(1/4) over the record (trapezoids), m/s^1.75 for x in m/s²."""
+    return float(np.trapezoid(x ** 4, t) ** 0.25)
+
+
+def low_passed(t: np.ndarray, x: np.ndarray, corner_hz: float = JERK_LOWPASS_HZ) -> np.ndarray:
+    """``x`` through a 2nd-order Butterworth low-pass at ``corner_hz``, at rest at x[0]."""
+    _uniform(t)
+    w = 2 * math.pi * corner_hz
+    return x[0] + _filtered([([w ** 2], [1.0, math.sqrt(2) * w, w ** 2])], t, x - x[0])
+
+
+def kick(change: np.ndarray, direction: float, retrace: float) -> float:
+    """The first peak of ``direction * change`` that falls back by more than ``retrace``; else its maximum."""
+    along = direction * change
+    peak = 0
+    for i in range(1, along.size):
+        if along[i] > along[peak]:
+            peak = i
+        elif along[peak] - along[i] > retrace:
+            break
+    return float(along[peak])
+
+
+def response_delay(t: np.ndarray, change: np.ndarray, size: float, level: float = DELAY_LEVEL) -> float | None:
+    """Time from t[0] until |change| first reaches ``level * size``; None if it never does."""
+    reached = np.nonzero(np.abs(change) >= level * size)[0]
+    return float(t[reached[0]] - t[0]) if reached.size else None
+
+
+def comfort_metrics(t: np.ndarray, acceleration: np.ndarray, start: float, final: float,
+                    stable: bool = True) -> ComfortMetrics:
+    """The comfort figures of one load change starting at ``start`` (see the module docstring).
+
+    Parameters
+    ----------
+    t, acceleration : ndarray
+        Uniform sample times (s) and the vehicle acceleration (m/s²).
+    start : float
+        Time of the load change t0 (s).
+    final : float
+        The final acceleration (m/s²), which sets the direction and size of the change.
+    stable : bool
+        An unstable response has no comfort figures.
+    """
+    if not stable or not np.all(np.isfinite(acceleration)):
+        return ComfortMetrics()
+    after = t >= start
+    ta, a = t[after], acceleration[after]
+    change = a - a[0]
+    weighted = frequency_weighted(ta, change)
+    duration = float(ta[-1] - ta[0])
+    a_w = math.sqrt(float(np.trapezoid(weighted ** 2, ta)) / duration)
+    mtvv = float(np.max(running_rms(ta, weighted)))
+    jerk = np.gradient(low_passed(ta, a), ta)
+    size = abs(final - a[0])
+    direction = 1.0 if final >= a[0] else -1.0
+    return ComfortMetrics(a_w=a_w, mtvv=mtvv, vdv=vibration_dose_value(ta, weighted),
+                          peak_jerk_filtered=float(np.max(np.abs(jerk))),
+                          kick=kick(change, direction, KICK_RETRACE * size) if size > 0 else 0.0,
+                          response_delay=response_delay(ta, change, size) if size > 0 else 0.0)

@@ -1,0 +1,129 @@
+"""ISO 2631-1 comfort figures against the standard's table and closed-form integrals."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ajcli.comfort import (JERK_LOWPASS_HZ, MTVV_WINDOW, comfort_metrics, frequency_weighted, kick, low_passed,
+                           response_delay, running_rms, vibration_dose_value, wd_weighting)
+
+# ISO 2631-1:1997, Table 3 (principal frequency weightings, Wd column, factors x 1000) at the
+# nominal one-third-octave band centres 0.1 Hz to 250 Hz. The same values are reproduced in ISO 8041
+# and VDI 2057-1. The table's 10 Hz entry (212) is a known misprint of the standard: the filter of
+# its own Annex A (Table A.2) gives 202 there, as do ISO 8041's tables; it is checked separately.
+WD_TABLE_3 = {
+    0.1: 62.4, 0.125: 97.3, 0.16: 158, 0.2: 243, 0.25: 365, 0.315: 530, 0.4: 713, 0.5: 853,
+    0.63: 944, 0.8: 992, 1.0: 1011, 1.25: 1008, 1.6: 968, 2.0: 890, 2.5: 776, 3.15: 642, 4.0: 512,
+    5.0: 409, 6.3: 323, 8.0: 253, 12.5: 161, 16: 125, 20: 100, 25: 80.0, 31.5: 63.2, 40: 49.4,
+    50: 38.8, 63: 29.5, 80: 21.1, 100: 14.1, 125: 8.63, 160: 4.55, 200: 2.43, 250: 1.26,
+}
+
+
+@pytest.mark.parametrize("frequency, factor", sorted(WD_TABLE_3.items()))
+def test_wd_weighting_matches_iso_2631_table_3(frequency, factor):
+    # the table gives three significant figures: within 0.4 % (the 100 and 250 Hz entries round to 0.31 %)
+    assert wd_weighting(frequency) * 1000 == pytest.approx(factor, rel=4e-3)
+
+
+def test_wd_weighting_at_10_hz_follows_the_filter_not_the_misprint():
+    assert wd_weighting(10.0) * 1000 == pytest.approx(202, rel=3e-3)
+
+
+def test_wd_has_unit_gain_near_1_hz_and_falls_off_outside_the_band():
+    assert wd_weighting(1.0) == pytest.approx(1.011, rel=1e-3)
+    assert wd_weighting(0.01) < 1e-3 and wd_weighting(1000) < 1e-2
+
+
+def _sine(frequency, amplitude=1.0, duration=20.0, dt=1e-3):
+    t = np.arange(0.0, duration, dt)
+    return t, amplitude * np.sin(2 * math.pi * frequency * t)
+
+
+@pytest.mark.parametrize("frequency", [0.8, 4.0, 25.0])
+def test_weighted_sine_has_the_weighted_rms(frequency):
+    t, a = _sine(frequency, amplitude=2.0, dt=2e-4)     # linear interpolation between samples: sinc² error
+    w = frequency_weighted(t, a)
+    late = t >= 10.0                       # the 0.4 Hz high-pass has settled
+    rms = math.sqrt(np.mean(w[late] ** 2))
+    assert rms == pytest.approx(2.0 * wd_weighting(frequency) / math.sqrt(2), rel=2e-3)
+
+
+def test_running_rms_of_a_sine_over_whole_periods():
+    t, a = _sine(5.0, amplitude=3.0, duration=4.0)
+    r = running_rms(t, a, MTVV_WINDOW)
+    assert r.size == t.size - round(MTVV_WINDOW / 1e-3)
+    np.testing.assert_allclose(r, 3.0 / math.sqrt(2), rtol=1e-4)
+
+
+def test_running_rms_of_a_short_record_is_its_rms():
+    t = np.arange(0.0, 0.5, 1e-3)
+    r = running_rms(t, np.full(t.size, 2.0))
+    np.testing.assert_allclose(r, [2.0])
+
+
+def test_vdv_of_a_sine_is_closed_form():
+    # integral of sin^4 over whole periods is 3/8 of the time
+    t, a = _sine(2.0, amplitude=1.5, duration=5.0)
+    t, a = np.append(t, 5.0), np.append(a, 0.0)
+    assert vibration_dose_value(t, a) == pytest.approx(1.5 * (3 * 5.0 / 8) ** 0.25, rel=1e-6)
+
+
+def test_vdv_weights_peaks_more_than_rms():
+    # same r.m.s. (1), one signal constant, one with short bursts: VDV of the bursts is larger
+    t = np.linspace(0.0, 10.0, 10001)
+    steady = np.ones_like(t)
+    bursts = np.where((t % 1.0) < 0.1, math.sqrt(10.0), 0.0)
+    assert vibration_dose_value(t, bursts) > 1.5 * vibration_dose_value(t, steady)
+
+
+def test_low_pass_is_the_butterworth_steady_state():
+    t = np.arange(0.0, 3.0, 1e-4)
+    w_c = 2 * math.pi * JERK_LOWPASS_HZ
+    out = low_passed(t, np.sin(2 * math.pi * 0.5 * t) + 0.5 * np.sin(2 * math.pi * 10 * JERK_LOWPASS_HZ * t))
+    expected = np.zeros_like(t)
+    for amplitude, f in ((1.0, 0.5), (0.5, 10 * JERK_LOWPASS_HZ)):
+        h = w_c ** 2 / ((2j * math.pi * f) ** 2 + math.sqrt(2) * w_c * 2j * math.pi * f + w_c ** 2)
+        expected += amplitude * abs(h) * np.sin(2 * math.pi * f * t + np.angle(h))
+    late = t > 1.0
+    np.testing.assert_allclose(out[late], expected[late], atol=2e-4)
+
+
+def test_kick_and_delay_of_a_ramp_with_overshoot():
+    t = np.arange(0.0, 2.0, 1e-3)
+    # a = 0 until 0.1 s, then 1 - exp(-zeta w t) cos(...) : an underdamped step to 1
+    tau = np.clip(t - 0.1, 0.0, None)
+    zeta, w = 0.2, 2 * math.pi * 3.0
+    wd = w * math.sqrt(1 - zeta ** 2)
+    a = np.where(t >= 0.1, 1 - np.exp(-zeta * w * tau) * (np.cos(wd * tau) + zeta / math.sqrt(1 - zeta ** 2)
+                                                          * np.sin(wd * tau)), 0.0)
+    first_peak = 1 + math.exp(-zeta * math.pi / math.sqrt(1 - zeta ** 2))
+    assert kick(a, 1.0, 0.05) == pytest.approx(first_peak, rel=1e-3)
+    assert kick(-a, -1.0, 0.05) == pytest.approx(first_peak, rel=1e-3)
+    m = comfort_metrics(t, a, 0.1, 1.0)
+    assert m.kick == pytest.approx(first_peak, rel=1e-3)
+    delay = response_delay(t[t >= 0.1], a[t >= 0.1], 1.0, 0.1)
+    assert m.response_delay == delay and 0.0 < delay < 1 / 3.0 / 4
+
+
+def test_comfort_of_a_decaying_oscillation_is_larger_when_less_damped():
+    t = np.arange(0.0, 3.0, 1e-3)
+    tau = np.clip(t - 0.1, 0.0, None)
+    def response(zeta):
+        return np.where(t >= 0.1, 1 - np.exp(-zeta * 20 * tau) * np.cos(20 * tau), 0.0)
+    soft, harsh = comfort_metrics(t, response(0.7), 0.1, 1.0), comfort_metrics(t, response(0.05), 0.1, 1.0)
+    for name in ("a_w", "mtvv", "vdv", "peak_jerk_filtered", "kick"):
+        assert getattr(harsh, name) > getattr(soft, name), name
+
+
+def test_unstable_or_non_finite_gives_no_figures():
+    t = np.arange(0.0, 1.0, 1e-3)
+    assert comfort_metrics(t, np.ones_like(t), 0.1, 1.0, stable=False).a_w is None
+    bad = np.ones_like(t)
+    bad[5] = np.nan
+    assert comfort_metrics(t, bad, 0.1, 1.0).vdv is None
+
+
+def test_non_uniform_samples_are_refused():
+    with pytest.raises(ValueError, match="uniformly"):
+        frequency_weighted(np.array([0.0, 0.1, 0.3]), np.zeros(3))
