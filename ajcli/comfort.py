@@ -10,7 +10,11 @@ step (f5 = f6 = ∞). From the weighted acceleration a_w(t):
 - ``a_w``: its r.m.s. over the load change, from t0 to the end of the run (m/s²);
 - ``mtvv``: the maximum transient vibration value, the largest running r.m.s.
   over MTVV_WINDOW = 1 s (linear integration, ISO 2631-1 eq. 2) (m/s²);
-- ``vdv``: the vibration dose value (∫ a_w⁴ dt)^(1/4) (m/s^1.75).
+- ``vdv``: the vibration dose value (∫ a_w⁴ dt)^(1/4) (m/s^1.75);
+- ``residual_mtvv``: the MTVV of the Wd-weighted a - a_final from the end of the
+  transition on (filter at rest there): the vibration left once the requested
+  change is done. a_w, MTVV and VDV include the requested change itself, which
+  no strategy can remove; this one is what the ratings judge.
 
 Besides: ``peak_jerk_filtered``, the largest |da/dt| after a 2nd-order
 Butterworth low-pass at JERK_LOWPASS_HZ (the unfiltered jerk is dominated by the
@@ -32,7 +36,7 @@ import numpy as np
 import scipy.signal
 
 __all__ = ["WD_PARAMETERS", "MTVV_WINDOW", "JERK_LOWPASS_HZ", "DELAY_LEVEL", "COMFORT_DEFINITIONS",
-           "ComfortMetrics", "wd_transfer_function", "wd_weighting", "frequency_weighted",
+           "ComfortMetrics", "residual_mtvv", "wd_transfer_function", "wd_weighting", "frequency_weighted",
            "running_rms", "vibration_dose_value", "low_passed", "kick", "response_delay", "comfort_metrics"]
 
 #: ISO 2631-1:1997 Table A.2 / ISO 8041 Table 3.1, weighting Wd (Hz; Q dimensionless).
@@ -53,6 +57,8 @@ COMFORT_DEFINITIONS = {
     "mtvv": f"Maximum transient vibration value: the largest running r.m.s. of the Wd-weighted "
             f"acceleration over {MTVV_WINDOW:g} s (m/s²).",
     "vdv": "Vibration dose value (∫ a_w⁴ dt)^¼ of the Wd-weighted acceleration (m/s^1.75).",
+    "residual_mtvv": "MTVV of the Wd-weighted deviation a − a_final from the end of the transition on: the "
+                     "vibration left once the requested change is done (m/s²).",
     "peak_jerk_filtered": f"Largest |da/dt| after a 2nd-order Butterworth low-pass at "
                           f"{JERK_LOWPASS_HZ:g} Hz (m/s³).",
     "kick": "First peak of the acceleration change a − a(t0) in the direction of the load change (m/s²).",
@@ -67,6 +73,7 @@ class ComfortMetrics:
     a_w: float | None = None
     mtvv: float | None = None
     vdv: float | None = None
+    residual_mtvv: float | None = None
     peak_jerk_filtered: float | None = None
     kick: float | None = None
     response_delay: float | None = None
@@ -185,8 +192,13 @@ def response_delay(t: np.ndarray, change: np.ndarray, size: float, level: float 
     return float(t[reached[0]] - t[0]) if reached.size else None
 
 
+def residual_mtvv(t: np.ndarray, acceleration: np.ndarray, final: float) -> float:
+    """MTVV of the Wd-weighted ``acceleration - final`` (the filter at rest at t[0])."""
+    return float(np.max(running_rms(t, frequency_weighted(t, acceleration - final))))
+
+
 def comfort_metrics(t: np.ndarray, acceleration: np.ndarray, start: float, final: float,
-                    stable: bool = True) -> ComfortMetrics:
+                    transition_end: float | None = None, stable: bool = True) -> ComfortMetrics:
     """The comfort figures of one load change starting at ``start`` (see the module docstring).
 
     Parameters
@@ -197,6 +209,8 @@ def comfort_metrics(t: np.ndarray, acceleration: np.ndarray, start: float, final
         Time of the load change t0 (s).
     final : float
         The final acceleration (m/s²), which sets the direction and size of the change.
+    transition_end : float, optional
+        Where the residual vibration is taken from (s); default: ``start``.
     stable : bool
         An unstable response has no comfort figures.
     """
@@ -208,11 +222,13 @@ def comfort_metrics(t: np.ndarray, acceleration: np.ndarray, start: float, final
     weighted = frequency_weighted(ta, change)
     duration = float(ta[-1] - ta[0])
     a_w = math.sqrt(float(np.trapezoid(weighted ** 2, ta)) / duration)
-    mtvv = float(np.max(running_rms(ta, weighted)))
+    late = t >= (start if transition_end is None else transition_end)
+    residual = residual_mtvv(t[late], acceleration[late], final) if np.count_nonzero(late) >= 2 else 0.0
     jerk = np.gradient(low_passed(ta, a), ta)
     size = abs(final - a[0])
     direction = 1.0 if final >= a[0] else -1.0
-    return ComfortMetrics(a_w=a_w, mtvv=mtvv, vdv=vibration_dose_value(ta, weighted),
+    return ComfortMetrics(a_w=a_w, mtvv=float(np.max(running_rms(ta, weighted))),
+                          vdv=vibration_dose_value(ta, weighted), residual_mtvv=residual,
                           peak_jerk_filtered=float(np.max(np.abs(jerk))),
                           kick=kick(change, direction, KICK_RETRACE * size) if size > 0 else 0.0,
                           response_delay=response_delay(ta, change, size) if size > 0 else 0.0)

@@ -8,11 +8,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .comfort import ComfortMetrics, comfort_metrics
 from .discretize import spectral_radius
 from .errors import DesignError
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
 from .executor import parallel_map
+from .rating import Rating, Recommendation, rate, recommend
 from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid,
                     loop_response, margin_curve)
 from .reduction import ThreeMassModel
@@ -136,6 +138,9 @@ class GearDesign:
     compensated: CompensatedSummary
     scenarios: dict[str, dict[str, LoadChangeMetrics]]
     loop_response: LoopResponse | None = None
+    comfort: dict[str, dict[str, ComfortMetrics]] = dataclasses.field(default_factory=dict)
+    ratings: dict[str, dict[str, Rating]] = dataclasses.field(default_factory=dict)
+    recommendation: Recommendation | None = None
 
     @property
     def structure(self) -> GearStructure:
@@ -151,6 +156,11 @@ class GearDesign:
         out["compensated"] = self.compensated.to_dict()
         out["scenarios"] = {name: {k: m.to_dict() for k, m in by_strategy.items()}
                             for name, by_strategy in self.scenarios.items()}
+        out["comfort"] = {name: {k: m.to_dict() for k, m in by_strategy.items()}
+                          for name, by_strategy in self.comfort.items()}
+        out["ratings"] = {name: {k: r.to_dict() for k, r in by_strategy.items()}
+                          for name, by_strategy in self.ratings.items()}
+        out["recommendation"] = self.recommendation.to_dict() if self.recommendation else None
         return out
 
 
@@ -180,6 +190,31 @@ def _analyse_gear(job: tuple[Vehicle, int]) -> tuple[GearControl, CompensatedSum
     gains = (k, 10 * k, 20 * k)
     return (gear_control(vehicle, structure, gains, curve=True, scan_gains=False),
             compensated_summary(vehicle, structure), loop_response(structure, gains))
+
+
+def linear_verdicts(control: GearControl, compensated: CompensatedSummary) -> dict[str, bool]:
+    """Per strategy with a linear verdict on the detailed chain at the file's dead times, that verdict.
+
+    The P-loop strategy has the sampled P loop's; a strategy designed for the dead time
+    (the compensated feedback) the compensated loop's on the detailed chain.
+    """
+    out = {s.name: compensated.stable for s in strategies.strategies() if s.designed_for_dead_time}
+    p_loop = strategies.p_loop_strategy()
+    if p_loop is not None:
+        out[p_loop.name] = control.p_control.sampled.stable
+    return out
+
+
+def _verdicts(vehicle: Vehicle, control: GearControl, compensated: CompensatedSummary,
+              metrics: dict[str, dict[str, LoadChangeMetrics]], comfort: dict[str, dict[str, ComfortMetrics]]
+              ) -> tuple[dict[str, dict[str, Rating]], Recommendation]:
+    """The ratings of every load change of one gear and the gear's recommendation (rating.py)."""
+    ratings = {name: {k: rate(m, comfort[name][k], vehicle.report) for k, m in per.items()}
+               for name, per in metrics.items()}
+    p_loop = strategies.p_loop_strategy()
+    return ratings, recommend(ratings, vehicle.controller.feedback_gain, control.affordable_gain,
+                              control.safety_factor, [s.name for s in strategies.strategies() if "gain" in s.swept],
+                              p_loop.name if p_loop else None, linear_verdicts(control, compensated))
 
 
 def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int, ThreeMassModel]]) -> Trace:
@@ -216,14 +251,22 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
     models = {c.structure.gear: c.structure.three_mass for c, _, _ in analysed}
     cases = tuple(Case(g, s, vehicle.ecu.measurement_dead_time, vehicle.ecu.actuator_dead_time, k)
                   for g in chosen for s in strategies.names())
-    traces, metrics = {}, {g: {} for g in chosen}
+    traces, metrics, comfort = {}, {g: {} for g in chosen}, {g: {} for g in chosen}
     work = [(vehicle, cases, scenario, models) for scenario in vehicle.scenarios]
     for scenario, trace in zip(vehicle.scenarios, parallel_map(_simulate_scenario, work, jobs)):
         traces[scenario.name] = (cases, trace)
         for i, case in enumerate(cases):
-            metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = trace_metrics(
-                vehicle, scenario, trace, i)
+            m = trace_metrics(vehicle, scenario, trace, i)
+            metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = m
+            transition = float(trace.transition_time[i]) or vehicle.controller.transition_time
+            comfort[case.gear].setdefault(scenario.name, {})[case.strategy] = comfort_metrics(
+                trace.t, trace.acceleration[i], scenario.start, float(trace.final_acceleration[i]),
+                scenario.start + transition, m.stable)
         if progress:
             progress(f"scenario {scenario.name}")
-    return DesignResult(vehicle, tuple(GearDesign(c, comp, metrics[c.structure.gear], response)
-                                       for c, comp, response in analysed), traces)
+    gears_out = []
+    for c, comp, response in analysed:
+        g = c.structure.gear
+        ratings, recommendation = _verdicts(vehicle, c, comp, metrics[g], comfort[g])
+        gears_out.append(GearDesign(c, comp, metrics[g], response, comfort[g], ratings, recommendation))
+    return DesignResult(vehicle, tuple(gears_out), traces)

@@ -121,6 +121,24 @@ DEFAULT_SCENARIOS = (Scenario("tip-in", (0.0, 150.0)),)
 
 
 @dataclass(frozen=True)
+class ReportThresholds:
+    """``[report]``: the absolute limits the report rates each load change by (good / acceptable).
+
+    ``oscillation_*`` in rad/s (peak-to-peak of y after the transition), ``overshoot_*``
+    as a fraction of the change, ``residual_mtvv_*`` in m/s² (ajcli.comfort). The default
+    comfort limits are ISO 2631-1:1997 Annex C: 0.315 m/s² is the top of "not
+    uncomfortable"; 0.05 m/s² a few times the perception threshold (0.015 m/s² peak).
+    """
+
+    oscillation_good: float = 0.1
+    oscillation_acceptable: float = 0.5
+    overshoot_good: float = 0.05
+    overshoot_acceptable: float = 0.10
+    residual_mtvv_good: float = 0.05
+    residual_mtvv_acceptable: float = 0.315
+
+
+@dataclass(frozen=True)
 class Vehicle:
     """A validated P2 hybrid vehicle: the detailed driveline and its controller."""
 
@@ -136,6 +154,7 @@ class Vehicle:
     controller: Controller
     road: Road = Road()
     scenarios: tuple[Scenario, ...] = DEFAULT_SCENARIOS
+    report: ReportThresholds = ReportThresholds()
     source: str = ""
     source_text: str = field(default="", repr=False, compare=False)
 
@@ -185,7 +204,7 @@ class Vehicle:
 
 # --------------------------------------------------------------------------- reading
 
-_TOP_KEYS = ("format", "vehicle", "road", "inertias", "couplings", "ecu", "controller", "scenario")
+_TOP_KEYS = ("format", "vehicle", "road", "inertias", "couplings", "ecu", "controller", "scenario", "report")
 _COUPLING_KEYS = {name: ("stiffness", "damping") for name in COUPLING_NAMES}
 _COUPLING_KEYS["torsional_damper"] += ("twist", "torque", "hysteresis")
 _COUPLING_KEYS["drive_shaft"] += ("backlash",)
@@ -238,7 +257,7 @@ def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
     parts = dict(
         body=_read_body(root), inertias=_read_inertias(root), couplings=_read_couplings(root),
         ecu=_read_ecu(root), controller=_read_controller(root), road=_read_road(root),
-        scenarios=_read_scenarios(root),
+        scenarios=_read_scenarios(root), report=_read_report(root),
     )
     if problems:
         raise VehicleFileError(source, problems)
@@ -374,3 +393,20 @@ def _read_scenarios(root: TableReader) -> tuple[Scenario, ...]:
             t.problem("ice_torque", "before and after must differ (no load change)")
         out.append(Scenario(name, torque, start, duration))
     return tuple(out)
+
+
+_REPORT_CRITERIA = ("oscillation", "overshoot", "residual_mtvv")
+
+
+def _read_report(root: TableReader) -> ReportThresholds:
+    keys = tuple(f"{c}_{level}" for c in _REPORT_CRITERIA for level in ("good", "acceptable"))
+    t = root.table("report", keys, required=False)
+    if t is None:
+        return ReportThresholds()
+    defaults = ReportThresholds()
+    values = {k: t.number(k, getattr(defaults, k), minimum="positive") for k in keys}
+    for c in _REPORT_CRITERIA:
+        good, acceptable = values[f"{c}_good"], values[f"{c}_acceptable"]
+        if good is not None and acceptable is not None and good > acceptable:
+            t.problem(f"{c}_good", f"must not exceed {c}_acceptable ({acceptable:g}), got {good:g}")
+    return ReportThresholds(**{k: (getattr(defaults, k) if v is None else v) for k, v in values.items()})

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ajcli.comfort import (JERK_LOWPASS_HZ, MTVV_WINDOW, comfort_metrics, frequency_weighted, kick, low_passed,
-                           response_delay, running_rms, vibration_dose_value, wd_weighting)
+                           residual_mtvv, response_delay, running_rms, vibration_dose_value, wd_weighting)
 
 # ISO 2631-1:1997, Table 3 (principal frequency weightings, Wd column, factors x 1000) at the
 # nominal one-third-octave band centres 0.1 Hz to 250 Hz. The same values are reproduced in ISO 8041
@@ -112,7 +112,9 @@ def test_comfort_of_a_decaying_oscillation_is_larger_when_less_damped():
     def response(zeta):
         return np.where(t >= 0.1, 1 - np.exp(-zeta * 20 * tau) * np.cos(20 * tau), 0.0)
     soft, harsh = comfort_metrics(t, response(0.7), 0.1, 1.0), comfort_metrics(t, response(0.05), 0.1, 1.0)
-    for name in ("a_w", "mtvv", "vdv", "peak_jerk_filtered", "kick"):
+    soft, harsh = (comfort_metrics(t, response(z), 0.1, 1.0, transition_end=0.4) for z in (0.7, 0.05))
+    assert soft.residual_mtvv < 0.01 < 0.1 < harsh.residual_mtvv
+    for name in ("a_w", "mtvv", "vdv", "residual_mtvv", "peak_jerk_filtered", "kick"):
         assert getattr(harsh, name) > getattr(soft, name), name
 
 
@@ -127,3 +129,13 @@ def test_unstable_or_non_finite_gives_no_figures():
 def test_non_uniform_samples_are_refused():
     with pytest.raises(ValueError, match="uniformly"):
         frequency_weighted(np.array([0.0, 0.1, 0.3]), np.zeros(3))
+
+
+def test_residual_mtvv_of_a_decaying_sine_after_settling_is_its_weighted_rms_bound():
+    # a constant final value and nothing else: no residual; a 3 Hz sine of 0.2 m/s^2 on top: its weighted
+    # running r.m.s. once the filter has settled (MTVV is at least that, a bit more from the start transient)
+    t = np.arange(0.0, 6.0, 1e-3)
+    assert residual_mtvv(t, np.full(t.size, 2.0), 2.0) == pytest.approx(0.0, abs=1e-12)
+    value = residual_mtvv(t, 2.0 + 0.2 * np.sin(2 * math.pi * 3.0 * t), 2.0)
+    steady = 0.2 * wd_weighting(3.0) / math.sqrt(2)
+    assert steady * 0.999 < value < steady * 1.1

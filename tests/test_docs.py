@@ -173,7 +173,7 @@ def _attribute(vehicle, key: str):
         return coupling.characteristic if name in ("twist", "torque") else getattr(coupling, name)
     if table == "scenario[]":
         return getattr(vehicle.scenarios[0], name)
-    if table in ("road", "controller", "ecu"):
+    if table in ("road", "controller", "ecu", "report"):
         return getattr(getattr(vehicle, table), name)
     raise LookupError(key)
 
