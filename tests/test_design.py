@@ -79,3 +79,20 @@ def test_parallel_and_serial_designs_are_identical(sedan):
     one = dumps(design(sedan, gears=(2, 6), jobs=1).to_dict())
     two = dumps(design(sedan, gears=(2, 6), jobs=2).to_dict())
     assert one == two
+
+
+def test_results_json_has_comfort_ratings_and_a_recommendation(hard_result):
+    data = json.loads(dumps(hard_result.to_dict()))
+    for g, gear in zip(data["gears"], hard_result.gears):
+        for name, per in g["scenarios"].items():
+            assert set(g["comfort"][name]) == set(per) == set(g["ratings"][name])
+            for strategy, m in per.items():
+                rating = g["ratings"][name][strategy]["rating"]
+                assert rating in ("good", "acceptable", "poor", "unstable")
+                assert (rating == "unstable") == (not m["stable"])
+                assert (g["comfort"][name][strategy]["mtvv"] is None) == (not m["stable"])
+        rec = g["recommendation"]
+        assert set(rec) == {"strategy", "gain", "rating", "reason", "gain_simulated"}
+        # K = 150 is far above what P feedback affords on the SUV: never recommended above the affordable gain
+        if rec["strategy"] == "p_feedback":
+            assert rec["gain"] <= gear.control.affordable_gain
