@@ -174,7 +174,9 @@ def _dask_client(kind: str, target: Any) -> Iterator[_Dask]:
         if kind == "local":
             cluster = stack.enter_context(distributed.LocalCluster(
                 n_workers=target or default_jobs(), threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, silence_logs=logging.ERROR))
+                # The scheduler always starts an HTTP server; a fixed port (8787 by default) clashes
+                # with any other cluster on the machine, so take a free one.
+                dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR))
             address, describe = cluster, f"local:{target or default_jobs()}"
         else:
             address, describe = target, target
