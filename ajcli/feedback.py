@@ -211,6 +211,19 @@ class CompensatedFeedback:
         bank.equilibria = np.stack([c.model.equilibrium(1.0) for c in controllers])
         return bank
 
+    @classmethod
+    def from_design(cls, design: CompensatorDesign, unit_equilibrium: np.ndarray) -> CompensatedFeedback:
+        """A controller that steps ``design`` as given (e.g. read back from an export).
+
+        ``unit_equilibrium`` is the model state at rest per N m of ICE torque
+        (:meth:`reset`). It carries no model, so the analysis methods are unavailable.
+        """
+        ctrl = cls.__new__(cls)
+        ctrl.model, ctrl.ecu, ctrl.gain, ctrl.poles = None, None, np.asarray(design.gain), None
+        ctrl.design, ctrl.equilibria = design, np.asarray(unit_equilibrium, dtype=float)
+        ctrl.reset(0.0)
+        return ctrl
+
     @property
     def plan_length(self) -> int:
         return self.design.plan_length
