@@ -221,12 +221,18 @@ def _margin_table(results: list[GearControl], with_gains: bool) -> str:
 FORMATS = ("html", "pdf", "json")
 
 
-def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str, ...]:
-    chosen = tuple(dict.fromkeys(v.strip().lower() for v in value.split(",") if v.strip()))
-    unknown = [v for v in chosen if v not in FORMATS]
-    if unknown or not chosen:
-        raise click.BadParameter(f"{', '.join(unknown) or 'nothing'}: choose from {', '.join(FORMATS)}")
-    return chosen
+def _format_list(allowed: tuple[str, ...]) -> Callable:
+    """A click callback reading a comma-separated list of formats out of ``allowed``."""
+    def callback(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str, ...]:
+        chosen = tuple(dict.fromkeys(v.strip().lower() for v in value.split(",") if v.strip()))
+        unknown = [v for v in chosen if v not in allowed]
+        if unknown or not chosen:
+            raise click.BadParameter(f"{', '.join(unknown) or 'nothing'}: choose from {', '.join(allowed)}")
+        return chosen
+    return callback
+
+
+_formats = _format_list(FORMATS)
 
 
 class _Silent:
@@ -347,3 +353,49 @@ def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario:
         click.echo(to_csv(result), nl=False)
     else:
         click.echo(stability_map(result), nl=False)
+
+
+@main.command("export", context_settings=CONTEXT)
+@click.argument("file", type=click.Path(dir_okay=False))
+@gear_option
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="export", show_default=True,
+              help="Folder to write PREFIX.h, PREFIX.c, PREFIX.json and PREFIX.mat into.")
+@click.option("--format", "formats", default="c,json,mat", show_default=True,
+              callback=_format_list(("c", "json", "mat")), help="Comma-separated: c, json, mat.")
+@click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
+              help="Number type of the C code (JSON and MAT always hold doubles).")
+@click.option("--prefix", default="ajc", show_default=True,
+              help="Start of every generated C name (a C identifier) and of the file names.")
+@_domain_errors
+def export_command(file: str, gears: tuple[int, ...], out_dir: str, formats: tuple[str, ...], precision: str,
+                   prefix: str) -> None:
+    """The designed controller of every gear, ready for an ECU: C99 code, JSON and MAT data.
+
+    Per gear: the discretised observer, the input histories with their weights
+    (fractional dead times included), the predictor's window terms, the P gain,
+    the EM torque limit, and per scenario the ICE plan and reference sampled at
+    the ECU rate. Prints what a step costs on the target. Same input, same bytes.
+
+    \b
+    Example:
+      ajcli export vehicles/p2-sedan-8at.toml --out build
+      ajcli export vehicles/p2-suv-7at-lash.toml --gear 2 --format c --precision single --prefix suv
+    """
+    from .export import build_export
+    from .export.c import check_prefix
+    from .export.cost import cost_table, target_costs
+    from .export.files import export_files
+    from .output import write_folder_atomic
+
+    check_prefix(prefix)
+    vehicle = load_vehicle(file)
+    exp = build_export(vehicle, select_gears(vehicle, gears))
+    outputs = export_files(exp, formats, prefix, precision)
+    try:
+        written = write_folder_atomic(Path(out_dir), outputs)
+    except OSError as err:
+        raise click.ClickException(f"{out_dir}: cannot write the export: {err.strerror or err}") from err
+    click.echo(f"{file}: wrote {', '.join(str(p) for p in written)}")
+    headers, rows = cost_table(target_costs(exp, precision))
+    click.echo(f"cost of the C step on the target ({precision}; sizes for this machine's ABI):")
+    click.echo(render_table(headers, rows))

@@ -86,13 +86,18 @@ class ScenarioTable:
     ice_torque: np.ndarray       # N m, (J,)
     reference: np.ndarray        # rad/s, (J,)
 
-    def plan(self, k: int, plan_length: int) -> tuple[np.ndarray, float]:
-        """ICE plan (now and the next ``plan_length - 1`` samples) and reference of sample ``k``."""
-        j = k - self.start_sample
-        if j < 0:
-            return np.full(plan_length, self.ice_torque_before), self.reference_before
+    def sequence(self, samples: int, plan_length: int) -> tuple[np.ndarray, np.ndarray]:
+        """ICE plans (samples, plan_length) and references (samples,) of samples 0 .. samples-1.
+
+        Row k holds the ICE torque of sample k and of the next ``plan_length - 1`` samples.
+        """
+        j = np.arange(samples) - self.start_sample
         last = self.ice_torque.size - 1
-        return self.ice_torque[np.minimum(j + np.arange(plan_length), last)], float(self.reference[min(j, last)])
+        index = np.minimum(np.maximum(j, 0)[:, None] + np.arange(plan_length), last)
+        before = j < 0
+        plans = np.where(before[:, None], self.ice_torque_before, self.ice_torque[index])
+        references = np.where(before, self.reference_before, self.reference[np.minimum(np.maximum(j, 0), last)])
+        return plans, references
 
 
 @dataclass(frozen=True)
@@ -188,6 +193,12 @@ def _table(vehicle: Vehicle, scenario: Scenario, model, cf: CompensatedFeedback)
                          s.ice_torque, s.reference)
 
 
-def rebuild_controller(gear: GearExport) -> CompensatedFeedback:
-    """A controller that steps the exported arrays of ``gear`` (e.g. read back from a file)."""
-    return CompensatedFeedback.from_design(gear.design, gear.equilibrium)
+def rebuild_controller(*gears: GearExport) -> CompensatedFeedback:
+    """A controller that steps the exported arrays of ``gears`` (e.g. read back from a file).
+
+    One gear: a single controller; several: one batch whose axis 0 runs over them.
+    """
+    if len(gears) == 1:
+        return CompensatedFeedback.from_design(gears[0].design, gears[0].equilibrium)
+    return CompensatedFeedback.from_design(CompensatorDesign.stack([g.design for g in gears]),
+                                           np.stack([g.equilibrium for g in gears]))

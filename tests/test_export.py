@@ -1,0 +1,342 @@
+"""ajcli export: the generated C, JSON and MAT against the Python controller they come from.
+
+The reference is :class:`ajcli.feedback.CompensatedFeedback` stepped on the
+measurement sequence that a closed-loop simulation of every gear recorded
+(``Trace.y_measured``); the simulation's own EM commands check the exported
+ICE plan and reference tables.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ajcli import __version__
+from ajcli.cli import main
+from ajcli.errors import DesignError
+from ajcli.export import build_export, rebuild_controller
+from ajcli.export.c import check_prefix, comment_text, string_literal
+from ajcli.export.cost import step_multiply_adds, target_costs
+from ajcli.export.files import export_files
+from ajcli.export.harness import STRICT_FLAGS, build_library, compiler, replay
+from ajcli.export.json_file import ExportFileError, from_json, to_json
+from ajcli.export.mat_file import from_mat, to_mat
+from ajcli.feedback import CompensatedFeedback
+from ajcli.simulation import Case, Trace, simulate
+from ajcli.structure import gear_structure
+from ajcli.vehicle import Vehicle, load_vehicle
+
+from conftest import ROOT, SEDAN, SUV
+
+FRACTIONAL = ROOT / "tests" / "data" / "p2-compact-6dct-fractional.toml"
+VEHICLES = {"sedan": SEDAN, "suv": SUV, "fractional": FRACTIONAL}
+NO_COMPILER = "no C compiler (cc or $CC) on this machine: the generated C cannot be compiled and compared"
+
+
+@dataclass
+class Loop:
+    """A vehicle, its export and a closed-loop simulation of every gear per scenario."""
+
+    vehicle: Vehicle
+    export: object
+    traces: list[Trace]
+    python: dict[tuple[int, int], np.ndarray]     # (gear row, scenario) -> CompensatedFeedback.step commands
+
+
+def _python_commands(gears, si: int, y: np.ndarray) -> np.ndarray:
+    """CompensatedFeedback.step, all ``gears`` as one batch, on ``y`` (gear, sample) with scenario ``si``."""
+    ctrl = rebuild_controller(*gears)
+    tables = [g.scenarios[si] for g in gears]
+    ctrl.reset(np.array([t.ice_torque_before for t in tables]))
+    plans, refs = zip(*(t.sequence(y.shape[1], gears[0].plan_length) for t in tables))
+    plans, refs = np.stack(plans), np.stack(refs)
+    return np.stack([ctrl.step(y[:, k], plans[:, k], refs[:, k]) for k in range(y.shape[1])], axis=1)
+
+
+def _single_commands(ctrl: CompensatedFeedback, gear, y: np.ndarray) -> np.ndarray:
+    table = gear.scenarios[0]
+    ctrl.reset(table.ice_torque_before)
+    plans, refs = table.sequence(y.size, gear.plan_length)
+    return np.array([ctrl.step(y[k], plans[k], refs[k]) for k in range(y.size)])
+
+
+@pytest.fixture(scope="module", params=list(VEHICLES))
+def loop(request) -> Loop:
+    vehicle = load_vehicle(VEHICLES[request.param])
+    exp = build_export(vehicle, vehicle.gears)
+    models = {g: gear_structure(vehicle, g).three_mass for g in vehicle.gears}
+    e, k = vehicle.ecu, vehicle.controller.feedback_gain
+    cases = [Case(g, "compensated", e.measurement_dead_time, e.actuator_dead_time, k) for g in vehicle.gears]
+    traces = [simulate(vehicle, cases, s, models) for s in vehicle.scenarios]
+    python = {}
+    for si, trace in enumerate(traces):
+        for i, u in enumerate(_python_commands(exp.gears, si, trace.y_measured)):
+            python[(i, si)] = u
+    return Loop(vehicle, exp, traces, python)
+
+
+@pytest.fixture(scope="module")
+def library(loop, tmp_path_factory):
+    """The generated C of ``loop``'s vehicle compiled with the strict flags, per precision."""
+    if compiler() is None:
+        pytest.skip(NO_COMPILER)
+    built = {}
+
+    def get(precision: str):
+        if precision not in built:
+            folder = tmp_path_factory.mktemp(f"c-{precision}")
+            built[precision] = build_library(export_files(loop.export, ("c",), "ajc", precision), "ajc", folder)
+        return built[precision]
+    return get
+
+
+def _relative(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest difference relative to the largest command of the sequence."""
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+# ---------------------------------------------------------------------------- Python side
+
+def test_tables_reproduce_the_closed_loop(loop):
+    """The exported ICE plan and reference give the commands the simulation applied."""
+    for (i, si), u in loop.python.items():
+        recorded = loop.traces[si].em_command[i]
+        assert np.max(np.abs(recorded)) > 1e-3
+        assert _relative(u, recorded) <= 1e-12, (loop.vehicle.name, i, si)
+
+
+def test_rebuilt_controller_is_the_designed_one(loop):
+    """rebuild_controller steps exactly like a CompensatedFeedback designed afresh."""
+    v, gear = loop.vehicle, loop.export.gears[-1]
+    c = v.controller
+    designed = CompensatedFeedback(gear_structure(v, gear.gear).three_mass, v.ecu, c.feedback_gain,
+                                   c.observer_bandwidth, c.em_torque_limit)
+    y = loop.traces[0].y_measured[-1]
+    np.testing.assert_array_equal(_single_commands(designed, gear, y),
+                                  _single_commands(rebuild_controller(gear), gear, y))
+    assert _relative(_single_commands(designed, gear, y), loop.python[(len(loop.export.gears) - 1, 0)]) < 1e-13
+
+
+@pytest.mark.parametrize("loop", ["fractional"], indirect=True)
+def test_clipping_and_fractional_parts_are_exercised(loop):
+    clipped = sum(int(np.sum(np.abs(u) == 0.1)) for u in loop.python.values())
+    assert clipped > 10
+    d = loop.export.gears[0].design
+    assert np.any(d.ice_before != 0) and np.any(d.em_before != 0) and np.any(d.plan_matrix[:, -1] != 0)
+
+
+@pytest.mark.parametrize("fmt", ["json", "mat"])
+def test_data_files_round_trip(loop, fmt):
+    """Load the file, rebuild every controller in Python: the same commands, bit for bit."""
+    back = from_json(to_json(loop.export)) if fmt == "json" else from_mat(to_mat(loop.export))
+    assert back.ecu == loop.export.ecu and back.controller == loop.export.controller
+    assert back.vehicle_sha256 == loop.export.vehicle_sha256
+    for si, trace in enumerate(loop.traces):
+        for i, u in enumerate(_python_commands(back.gears, si, trace.y_measured)):
+            np.testing.assert_array_equal(u, loop.python[(i, si)])
+
+
+# ---------------------------------------------------------------------------- the C code
+
+def _operand_scale(gear, si: int) -> float:
+    """Size of the P law's operands, K max|r|: u is their difference, often a small one."""
+    return float(gear.design.gain * np.max(np.abs(gear.scenarios[si].reference)))
+
+
+def _c_deviations(loop, lib) -> tuple[float, float]:
+    """Largest |u_C - u_Python| relative to K max|r| and relative to max|u|, over gears and scenarios."""
+    to_operands = to_command = 0.0
+    for (i, si), u in loop.python.items():
+        gear = loop.export.gears[i]
+        c = replay(lib, gear.gear, si, gear.scenarios[si].start_sample, loop.traces[si].y_measured[i])
+        to_operands = max(to_operands, float(np.max(np.abs(c - u))) / _operand_scale(gear, si))
+        to_command = max(to_command, _relative(c, u))
+    return to_operands, to_command
+
+
+def test_c_double_equals_python(loop, library, capsys):
+    """Double: equal to 1e-12 of the P law's operands (rounding only: the same arithmetic, other order)."""
+    to_operands, to_command = _c_deviations(loop, library("double"))
+    with capsys.disabled():
+        print(f"\n{loop.vehicle.source}: double C - Python: {to_operands:.2g} of K max|r|, "
+              f"{to_command:.2g} of max|u|")
+    assert to_operands <= 1e-12
+
+
+def test_c_single_precision_deviation(loop, library, capsys):
+    """Single precision: the largest deviation from the double controller, reported and bounded."""
+    to_operands, to_command = _c_deviations(loop, library("single"))
+    with capsys.disabled():
+        print(f"\n{loop.vehicle.source}: single C - Python: {to_operands:.2g} of K max|r|, "
+              f"{to_command:.2g} of max|u|")
+    assert 1e-9 < to_operands < 1e-4       # float arithmetic (not double), still close to the design
+
+
+def test_sizes_the_cost_reports_are_the_compiled_ones(loop, library):
+    lib = library("double")
+    cost = target_costs(loop.export, "double")[0]
+    assert lib.harness_state_bytes() == cost.state_bytes
+    assert lib.harness_gear_bytes() == cost.constant_bytes
+    table = loop.export.gears[0].scenarios
+    data = sum(8 * (s.ice_torque.size + s.reference.size) for s in table)
+    assert cost.table_bytes == data + len(table) * lib.harness_table_bytes()
+
+
+def test_unknown_gear_and_scenario_are_refused_by_the_c_api(loop, library):
+    lib = library("double")
+    assert lib.harness_init(0, 99, 0.0) == -1
+    assert lib.harness_init(0, loop.export.gears[0].gear, 0.0) == 0
+    y = np.zeros(3)
+    with pytest.raises(AssertionError, match="returned -1"):
+        replay(lib, loop.export.gears[0].gear, 7, 0, y)
+
+
+# ---------------------------------------------------------------------------- the code's shape
+
+@pytest.fixture(scope="module")
+def sedan_export():
+    v = load_vehicle(SEDAN)
+    return build_export(v, (1, 8))
+
+
+def test_generated_c_follows_the_rules(sedan_export):
+    files = export_files(sedan_export, ("c",), "ecu1", "double")
+    source, header = files["ecu1.c"], files["ecu1.h"]
+    assert re.findall(r"#include\s*(\S+)", source) == ['"ecu1.h"'] and "#include" not in header
+    for word in ("malloc", "free(", "calloc", "static ecu1_real", "goto"):
+        assert word not in source
+    loops = re.findall(r"for \(([^)]*)\)", source)
+    assert loops and all(re.fullmatch(r"(\w+) = 0; \1 < (ECU1_[A-Z_]+|\d+); \+\+\1", spec) for spec in loops)
+    functions = re.findall(r"^\S.*\b(ecu1_\w+)\(", source, re.M)
+    for name in set(functions):                       # no recursion: no function calls itself
+        body = source.split(name + "(", 1)[1].split("\n}\n", 1)[0]
+        assert name + "(" not in body
+    assert "ecu1_real ecu1_step(ecu1_state *state, ecu1_real y_measured" in header
+    assert "int ecu1_init(ecu1_state *state, int gear);" in header
+
+
+def test_single_precision_literals_carry_f(sedan_export):
+    source = export_files(sedan_export, ("c",), "ajc", "single")["ajc.c"]
+    data = source.split("ajc_gears[AJC_GEAR_COUNT] = {", 1)[1]
+    numbers = re.findall(r"(?<![\w.])-?\d+\.\d*(?:e[-+]?\d+)?f?|(?<![\w.])-?\d+e[-+]?\d+f?", data)
+    assert len(numbers) > 500 and all(n.endswith("f") for n in numbers)
+    assert "typedef float ajc_real;" in export_files(sedan_export, ("c",), "ajc", "single")["ajc.h"]
+
+
+def test_double_literals_read_back_exactly(sedan_export):
+    source = export_files(sedan_export, ("c",), "ajc", "double")["ajc.c"]
+    block = source.split("/* ad */ ", 1)[1].split("/* c */", 1)[0]
+    values = [float(x) for x in re.findall(r"-?\d+\.\d+(?:e[-+]?\d+)?|-?\d+e[-+]?\d+", block)]
+    np.testing.assert_array_equal(np.array(values).reshape(4, 4), sedan_export.gears[0].design.ad)
+
+
+def test_header_comment_names_file_hash_version_parameters(sedan_export):
+    header = export_files(sedan_export, ("c",), "ajc", "double")["ajc.h"]
+    digest = hashlib.sha256(SEDAN.read_bytes()).hexdigest()
+    for text in ("vehicle file: p2-sedan-8at.toml", f"SHA-256: {digest}", f"ajcli {__version__}",
+                 "feedback_gain_Nms_per_rad = 30.0", "measurement_dead_time_s = 0.01", "gears: 1 8"):
+        assert text in header
+
+
+def test_same_input_same_bytes(sedan_export):
+    again = build_export(load_vehicle(SEDAN), (1, 8))
+    for fmt, prec in (("c", "double"), ("c", "single"), ("json", "double"), ("mat", "double")):
+        assert export_files(sedan_export, (fmt,), "ajc", prec) == export_files(again, (fmt,), "ajc", prec)
+
+
+def test_multiply_adds_by_hand():
+    # 4x4 products: e_horizon xi, ad xi, ad window, e_horizon g (64); the plan 4 P; c . x twice (8);
+    # the four delayed-input columns (16); observer gain, ice_step, em_step (12); the gain (1)
+    assert step_multiply_adds(9) == 64 + 36 + 8 + 16 + 12 + 1
+
+
+@pytest.mark.parametrize("prefix", ["1abc", "_ajc", "int", "a-b", "", "x" * 20, "ajc;"])
+def test_prefix_that_is_not_a_c_identifier(prefix):
+    with pytest.raises(DesignError, match="C identifier"):
+        check_prefix(prefix)
+
+
+def test_names_are_escaped_in_comments_and_strings():
+    assert "*/" not in comment_text("a */ b ??/ c\nd \u00fc")
+    assert comment_text("\u00fc") == "\\u00fc"
+    assert string_literal('say "hi" ??= \\ \u00fc') == '"say \\"hi\\" \\?\\?= \\\\ \\303\\274"'
+
+
+def test_hostile_names_compile(vehicle_from, tmp_path):
+    if compiler() is None:
+        pytest.skip(NO_COMPILER)
+    v = vehicle_from(('name = "Reference P2 PHEV sedan, 8-speed automatic"', 'name = "*/ evil ??/ \\" \\u00fc"'),
+                     ('name = "tip-in"', 'name = "tip */ in \\n ??="'))
+    files = export_files(build_export(v, (2,)), ("c",), "ajc", "single")
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    done = subprocess.run([compiler(), *STRICT_FLAGS, "-fsyntax-only", str(tmp_path / "ajc.c")],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
+def test_json_that_is_not_an_export():
+    with pytest.raises(ExportFileError, match="not an ajcli controller export"):
+        from_json('{"format": 1}', "x.json")
+
+
+# ---------------------------------------------------------------------------- command line
+
+def test_cli_writes_c_json_mat_for_eight_gears(tmp_path):
+    out = tmp_path / "build"
+    result = CliRunner().invoke(main, ["export", str(SEDAN), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in out.iterdir()) == ["ajc.c", "ajc.h", "ajc.json", "ajc.mat"]
+    assert "#define AJC_GEAR_COUNT 8" in (out / "ajc.h").read_text()
+    assert len(from_mat((out / "ajc.mat").read_bytes()).gears) == 8
+    assert "multiply-adds/step" in result.output and " 137 " in result.output
+    exp = from_json((out / "ajc.json").read_text())
+    assert [g.gear for g in exp.gears] == list(range(1, 9))
+
+
+def test_cli_options(tmp_path):
+    result = CliRunner().invoke(main, ["export", str(SUV), "--out", str(tmp_path), "--gear", "2", "--gear", "5",
+                                       "--format", "c", "--precision", "single", "--prefix", "suv"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["suv.c", "suv.h"]
+    assert "typedef float suv_real;" in (tmp_path / "suv.h").read_text()
+    assert "gears: 2 5" in (tmp_path / "suv.h").read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--gear", "9"], "gear 9 does not exist"),
+    (["--prefix", "2fast"], "not usable as a C identifier"),
+])
+def test_cli_bad_input_writes_nothing(tmp_path, args, message):
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, ["export", str(SEDAN), "--out", str(out), *args])
+    assert result.exit_code == 1 and "Error:" in result.output and message in result.output
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_cli_unwritable_folder(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("a file, not a folder")
+    result = CliRunner().invoke(main, ["export", str(SEDAN), "--gear", "1", "--out", str(blocker / "out")])
+    assert result.exit_code == 1 and "Error:" in result.output and "cannot write" in result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_cli_into_existing_folder_keeps_other_files_and_leaves_no_temporaries(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    result = CliRunner().invoke(main, ["export", str(SEDAN), "--gear", "1", "--out", str(tmp_path),
+                                       "--format", "json"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ajc.json", "notes.txt"]
+
+
+def test_cli_unknown_format_is_a_usage_error():
+    result = CliRunner().invoke(main, ["export", str(SEDAN), "--format", "c,xml"])
+    assert result.exit_code == 2 and "xml" in result.output
