@@ -14,6 +14,7 @@ from .errors import DesignError
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
 from .executor import parallel_map
+from .export.cost import PRECISIONS, StepCost, step_cost
 from .rating import Rating, Recommendation, rate, recommend
 from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid,
                     loop_response, margin_curve)
@@ -104,6 +105,7 @@ class CompensatedSummary:
     ``closed_loop_eigenvalues`` are the nominal loop's (state feedback and
     observer, z-plane), the same for every dead time; ``stable`` is the verdict
     on the detailed linear chain at the file's dead times (spectral radius).
+    ``target_cost`` is what its exported C step costs (``ajcli export``), per precision.
     """
 
     stable: bool
@@ -111,13 +113,15 @@ class CompensatedSummary:
     closed_loop_eigenvalues: np.ndarray
     observer_poles: np.ndarray
     observer_gain: np.ndarray
+    target_cost: tuple[StepCost, ...] = ()
 
     def to_dict(self) -> dict:
         def pairs(z):
             return [[float(v.real), float(v.imag)] for v in z]
         return {"stable": self.stable, "spectral_radius_detailed": self.spectral_radius_detailed,
                 "closed_loop_eigenvalues": pairs(self.closed_loop_eigenvalues),
-                "observer_poles": pairs(self.observer_poles), "observer_gain": self.observer_gain.tolist()}
+                "observer_poles": pairs(self.observer_poles), "observer_gain": self.observer_gain.tolist(),
+                "target_cost": {c.precision: c.to_dict() for c in self.target_cost}}
 
 
 def compensated_summary(vehicle: Vehicle, structure: GearStructure) -> CompensatedSummary:
@@ -127,7 +131,8 @@ def compensated_summary(vehicle: Vehicle, structure: GearStructure) -> Compensat
                              c.em_torque_limit)
     rho = spectral_radius(cf.closed_loop_matrix(*structure.driveline.relative_state_space()))
     return CompensatedSummary(bool(rho < 1.0), rho, cf.expected_eigenvalues(), cf.poles,
-                              np.asarray(cf.design.observer_gain))
+                              np.asarray(cf.design.observer_gain),
+                              tuple(step_cost(cf.design, p) for p in PRECISIONS))
 
 
 @dataclass(frozen=True)

@@ -182,8 +182,8 @@ def test_c_single_precision_deviation(loop, library, capsys):
 def test_sizes_the_cost_reports_are_the_compiled_ones(loop, library):
     lib = library("double")
     cost = target_costs(loop.export, "double")[0]
-    assert lib.harness_state_bytes() == cost.state_bytes
-    assert lib.harness_gear_bytes() == cost.constant_bytes
+    assert lib.harness_state_bytes() == cost.step.state_bytes
+    assert lib.harness_gear_bytes() == cost.step.constant_bytes
     table = loop.export.gears[0].scenarios
     data = sum(8 * (s.ice_torque.size + s.reference.size) for s in table)
     assert cost.table_bytes == data + len(table) * lib.harness_table_bytes()
@@ -340,3 +340,13 @@ def test_cli_into_existing_folder_keeps_other_files_and_leaves_no_temporaries(tm
 def test_cli_unknown_format_is_a_usage_error():
     result = CliRunner().invoke(main, ["export", str(SEDAN), "--format", "c,xml"])
     assert result.exit_code == 2 and "xml" in result.output
+
+
+def test_design_result_carries_the_exported_cost(sedan_export):
+    """results.json / the report show the same step cost that ajcli export prints."""
+    from ajcli.pipeline import compensated_summary
+    v = load_vehicle(SEDAN)
+    summary = compensated_summary(v, gear_structure(v, 8))
+    for precision, cost in zip(("double", "single"), summary.target_cost):
+        assert cost == target_costs(sedan_export, precision)[-1].step
+    assert summary.to_dict()["target_cost"]["single"]["multiply_adds_per_step"] == 137

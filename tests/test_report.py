@@ -132,3 +132,15 @@ def test_wheel_carries_templates_and_vehicle(tmp_path):
     for name in ("ajcli/templates/report.html.j2", "ajcli/templates/report.css", "ajcli/templates/sweep.html.j2",
                  "ajcli/vehicles/p2-sedan-8at.toml", "ajcli/report/plots.py"):
         assert name in names
+
+
+def test_target_cost_block(html, result):
+    """The exported C step's cost per gear and precision (ajcli export), from the result objects."""
+    page = Outline()
+    page.feed(html)
+    assert any(s["id"] == "target-cost" for s in page.sections)
+    block = html.split('id="target-cost"', 1)[1].split("</section>", 1)[0]
+    for gear in result.gears:
+        for cost in gear.compensated.target_cost:
+            assert f">{cost.multiply_adds}</td>" in block and f">{cost.state_bytes} B</td>" in block
+    assert block.count("<tr>") == 1 + 2 * len(result.gears)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from .c import c_files, check_prefix
+from .cost import PRECISIONS
 from .json_file import to_json
 from .mat_file import to_mat
 from .model import ControllerExport
@@ -10,7 +11,6 @@ from .model import ControllerExport
 __all__ = ["FORMATS", "PRECISIONS", "export_files"]
 
 FORMATS = ("c", "json", "mat")
-PRECISIONS = ("double", "single")
 
 
 def export_files(exp: ControllerExport, formats: tuple[str, ...], prefix: str = "ajc",

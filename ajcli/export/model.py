@@ -22,7 +22,7 @@ from ..structure import gear_structure
 from ..vehicle import Controller, Ecu, Scenario, Vehicle
 from .schedule import scenario_schedule
 
-__all__ = ["FORMAT", "Field", "GEAR_FIELDS", "ScenarioTable", "GearExport", "ControllerExport", "build_export",
+__all__ = ["FORMAT", "Field", "GEAR_FIELDS", "ScenarioTable", "GearExport", "ControllerExport", "build_export", "design_dimensions",
            "rebuild_controller"]
 
 #: Version of the export format (JSON ``format``, MAT ``format``).
@@ -66,6 +66,12 @@ GEAR_FIELDS = (
     Field("equilibrium", "4", "state/N m", "model state at rest per N m of constant ICE torque (init)"),
 )
 _DESIGN_NAMES = tuple(f.name for f in fields(CompensatorDesign))
+
+
+def design_dimensions(design: CompensatorDesign) -> dict[str, int]:
+    """The sizes of one design: plan length P, history lengths Li, Le and the delays in whole samples."""
+    return {"plan_length": design.plan_length, "ice_history": design.ice_length, "em_history": design.em_length,
+            "ice_n": int(design.ice_n), "em_n": int(design.em_n)}
 
 
 @dataclass(frozen=True)
@@ -138,9 +144,7 @@ class ControllerExport:
 
     def dimensions(self) -> dict[str, int]:
         """P, Li, Le and the delays in samples: shared by every gear (one ECU)."""
-        d = self.gears[0].design
-        return {"plan_length": d.plan_length, "ice_history": d.ice_length, "em_history": d.em_length,
-                "ice_n": int(d.ice_n), "em_n": int(d.em_n)}
+        return design_dimensions(self.gears[0].design)
 
     def parameters(self) -> list[tuple[str, str]]:
         """The design parameters as (name with unit, value) for headers."""

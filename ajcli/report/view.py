@@ -171,11 +171,21 @@ def design_view(result: DesignResult, jobs: int | None = None) -> dict:
         "comfort": {"headers": ["gear", "scenario"] + list(registry.names()), "rows": comfort},
         "baseline": baseline or "",
         "strategy_definitions": _strategy_definitions(),
+        "target_cost": _target_cost_table(result),
         "gears": list(parallel_map(_gear_view_job, [(result, i) for i in range(len(result.gears))], jobs)),
         "metric_definitions": [(name.replace("_", " "), METRIC_DEFINITIONS[name]) for name in METRIC_NAMES],
         "method": METHOD,
         "source_text": v.source_text,
     }
+
+
+def _target_cost_table(result: DesignResult) -> dict:
+    """The exported C step per gear and precision (``ajcli export``): multiply-adds and bytes."""
+    rows = [[_cell(str(g.structure.gear)), _cell(c.precision), _cell(str(c.multiply_adds)),
+             _cell(f"{c.constant_bytes} B"), _cell(f"{c.state_bytes} B")]
+            for g in result.gears for c in g.compensated.target_cost]
+    return {"headers": ["gear", "precision", "multiply-adds per step", "constants", "state per instance"],
+            "rows": rows}
 
 
 def sweep_view(result: SweepResult) -> dict:
