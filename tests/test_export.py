@@ -350,3 +350,12 @@ def test_design_result_carries_the_exported_cost(sedan_export):
     for precision, cost in zip(("double", "single"), summary.target_cost):
         assert cost == target_costs(sedan_export, precision)[-1].step
     assert summary.to_dict()["target_cost"]["single"]["multiply_adds_per_step"] == 137
+
+
+def test_format_page_documents_every_field():
+    """docs/export-format.md lists every exported field with the shape and unit the code uses."""
+    from ajcli.export.model import GEAR_FIELDS
+    page = (ROOT / "docs" / "export-format.md").read_text()
+    rows = dict(re.findall(r"^\| `(\w+)` \| (.+?) \|$", page, re.M))
+    for f in GEAR_FIELDS:
+        assert rows.get(f.name) == f"{f.shape} | {f.unit} | {f.meaning}", f.name
