@@ -8,6 +8,7 @@ ICE plan and reference tables.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import re
 import subprocess
@@ -359,3 +360,38 @@ def test_format_page_documents_every_field():
     rows = dict(re.findall(r"^\| `(\w+)` \| (.+?) \|$", page, re.M))
     for f in GEAR_FIELDS:
         assert rows.get(f.name) == f"{f.shape} | {f.unit} | {f.meaning}", f.name
+
+
+def test_single_precision_closed_loop_on_the_detailed_plant(loop, library, monkeypatch, capsys):
+    """The compiled single-precision controller, fed from its own tables, closes the loop on the detailed
+    nonlinear plant: stable in every gear and scenario, and close to the double-precision design."""
+    from ajcli import strategies
+    from ajcli.export.harness import CBatch
+    from ajcli.simulation import trace_metrics
+
+    lib = library("single")
+    v, exp = loop.vehicle, loop.export
+
+    def controller(context, cases, plans):
+        si = v.scenarios.index(context.scenario)
+        return CBatch(lib, [c.gear for c in cases], [p.ice_torque[0] for p in plans], si,
+                      exp.gears[0].scenarios[si].start_sample)
+
+    entry = strategies.get("compensated")
+    monkeypatch.setitem(strategies.REGISTRY, "c_single", dataclasses.replace(entry, name="c_single",
+                                                                           controller=controller))
+    e, k = v.ecu, v.controller.feedback_gain
+    cases = [Case(g, "c_single", e.measurement_dead_time, e.actuator_dead_time, k) for g in v.gears]
+    models = {g: gear_structure(v, g).three_mass for g in v.gears}
+    worst = 0.0
+    for si, scenario in enumerate(v.scenarios):
+        trace = simulate(v, cases, scenario, models)
+        for i in range(len(cases)):
+            assert trace_metrics(v, scenario, trace, i).stable, (v.name, cases[i].gear, scenario.name)
+            double = loop.traces[si]
+            worst = max(worst, float(np.max(np.abs(trace.acceleration[i] - double.acceleration[i]))
+                                     / np.ptp(double.acceleration[i])))
+    with capsys.disabled():
+        print(f"\n{v.source}: closed loop with the single-precision C: stable, acceleration within "
+              f"{worst:.2g} of its swing from the double-precision loop")
+    assert worst < 1e-3

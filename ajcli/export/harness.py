@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["STRICT_FLAGS", "compiler", "build_library", "replay"]
+__all__ = ["STRICT_FLAGS", "compiler", "build_library", "replay", "CBatch"]
 
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
@@ -46,13 +46,23 @@ int harness_replay(int gear, int scenario, long start_sample, long n, const doub
 
 /* Controller instances for a closed loop driven from Python. */
 static {prefix}_state harness_states[64];
+static int harness_gears[64];
 
 int harness_init(int slot, int gear, double ice_torque)
 {{
     if (slot < 0 || slot >= 64) {{
         return -1;
     }}
+    harness_gears[slot] = gear;
     return {prefix}_init_steady(&harness_states[slot], gear, ({prefix}_real)ice_torque);
+}}
+
+/* One step of an instance fed from the exported schedule of a scenario. */
+double harness_scheduled_step(int slot, int scenario, long samples_since_start, double y)
+{{
+    {prefix}_real plan[{up}_PLAN_LENGTH], r;
+    {prefix}_schedule(harness_gears[slot], scenario, samples_since_start, plan, &r);
+    return (double){prefix}_step(&harness_states[slot], ({prefix}_real)y, plan, r);
 }}
 
 double harness_step(int slot, double y, const double *plan, double reference)
@@ -108,6 +118,8 @@ def build_library(files: dict[str, str | bytes], prefix: str, folder: Path, opti
     c.harness_init.argtypes = [ctypes.c_int, ctypes.c_int, dbl]
     c.harness_step.argtypes = [ctypes.c_int, dbl, ptr, dbl]
     c.harness_step.restype = dbl
+    c.harness_scheduled_step.argtypes = [ctypes.c_int, ctypes.c_int, lng, dbl]
+    c.harness_scheduled_step.restype = dbl
     c.harness_spin.argtypes = [ctypes.c_int, lng]
     c.harness_spin.restype = dbl
     for name in ("harness_state_bytes", "harness_gear_bytes", "harness_table_bytes"):
@@ -124,3 +136,28 @@ def replay(lib: ctypes.CDLL, gear: int, scenario: int, start_sample: int, y: np.
     if rc != 0:
         raise AssertionError(f"harness_replay({gear}, {scenario}) returned {rc}")
     return u
+
+
+class CBatch:
+    """The compiled controller as a strategy's EM controller (``ajcli.strategies.EmController``).
+
+    Each case gets an instance of the C state, initialised at rest under the
+    case's first ICE torque; every step feeds it from the library's own exported
+    schedule of ``scenario``, counting samples from ``start_sample``.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, gears: list[int], ice_torque0: np.ndarray, scenario: int,
+                 start_sample: int):
+        if len(gears) > 64:
+            raise ValueError("the harness holds 64 instances")
+        self.lib, self.scenario, self.start_sample, self.k = lib, scenario, start_sample, 0
+        for slot, (gear, u0) in enumerate(zip(gears, ice_torque0)):
+            if lib.harness_init(slot, gear, float(u0)) != 0:
+                raise ValueError(f"gear {gear} is not in the library")
+        self.cases = len(gears)
+
+    def step(self, y_measured: np.ndarray) -> np.ndarray:
+        since = self.k - self.start_sample
+        self.k += 1
+        return np.array([self.lib.harness_scheduled_step(slot, self.scenario, since, float(y))
+                         for slot, y in enumerate(y_measured)])

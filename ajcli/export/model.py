@@ -179,7 +179,7 @@ def build_export(vehicle: Vehicle, gears: tuple[int, ...]) -> ControllerExport:
         structure = gear_structure(vehicle, g)
         cf = _design_controller(vehicle, structure)
         model = structure.three_mass
-        tables = tuple(_table(vehicle, scenario, model, cf) for scenario in vehicle.scenarios)
+        tables = tuple(_table(vehicle, scenario, g, model, cf) for scenario in vehicle.scenarios)
         gear = GearExport(g, structure.total_ratio, cf.design, model.equilibrium(1.0), cf.poles, tables)
         for f in GEAR_FIELDS:
             value = gear.array(f.name)
@@ -191,8 +191,8 @@ def build_export(vehicle: Vehicle, gears: tuple[int, ...]) -> ControllerExport:
                             vehicle.ecu, vehicle.controller, tuple(out))
 
 
-def _table(vehicle: Vehicle, scenario: Scenario, model, cf: CompensatedFeedback) -> ScenarioTable:
-    s = scenario_schedule(vehicle, scenario, model, cf.plan_length)
+def _table(vehicle: Vehicle, scenario: Scenario, gear: int, model, cf: CompensatedFeedback) -> ScenarioTable:
+    s = scenario_schedule(vehicle, scenario, gear, model, cf.plan_length)
     return ScenarioTable(scenario.name, scenario.start, s.start_sample, s.ice_torque_before, s.reference_before,
                          s.ice_torque, s.reference)
 

@@ -1,23 +1,29 @@
-"""A scenario's ICE torque and feedback reference at the ECU rate, as the closed loop uses them.
+"""A scenario's ICE torque and feedback reference at the ECU rate, as the closed loop feeds them.
 
-The same signals :mod:`ajcli.simulation` feeds the compensated controller: the
-feedforward's interval means (rate limited) as the ICE torque of each sample,
-r at ``t_k + tau_act`` as the reference once the load change is known, r(t_k)
-before. They are sampled until every signal has reached its final value.
+The signals come from the compensated strategy's registry entry, exactly as
+:mod:`ajcli.simulation` builds them for its controller: the strategy's ICE
+plan, rate limited, and the controller batch's reference at ``t_k + tau_act``
+(r(t_k) before the ECU knows of the load change). They are sampled until every
+signal has reached its final value.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
+from .. import strategies
 from ..feedforward import fit_transition
 from ..reduction import ThreeMassModel
-from ..simulation import rate_limited
+from ..simulation import Case, rate_limited
 from ..vehicle import Scenario, Vehicle
 
-__all__ = ["Schedule", "scenario_schedule"]
+__all__ = ["STRATEGY", "Schedule", "scenario_schedule"]
+
+#: The registry entry whose controller is exported.
+STRATEGY = "compensated"
 
 
 @dataclass(frozen=True)
@@ -31,23 +37,33 @@ class Schedule:
     reference: np.ndarray
 
 
-def scenario_schedule(vehicle: Vehicle, scenario: Scenario, model: ThreeMassModel, plan_length: int) -> Schedule:
-    """Sample ``scenario`` for the controller of ``model`` at the vehicle's ECU rate."""
+def _settled_time(vehicle: Vehicle, scenario: Scenario, model: ThreeMassModel, plan_length: int) -> float:
+    """A time after which the plan, the look-ahead and a rate-limited tail hold their final values."""
     ctrl, ecu = vehicle.controller, vehicle.ecu
-    t0 = ecu.sample_time
     u0, u1 = scenario.ice_torque
     ff = fit_transition(model, u0, u1, scenario.start, ctrl.transition_time, ctrl.ice_torque_rate_limit)
-    # long enough for the transition, the look-ahead and a rate-limited tail to have settled
-    end = max(scenario.duration, scenario.start + ff.duration) + ecu.actuator_dead_time + (plan_length + 2) * t0
+    end = max(scenario.duration, scenario.start + ff.duration) + ecu.actuator_dead_time
     if ctrl.ice_torque_rate_limit:
         end += abs(u1 - u0) / ctrl.ice_torque_rate_limit
-    t = np.arange(int(np.ceil(end / t0)) + 1) * t0
-    known = t >= scenario.start - 1e-12
-    u_ice = rate_limited(np.where(known, ff.interval_means(t, t0), u0)[None], ctrl.ice_torque_rate_limit, t0)[0]
-    r_now = ff.evaluate(t).r
-    r_ahead = ff.evaluate(t + ecu.actuator_dead_time).r
-    k0 = int(np.argmax(known))
-    ice, ref = u_ice[k0:], r_ahead[k0:]
+    return end + (plan_length + 2) * ecu.sample_time
+
+
+def scenario_schedule(vehicle: Vehicle, scenario: Scenario, gear: int, model: ThreeMassModel,
+                      plan_length: int) -> Schedule:
+    """Sample ``scenario`` for the controller of ``gear`` (design model ``model``) at the ECU rate."""
+    ecu, ctrl = vehicle.ecu, vehicle.controller
+    t0 = ecu.sample_time
+    t = np.arange(int(np.ceil(_settled_time(vehicle, scenario, model, plan_length) / t0)) + 1) * t0
+    context = strategies.StrategyContext(vehicle, scenario, {gear: model}, t)
+    entry = strategies.get(STRATEGY)
+    case = Case(gear, STRATEGY, ecu.measurement_dead_time, ecu.actuator_dead_time, ctrl.feedback_gain)
+    plan = entry.plan(context, case)
+    plan = dataclasses.replace(plan, ice_torque=rate_limited(plan.ice_torque[None], ctrl.ice_torque_rate_limit,
+                                                             t0)[0])
+    batch = entry.controller(context, [case], [plan])
+    k0 = int(np.argmax(context.known))
+    ice, ref = batch.ice[0, k0:], batch.reference_ahead[0, k0:]
     varying = np.nonzero((ice != ice[-1]) | (ref != ref[-1]))[0]
     length = int(varying[-1]) + 2 if varying.size else 1
-    return Schedule(k0, float(u0), float(r_now[0]), ice[:length].copy(), ref[:length].copy())
+    return Schedule(k0, float(batch.ice[0, 0]), float(batch.reference[0, 0]), ice[:length].copy(),
+                    ref[:length].copy())
