@@ -16,15 +16,30 @@ import os
 for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
-from importlib.metadata import PackageNotFoundError, version  # noqa: E402
-
-try:
-    __version__ = version("ajcli")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0+unknown"
-
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle  # noqa: E402
-from .pipeline import design  # noqa: E402
-from .sweeps import sweep  # noqa: E402
+
+#: Imported on first use, so that the command line starts without the numerical stack.
+_LAZY = {"design": ".pipeline", "sweep": ".sweeps"}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version  # 50 ms: only when asked for
+    try:
+        return version("ajcli")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        return "0+unknown"
+
+
+def __getattr__(name: str):
+    if name == "__version__":
+        globals()[name] = value = _version()
+        return value
+    if name in _LAZY:
+        from importlib import import_module
+        value = getattr(import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["Vehicle", "load_vehicle", "default_vehicle_path", "design", "sweep", "__version__"]

@@ -1,7 +1,10 @@
 """The ``ajcli`` command line: parse options, call the pipeline, print, set exit codes.
 
 Domain errors become ``Error: ...`` with exit code 1 (click.ClickException);
-usage errors exit with 2 (click's own).
+usage errors exit with 2 (click's own). The numerical stack (numpy, scipy, the
+pipeline, the compiled kernel) is imported inside the commands that use it, so
+that ``ajcli --help`` and ``ajcli check`` start in a fraction of a second
+(tests/test_cli.py checks that they import none of it).
 """
 
 from __future__ import annotations
@@ -9,24 +12,21 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import wraps
+from importlib import import_module
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from . import __version__, strategies
-from .pipeline import (GearControl, GearStructure, design as run_design, ecu_header, gear_control, gear_structure,
-                     select_gears, vehicle_header)
 from .errors import AjcliError
-from .jsonout import dumps
 from .output import write_atomic
-from .executor import SchedulerError, default_jobs, parse_scheduler
-from .specs import SpecError, parse_spec
-from .sweeps import MODES, sweep as run_sweep, sweep_cases
-from .sweep_table import stability_map, to_csv
 from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
+
+if TYPE_CHECKING:
+    from .pipeline import GearControl, GearStructure
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
@@ -42,10 +42,40 @@ def _domain_errors(func: Callable) -> Callable:
     return wrapper
 
 
-def _lists_strategies(func: Callable) -> Callable:
-    """Fill ``{strategies}`` in a command's help with the registered strategies' names."""
-    func.__doc__ = func.__doc__.replace("{strategies}", ", ".join(strategies.names()))
-    return func
+class _StrategiesHelp(click.Command):
+    """A command whose help names the registered strategies (``{strategies}``), filled in when shown."""
+
+    def format_help_text(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        if self.help and "{strategies}" in self.help:
+            from . import strategies
+            self.help = self.help.replace("{strategies}", ", ".join(strategies.names()))
+        super().format_help_text(ctx, formatter)
+
+
+class _LazyChoice(click.Choice):
+    """click.Choice of a constant read from a module when first needed (not at start-up)."""
+
+    def __init__(self, module: str, name: str):
+        self._source = (module, name)
+        self.case_sensitive = True
+
+    @property
+    def choices(self) -> Sequence[str]:
+        module, name = self._source
+        return getattr(import_module(module, __package__), name)
+
+
+def _print_version(ctx: click.Context, param: click.Parameter, value: bool) -> None:
+    """--version, with the version looked up only when asked for."""
+    if value and not ctx.resilient_parsing:
+        from . import __version__
+        click.echo(f"ajcli, version {__version__}")
+        ctx.exit()
+
+
+def _jobs() -> int:
+    from .executor import default_jobs
+    return default_jobs()
 
 
 def _vehicle(path: str | None) -> Vehicle:
@@ -58,6 +88,7 @@ gear_option = click.option("--gear", "gears", type=int, multiple=True, metavar="
 def _scheduler(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
     """A malformed --scheduler is a usage error (exit 2); an unreachable one is found when used."""
     if value is not None:
+        from .executor import SchedulerError, parse_scheduler
         try:
             parse_scheduler(value)
         except SchedulerError as err:
@@ -72,7 +103,8 @@ scheduler_option = click.option(
 
 
 @click.group(context_settings=CONTEXT)
-@click.version_option(__version__, "--version", prog_name="ajcli")
+@click.option("--version", is_flag=True, expose_value=False, is_eager=True, callback=_print_version,
+              help="Show the version and exit.")
 def main() -> None:
     """Anti-jerk control design for parallel hybrid (P2) drivelines with dead time.
 
@@ -121,6 +153,9 @@ def modal(file: str | None, fmt: str, gears: tuple[int, ...]) -> None:
     Example:
       ajcli modal vehicles/p2-suv-7at-lash.toml --format json
     """
+    from .jsonout import dumps
+    from .pipeline import gear_structure, select_gears, vehicle_header
+
     vehicle = _vehicle(file)
     results = [gear_structure(vehicle, g) for g in select_gears(vehicle, gears)]
     if fmt == "json":
@@ -153,6 +188,7 @@ def _spec_option(unit: str | None, positive: bool) -> Callable:
     def callback(ctx: click.Context, param: click.Parameter, value: str | None) -> list[float] | None:
         if value is None:
             return None
+        from .specs import SpecError, parse_spec
         try:
             return parse_spec(value, unit, positive=positive)
         except SpecError as err:
@@ -184,6 +220,9 @@ def margin(file: str | None, gains: list[float] | None, safety: float, fmt: str,
     Example:
       ajcli margin vehicles/p2-sedan-8at.toml --gain 30,300,600 --format json
     """
+    from .jsonout import dumps
+    from .pipeline import ecu_header, gear_control, gear_structure, select_gears, vehicle_header
+
     vehicle = _vehicle(file)
     results = [gear_control(vehicle, gear_structure(vehicle, g), gains or (), safety)
                for g in select_gears(vehicle, gears)]
@@ -249,7 +288,7 @@ def _progress(total: int, label: str):
     return contextlib.nullcontext(_Silent())
 
 
-@main.command(context_settings=CONTEXT)
+@main.command(cls=_StrategiesHelp, context_settings=CONTEXT)
 @click.argument("files", nargs=-1, type=click.Path(dir_okay=False))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default="reports", show_default=True,
               help="Results go to OUT/<file stem>/.")
@@ -260,7 +299,6 @@ def _progress(total: int, label: str):
               help="Your own report templates (report.html.j2, report.css) instead of the shipped ones.")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @_domain_errors
-@_lists_strategies
 def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears: tuple[int, ...],
            template_dir: str | None, jobs: int | None) -> None:
     """The whole anti-jerk design of every gear, into results files.
@@ -274,11 +312,14 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
     Example:
       ajcli design vehicles/p2-suv-7at-lash.toml --out reports --format json
     """
+    from .jsonout import dumps
+    from .pipeline import design as run_design, select_gears
+
     paths = list(files) or [str(default_vehicle_path())]
     vehicles = [load_vehicle(p) for p in paths]          # every file is checked before any work
     for vehicle in vehicles:
         select_gears(vehicle, gears)
-    jobs = jobs or default_jobs()
+    jobs = jobs or _jobs()
     for path, vehicle in zip(paths, vehicles):
         chosen = select_gears(vehicle, gears)
         with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
@@ -300,7 +341,7 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
         click.echo(f"{path}: wrote {', '.join(str(target / n) for n in outputs)}")
 
 
-@main.command("sweep", context_settings=CONTEXT)
+@main.command("sweep", cls=_StrategiesHelp, context_settings=CONTEXT)
 @click.argument("file", type=click.Path(dir_okay=False))
 @click.option("--tau-ms", "tau_ms", metavar="SPEC", callback=_spec_option("ms", positive=False),
               help="Measurement dead times in ms: start:stop:step (stop included) or a,b,c; "
@@ -310,7 +351,7 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 @click.option("--gain", "gains", metavar="SPEC", callback=_spec_option(None, positive=True),
               help="Feedback gains (N m s/rad). Default: the file's.")
 @gear_option
-@click.option("--mode", type=click.Choice(MODES), default="matched", show_default=True,
+@click.option("--mode", type=_LazyChoice(".sweeps", "MODES"), default="matched", show_default=True,
               help="matched: compensator redesigned for every dead time; fixed: designed for the file's.")
 @click.option("--scenario", default=None, help="Scenario name (default: the file's first).")
 @click.option("--format", "fmt", type=click.Choice(["table", "json", "csv"]), default="table",
@@ -320,7 +361,6 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @scheduler_option
 @_domain_errors
-@_lists_strategies
 def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario: str | None, fmt: str,
                   out_dir: str | None, jobs: int | None, scheduler: str | None) -> None:
     """How stability and comfort change with the dead times and the gain.
@@ -334,12 +374,17 @@ def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario:
       ajcli sweep vehicles/p2-sedan-8at.toml --tau-ms 0:100:5 --format json
       ajcli sweep vehicles/p2-suv-7at-lash.toml --tau-ms 10 --tau-act 0:40:4 --mode fixed
     """
+    from .jsonout import dumps
+    from .pipeline import select_gears
+    from .sweep_table import stability_map, to_csv
+    from .sweeps import sweep as run_sweep, sweep_cases
+
     vehicle = load_vehicle(file)
     chosen = select_gears(vehicle, gears)
     total = len(sweep_cases(vehicle, tau_ms, tau_act, gains, chosen, mode))
     with _progress(total, Path(file).name) as bar:
         result = run_sweep(vehicle, measurement_dead_times=tau_ms, actuator_dead_times=tau_act, gains=gains,
-                           gears=chosen, mode=mode, scenario=scenario, jobs=jobs or default_jobs(),
+                           gears=chosen, mode=mode, scenario=scenario, jobs=jobs or _jobs(),
                            progress=bar.update, scheduler=scheduler)
     if out_dir:
         from .report.build import sweep_report_html
@@ -386,6 +431,7 @@ def export_command(file: str, gears: tuple[int, ...], out_dir: str, formats: tup
     from .export.cost import cost_table, target_costs
     from .export.files import export_files
     from .output import write_folder_atomic
+    from .pipeline import select_gears
 
     check_prefix(prefix)
     vehicle = load_vehicle(file)

@@ -1,4 +1,6 @@
 import json
+import subprocess
+import sys
 
 import pytest
 from click.testing import CliRunner
@@ -29,6 +31,19 @@ def test_version_and_help(run):
     for cmd in ([], ["check"], ["modal"]):
         result = run(*cmd, "--help")
         assert result.exit_code == 0 and "Example" in result.output
+
+
+@pytest.mark.parametrize("args", [["--help"], ["--version"], ["check", str(SEDAN)], ["sweep", "--help"]])
+def test_start_up_imports_no_numerical_stack(args):
+    """--help, --version and check load no numpy, scipy, numba, control or matplotlib (fresh process)."""
+    code = ("import sys\nfrom ajcli.cli import main\ntry:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+            "heavy = ('numpy', 'scipy', 'numba', 'control', 'matplotlib')\n"
+            "print('LOADED', [m for m in heavy if m in sys.modules])")
+    done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, check=True)
+    loaded = done.stdout.rsplit("LOADED", 1)[1].strip()
+    # the sweep's help lists the registered strategies, which needs the registry (and numpy)
+    assert loaded == "[]" or args == ["sweep", "--help"], loaded
+    assert "(none, feedforward, p_feedback" in " ".join(done.stdout.split()) or args != ["sweep", "--help"]
 
 
 def test_check_valid_files(run):
