@@ -3,7 +3,7 @@
 Linear model ``M phi'' + D phi' + K phi = F`` (docs/method.md section 1) with the
 twist convention of docs/vehicle-format.md: coupling k joins inertia k and k+1
 through the ratio r_k, its twist is ``delta_k = phi_k / r_k - phi_{k+1}``.
-Also the nonlinear coupling torques and the road load used by the simulation.
+Also the road load used by the simulation (the coupling laws are in couplings.py).
 """
 
 from __future__ import annotations
@@ -13,14 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .vehicle import EM_INDEX, GRAVITY, DamperCharacteristic, Road, Vehicle
-
-#: The friction element of the damper sticks with this multiple of the damper
-#: stiffness before it slips at the hysteresis torque (a play operator, i.e. a Jenkins
-#: element). A stiffer stick locks the damper at small amplitudes and moves its mode:
-#: at 10 x, P feedback on the SUV showed stick-slip limit cycles in 6 clear-cut cases
-#: where the nominal linear loop is stable; at 1 x in none.
-HYSTERESIS_STICK_FACTOR = 1.0
+from .vehicle import EM_INDEX, GRAVITY, Road, Vehicle
 
 
 @dataclass(frozen=True)
@@ -171,79 +164,7 @@ def build_chain(inertias, stiffness, damping, ratios, gear: int = 0,
     )
 
 
-# --------------------------------------------------------------------------- nonlinear parts
-
-def _extended_interp(value: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Piecewise-linear y(x) through the table, the outer segments extended beyond it."""
-    value = np.asarray(value, dtype=float)
-    inside = np.interp(value, x, y)
-    left = y[0] + (value - x[0]) * (y[1] - y[0]) / (x[1] - x[0])
-    right = y[-1] + (value - x[-1]) * (y[-1] - y[-2]) / (x[-1] - x[-2])
-    return np.where(value < x[0], left, np.where(value > x[-1], right, inside))
-
-
-def damper_spring_torque(characteristic: DamperCharacteristic, twist: np.ndarray) -> np.ndarray:
-    """Spring torque of the piecewise-linear damper characteristic.
-
-    Beyond the table the outermost segments are extended with their slopes.
-    """
-    return _extended_interp(twist, np.asarray(characteristic.twist), np.asarray(characteristic.torque))
-
-
-def damper_spring_twist(characteristic: DamperCharacteristic, torque: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`damper_spring_torque` (the characteristic is strictly increasing)."""
-    return _extended_interp(torque, np.asarray(characteristic.torque), np.asarray(characteristic.twist))
-
-
-#: The lash's contact is rounded over this fraction of the lash: a smooth (C-infinity)
-#: impact instead of a kink, so that fixed-step integration converges through it.
-LASH_ROUNDING = 0.02
-
-
-def backlash_twist(twist: np.ndarray, backlash: float) -> np.ndarray:
-    """Twist that loads the shaft when a total lash ``backlash`` is centred at zero.
-
-    A dead zone: zero inside ``|twist| <= backlash / 2``, shifted outside it,
-    with its corners rounded over LASH_ROUNDING of the lash (softplus).
-    """
-    twist = np.asarray(twist, dtype=float)
-    if backlash == 0:
-        return twist
-    width = LASH_ROUNDING * backlash
-    gap = (np.abs(twist) - 0.5 * backlash) / width
-    return np.sign(twist) * width * np.logaddexp(0.0, gap)
-
-
-def backlash_contact(twist: np.ndarray, backlash: float) -> np.ndarray:
-    """d(backlash_twist)/d(twist): 0 in the lash, 1 in contact, smooth in between."""
-    twist = np.asarray(twist, dtype=float)
-    if backlash == 0:
-        return np.ones_like(twist)
-    gap = (np.abs(twist) - 0.5 * backlash) / (LASH_ROUNDING * backlash)
-    return 0.5 * (1.0 + np.tanh(0.5 * gap))
-
-
-def spring_energy(torque, twist: np.ndarray, span: float) -> np.ndarray:
-    """Integral of a spring torque function from 0 to ``twist`` (J), on a fine table over +-span."""
-    twist = np.asarray(twist, dtype=float)
-    reach = max(span, float(np.max(np.abs(twist))) * 1.01 + 1e-12)
-    fine = np.linspace(-reach, reach, 40001)
-    values = torque(fine)
-    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (values[1:] + values[:-1]) * np.diff(fine))])
-    return np.interp(twist, fine, cumulative) - np.interp(0.0, fine, cumulative)
-
-
-def hysteresis_torque(previous: np.ndarray, twist_increment: np.ndarray, friction: float,
-                      stick_stiffness: float) -> np.ndarray:
-    """Friction torque of the damper after a twist increment (play operator).
-
-    The friction element sticks with ``stick_stiffness`` and slips at
-    ``+-friction``: rate-independent hysteresis whose loop area is the energy
-    dissipated by friction.
-    """
-    trial = np.asarray(previous) + stick_stiffness * np.asarray(twist_increment)
-    return np.clip(trial, -friction, friction)
-
+# --------------------------------------------------------------------------- road load
 
 def road_load_force(road: Road, mass: float, speed: np.ndarray,
                     standstill_speed: float = 0.1) -> np.ndarray:

@@ -1,12 +1,13 @@
 """The detailed nonlinear eight-inertia plant, batched over cases.
 
 State per case ``x = [delta_1..7, omega_1..8]`` (twists and absolute speeds; the
-absolute vehicle speed is needed for the road load) plus the damper's friction
-torque. The dynamics are split into the linear chain ``x' = A x + B u`` (nominal
-stiffness and damping, exact in the integrator) and a nonlinear correction: the
-damper characteristic beyond its nominal slope, its friction hysteresis, the
-drive-shaft lash and the road load. Cases may differ in gear (their matrices are
-stacked); the nonlinear parameters are the vehicle's.
+absolute vehicle speed is needed for the road load) plus the friction torque of
+every coupling (N, 7; zero where a coupling has no hysteresis). The dynamics are
+split into the linear chain ``x' = A x + B u`` (nominal stiffness and damping,
+exact in the integrator) and a nonlinear correction: what each coupling's law
+(couplings.py: characteristic, friction, lash) adds to its nominal spring-damper,
+and the road load. Cases may differ in gear (their matrices are stacked); the
+coupling laws are the vehicle's.
 """
 
 from __future__ import annotations
@@ -15,10 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .driveline import (HYSTERESIS_STICK_FACTOR, LinearDriveline, backlash_contact, backlash_twist,
-                        damper_spring_torque, damper_spring_twist, spring_energy,
-                        hysteresis_torque, linear_driveline, road_load_force)
+from .couplings import CouplingLaw, coupling_law
+from .driveline import LinearDriveline, linear_driveline, road_load_force
 from .vehicle import EM_INDEX, Vehicle
+
+__all__ = ["Plant", "N_TWIST", "N_INERTIA", "N_STATE"]
 
 N_TWIST, N_INERTIA = 7, 8
 N_STATE = N_TWIST + N_INERTIA
@@ -34,6 +36,8 @@ class Plant:
         Linear chain with inputs [u_ICE, u_EM].
     inertias, ratios, stiffness, damping : ndarray (N, 8) / (N, 7)
     total_ratio : ndarray (N,)
+    laws : tuple of CouplingLaw
+        The law of each of the seven couplings (the same for every case).
     """
 
     vehicle: Vehicle
@@ -45,6 +49,7 @@ class Plant:
     stiffness: np.ndarray
     damping: np.ndarray
     total_ratio: np.ndarray
+    laws: tuple[CouplingLaw, ...]
 
     @classmethod
     def build(cls, vehicle: Vehicle, gears) -> Plant:
@@ -55,7 +60,29 @@ class Plant:
         return cls(vehicle, np.asarray(gears, dtype=int), a, b,
                    np.stack([dl.inertias for dl in lines]), np.stack([dl.ratios for dl in lines]),
                    np.stack([dl.stiffness for dl in lines]), np.stack([dl.damping for dl in lines]),
-                   np.array([dl.total_ratio for dl in lines]))
+                   np.array([dl.total_ratio for dl in lines]),
+                   tuple(coupling_law(c) for c in vehicle.couplings))
+
+    @property
+    def nonlinear_couplings(self) -> tuple[int, ...]:
+        """Indices of the couplings whose law is not the nominal spring-damper."""
+        return tuple(k for k, law in enumerate(self.laws) if not law.is_linear)
+
+    @property
+    def friction_couplings(self) -> tuple[int, ...]:
+        """Indices of the couplings with a friction element."""
+        return tuple(k for k, law in enumerate(self.laws) if law.has_friction)
+
+    @property
+    def lash_couplings(self) -> tuple[int, ...]:
+        """Indices of the couplings with lash, in chain order."""
+        return tuple(k for k, law in enumerate(self.laws) if law.has_lash)
+
+    @property
+    def lash_coupling(self) -> int | None:
+        """Index of the coupling with the largest lash (the first of equals); None without lash."""
+        lashes = self.lash_couplings
+        return max(lashes, key=lambda k: self.laws[k].backlash) if lashes else None
 
     @property
     def size(self) -> int:
@@ -65,30 +92,16 @@ class Plant:
     def twist_rates(self, omega: np.ndarray) -> np.ndarray:
         return omega[:, :-1] / self.ratios - omega[:, 1:]
 
-    def _damper_torque(self, delta: np.ndarray, rate: np.ndarray, friction: np.ndarray) -> np.ndarray:
-        """Torque of the torsional damper: characteristic (or nominal spring), damping, friction."""
-        damper = self.vehicle.coupling("torsional_damper")
-        spring = (damper_spring_torque(damper.characteristic, delta) if damper.characteristic is not None
-                  else self.stiffness[:, 0] * delta)
-        torque = spring + self.damping[:, 0] * rate
-        return torque + friction if damper.hysteresis > 0 else torque
-
-    def _shaft_torque(self, delta: np.ndarray, rate: np.ndarray) -> np.ndarray:
-        """Torque of the drive shaft through its lash (spring and damping act in contact only)."""
-        lash = self.vehicle.coupling("drive_shaft").backlash
-        return (self.stiffness[:, 6] * backlash_twist(delta, lash)
-                + self.damping[:, 6] * backlash_contact(delta, lash) * rate)
-
     def coupling_torques(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
-        """Torque of every coupling (N, 7) at state ``x`` with damper friction torque ``friction``.
+        """Torque of every coupling (N, 7) at state ``x`` with friction torques ``friction`` (N, 7).
 
-        ``friction`` only counts when the damper has hysteresis.
+        A coupling's friction torque only counts when it has hysteresis.
         """
         delta, omega = x[:, :N_TWIST], x[:, N_TWIST:]
         rate = self.twist_rates(omega)
         torque = self.stiffness * delta + self.damping * rate
-        torque[:, 0] = self._damper_torque(delta[:, 0], rate[:, 0], friction)
-        torque[:, 6] = self._shaft_torque(delta[:, 6], rate[:, 6])
+        for k in self.nonlinear_couplings:
+            torque[:, k] = self.laws[k].torque(delta[:, k], rate[:, k], friction[:, k])
         return torque
 
     def load_torque(self, omega_vehicle: np.ndarray) -> np.ndarray:
@@ -110,25 +123,18 @@ class Plant:
     def nonlinear_force(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
         """What the nonlinear parts add to ``A x`` (N, 15): torque corrections and road load.
 
-        Only the damper (coupling 1) and the drive shaft (coupling 7) can differ
-        from the linear chain, so only their neighbours are touched.
+        Only the couplings with a nonlinear law differ from the linear chain, so
+        only their neighbours are touched.
         """
         out = np.zeros_like(x)
         j = self.inertias
         out[:, -1] = -self.load_torque(x[:, -1]) / j[:, -1]
-        v = self.vehicle
-        damper = v.coupling("torsional_damper")
-        if damper.characteristic is not None or damper.hysteresis > 0:
-            delta, rate = x[:, 0], x[:, N_TWIST] / self.ratios[:, 0] - x[:, N_TWIST + 1]
-            extra = self._damper_torque(delta, rate, friction) - (self.stiffness[:, 0] * delta
-                                                                   + self.damping[:, 0] * rate)
-            out[:, N_TWIST] -= extra / (self.ratios[:, 0] * j[:, 0])
-            out[:, N_TWIST + 1] += extra / j[:, 1]
-        if v.coupling("drive_shaft").backlash > 0:
-            delta, rate = x[:, 6], x[:, N_TWIST + 6] / self.ratios[:, 6] - x[:, N_TWIST + 7]
-            extra = self._shaft_torque(delta, rate) - (self.stiffness[:, 6] * delta + self.damping[:, 6] * rate)
-            out[:, N_TWIST + 6] -= extra / (self.ratios[:, 6] * j[:, 6])
-            out[:, N_TWIST + 7] += extra / j[:, 7]
+        for k in self.nonlinear_couplings:
+            delta, rate = x[:, k], x[:, N_TWIST + k] / self.ratios[:, k] - x[:, N_TWIST + k + 1]
+            extra = self.laws[k].torque(delta, rate, friction[:, k]) - (self.stiffness[:, k] * delta
+                                                                        + self.damping[:, k] * rate)
+            out[:, N_TWIST + k] -= extra / (self.ratios[:, k] * j[:, k])
+            out[:, N_TWIST + k + 1] += extra / j[:, k + 1]
         return out
 
     def input_force(self, u: np.ndarray) -> np.ndarray:
@@ -147,16 +153,30 @@ class Plant:
                                               self.load_torque(omega[:, -1]))
         return out
 
-    @property
-    def stick_stiffness(self) -> float:
-        return HYSTERESIS_STICK_FACTOR * self.vehicle.coupling("torsional_damper").stiffness
-
-    def update_friction(self, friction: np.ndarray, twist_increment: np.ndarray) -> np.ndarray:
-        """Damper friction torque after a twist increment (play operator)."""
-        h = self.vehicle.coupling("torsional_damper").hysteresis
-        if h == 0:
+    def update_friction(self, friction: np.ndarray, x_before: np.ndarray, x_after: np.ndarray) -> np.ndarray:
+        """Friction torques (N, 7) after the state moved from ``x_before`` to ``x_after`` (play operators)."""
+        couplings = self.friction_couplings
+        if not couplings:
             return friction
-        return hysteresis_torque(friction, twist_increment, h, self.stick_stiffness)
+        out = friction.copy()
+        for k in couplings:
+            out[:, k] = self.laws[k].update_friction(friction[:, k], x_before[:, k], x_after[:, k])
+        return out
+
+    def friction_work(self, friction: np.ndarray, x_before: np.ndarray, x_after: np.ndarray) -> np.ndarray:
+        """Work (J) done on the friction elements over a step with constant friction torques."""
+        work = np.zeros(friction.shape[0])
+        for k in self.friction_couplings:
+            work += friction[:, k] * self.laws[k].friction_travel(x_before[:, k], x_after[:, k])
+        return work
+
+    def damping_power(self, x: np.ndarray) -> np.ndarray:
+        """Power (W) dissipated by the viscous damping of all couplings, per case."""
+        rate = self.twist_rates(x[:, N_TWIST:])
+        power = self.damping * rate ** 2
+        for k in self.lash_couplings:
+            power[:, k] = self.laws[k].damping_power(x[:, k], rate[:, k])
+        return power.sum(axis=1)
 
     # ---------------------------------------------------------------- outputs
     def y(self, x: np.ndarray) -> np.ndarray:
@@ -201,35 +221,23 @@ class Plant:
             torque[:, k] = t_in * self.ratios[:, k]
             t_in = torque[:, k]
         delta = torque / self.stiffness
-        damper = v.coupling("torsional_damper")
-        if damper.characteristic is not None:
-            delta[:, 0] = damper_spring_twist(damper.characteristic, torque[:, 0])
-        lash = v.coupling("drive_shaft").backlash
-        delta[:, 6] += np.sign(torque[:, 6]) * 0.5 * lash
+        for k in self.nonlinear_couplings:
+            delta[:, k] = self.laws[k].steady_twist(torque[:, k])
         return np.concatenate([delta, omega], axis=1)
 
     # ---------------------------------------------------------------- energy
     def stored_energy(self, x: np.ndarray, friction: np.ndarray) -> np.ndarray:
         """Kinetic energy plus the potential energy of every coupling spring (J), per case.
 
-        The damper's friction element is not included: the work done on it
-        (``friction`` in the simulation's energy balance) holds its elastic stick
-        energy and what it dissipates by slipping.
+        The friction elements are not included: the work done on them (``friction``
+        in the simulation's energy balance) holds their elastic stick energy and what
+        they dissipate by slipping.
         """
         delta, omega = x[:, :N_TWIST], x[:, N_TWIST:]
         kinetic = 0.5 * np.sum(self.inertias * omega ** 2, axis=1)
         springs = 0.5 * self.stiffness * delta ** 2
-        v = self.vehicle
-        damper = v.coupling("torsional_damper")
-        if damper.characteristic is not None:
-            ch = damper.characteristic
-            springs[:, 0] = spring_energy(lambda d: damper_spring_torque(ch, d), delta[:, 0],
-                                          max(abs(ch.twist[0]), ch.twist[-1]))
-        lash = v.coupling("drive_shaft").backlash
-        if lash > 0:
-            for i in range(x.shape[0]):
-                springs[i, 6] = spring_energy(lambda d: self.stiffness[i, 6] * backlash_twist(d, lash),
-                                              delta[i:i + 1, 6], 2 * lash)[0]
+        for k in self.nonlinear_couplings:
+            springs[:, k] = self.laws[k].energy(delta[:, k])
         return kinetic + springs.sum(axis=1)
 
 

@@ -24,7 +24,6 @@ import scipy.linalg
 
 from . import strategies
 from .discretize import whole_and_fraction
-from .driveline import backlash_contact
 from .metrics import LoadChangeMetrics, load_change_metrics
 from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
@@ -228,7 +227,7 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     prop = _Propagators(plant, h)
 
     x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
-    friction = np.zeros(n)
+    friction = np.zeros((n, N_TWIST))
     y0 = plant.y(x)
     em_cmd = np.zeros((n, samples + 1))
     y_rec = np.zeros((n, samples + 1))
@@ -264,7 +263,7 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
             new = mid + prop.apply(j, 2, f1 - f0)
             if track_energy:
                 _accumulate(energy, plant, x, new, friction, u, h[:, j])
-            friction = plant.update_friction(friction, new[:, 0] - x[:, 0])
+            friction = plant.update_friction(friction, x, new)
             x = new
             if record[:, j].any():
                 y_rec[:, k] = np.where(record[:, j], plant.y(x), y_rec[:, k])
@@ -276,20 +275,15 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
 
 def _accumulate(energy: dict, plant: Plant, x0: np.ndarray, x1: np.ndarray, friction: np.ndarray,
                 u: np.ndarray, h: np.ndarray) -> None:
-    """Trapezoidal powers over one step; the friction torque is constant over it."""
+    """Trapezoidal powers over one step; the friction torques are constant over it."""
     def powers(x):
         omega = x[:, N_TWIST:]
-        rate = plant.twist_rates(omega)
-        damping = plant.damping * rate ** 2
-        lash = plant.vehicle.coupling("drive_shaft").backlash
-        if lash > 0:
-            damping[:, 6] *= backlash_contact(x[:, 6], lash)
-        return (u[:, 0] * omega[:, 0], u[:, 1] * omega[:, EM_INDEX], damping.sum(axis=1),
+        return (u[:, 0] * omega[:, 0], u[:, 1] * omega[:, EM_INDEX], plant.damping_power(x),
                 plant.load_torque(omega[:, -1]) * omega[:, -1])
 
     for name, a, b in zip(("work_ice", "work_em", "damping", "road"), powers(x0), powers(x1)):
         energy[name] += 0.5 * h * (a + b)
-    energy["friction"] += friction * (x1[:, 0] - x0[:, 0])
+    energy["friction"] += plant.friction_work(friction, x0, x1)
 
 
 class _Commands:

@@ -36,7 +36,7 @@ GRAVITY = 9.80665
 
 @dataclass(frozen=True)
 class DamperCharacteristic:
-    """Piecewise-linear torque over twist of the torsional damper (N m over rad)."""
+    """Piecewise-linear spring torque over twist of a coupling (N m over rad), e.g. a two-stage damper."""
 
     twist: tuple[float, ...]
     torque: tuple[float, ...]
@@ -52,7 +52,11 @@ class DamperCharacteristic:
 
 @dataclass(frozen=True)
 class Coupling:
-    """One of the seven couplings: stiffness and damping on its output side."""
+    """One of the seven couplings: stiffness and damping on its output side.
+
+    Any coupling may also have a spring ``characteristic``, a friction ``hysteresis``
+    torque (N m) and a total ``backlash`` (rad); their laws are in couplings.py.
+    """
 
     name: str
     stiffness: float
@@ -192,12 +196,13 @@ class Vehicle:
     def warnings(self) -> list[str]:
         """Things that are valid but probably not meant (shown by ``ajcli check``)."""
         out = []
-        damper = self.coupling("torsional_damper")
-        if damper.characteristic is not None:
-            for side, slope in zip(("left", "right"), damper.characteristic.slope_at_zero()):
-                if math.isfinite(slope) and abs(slope - damper.stiffness) > 0.05 * damper.stiffness:
-                    out.append(f"couplings.torsional_damper: the characteristic's {side} slope at zero "
-                               f"({slope:g} N m/rad) differs from stiffness ({damper.stiffness:g}) by "
+        for c in self.couplings:
+            if c.characteristic is None:
+                continue
+            for side, slope in zip(("left", "right"), c.characteristic.slope_at_zero()):
+                if math.isfinite(slope) and abs(slope - c.stiffness) > 0.05 * c.stiffness:
+                    out.append(f"couplings.{c.name}: the characteristic's {side} slope at zero "
+                               f"({slope:g} N m/rad) differs from stiffness ({c.stiffness:g}) by "
                                "more than 5 %; the linear models use stiffness")
         return out
 
@@ -205,9 +210,9 @@ class Vehicle:
 # --------------------------------------------------------------------------- reading
 
 _TOP_KEYS = ("format", "vehicle", "road", "inertias", "couplings", "ecu", "controller", "scenario", "report")
-_COUPLING_KEYS = {name: ("stiffness", "damping") for name in COUPLING_NAMES}
-_COUPLING_KEYS["torsional_damper"] += ("twist", "torque", "hysteresis")
-_COUPLING_KEYS["drive_shaft"] += ("backlash",)
+#: Every coupling may have a characteristic, friction and lash (couplings.py).
+_COUPLING_KEYS = {name: ("stiffness", "damping", "twist", "torque", "hysteresis", "backlash")
+                  for name in COUPLING_NAMES}
 
 
 def load_vehicle(path: str | Path) -> Vehicle:
@@ -297,13 +302,9 @@ def _read_couplings(root: TableReader) -> tuple[Coupling, ...] | None:
             continue
         stiffness = c.number("stiffness", minimum="positive")
         damping = c.number("damping", minimum="nonnegative")
-        extra = {}
-        if name == "torsional_damper":
-            extra["characteristic"] = _read_characteristic(c)
-            extra["hysteresis"] = c.number("hysteresis", 0.0, minimum="nonnegative")
-        if name == "drive_shaft":
-            extra["backlash"] = c.number("backlash", 0.0, minimum="nonnegative")
-        out.append(Coupling(name, stiffness, damping, **extra))
+        out.append(Coupling(name, stiffness, damping, characteristic=_read_characteristic(c),
+                            hysteresis=c.number("hysteresis", 0.0, minimum="nonnegative"),
+                            backlash=c.number("backlash", 0.0, minimum="nonnegative")))
     return tuple(out) if len(out) == len(COUPLING_NAMES) else None
 
 

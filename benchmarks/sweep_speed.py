@@ -33,7 +33,7 @@ def per_case_loop(vehicle, gear: int, tau_ms: float, tau_act: float, gain: float
     x = plant.quasi_steady_state(u0, INITIAL_SPEED)[0]
     n_ms, n_act = round(tau_ms / t0), round(tau_act / t0)
     y_hist, u_hist = [plant.y(x[None])[0]] * (n_ms + 1), [0.0] * (n_act + 1)
-    friction = np.zeros(1)
+    friction = np.zeros((1, 7))
     for k in range(int(round(scenario.duration / t0))):
         y_hist.append(plant.y(x[None])[0])
         y_meas = y_hist[-1 - n_ms]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -42,4 +43,15 @@ def vehicle_from(sedan_text):
         for old, new in replacements:
             text = edited(text, old, new)
         return parse_vehicle(text, "edited.toml")
+    return build
+
+
+@pytest.fixture(scope="session")
+def with_couplings():
+    """``vehicle`` with coupling fields replaced: ``with_couplings(v, drive_shaft={"backlash": 0.03})``."""
+    def build(vehicle, **changes):
+        unknown = set(changes) - {c.name for c in vehicle.couplings}
+        assert not unknown, f"no coupling {unknown}"
+        return dataclasses.replace(vehicle, couplings=tuple(
+            dataclasses.replace(c, **changes.get(c.name, {})) for c in vehicle.couplings))
     return build

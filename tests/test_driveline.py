@@ -2,9 +2,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from ajcli.driveline import (backlash_twist, build_chain, damper_spring_torque, hysteresis_torque,
-                             linear_driveline, road_load_force)
-from ajcli.vehicle import GRAVITY, DamperCharacteristic, Road
+from ajcli.driveline import build_chain, linear_driveline, road_load_force
+from ajcli.vehicle import GRAVITY, Road
 
 
 def stiffness_by_hand(c, r):
@@ -74,30 +73,6 @@ def test_ratio_coupling_equals_reflected_chain():
     eg = np.sort(np.linalg.eigvals(geared.relative_state_space()[0]))
     er = np.sort(np.linalg.eigvals(reflected.relative_state_space()[0]))
     assert_allclose(eg, er, rtol=1e-12)
-
-
-def test_damper_characteristic_interpolates_and_extends():
-    ch = DamperCharacteristic((-0.3, -0.1, 0.0, 0.1, 0.3), (-700.0, -180.0, 0.0, 180.0, 700.0))
-    assert_allclose(damper_spring_torque(ch, [0.05, -0.2, 0.0]), [90.0, -440.0, 0.0])
-    assert_allclose(damper_spring_torque(ch, [0.4, -0.5]), [700.0 + 0.1 * 2600.0, -700.0 - 0.2 * 2600.0])
-
-
-def test_backlash_dead_zone():
-    assert_allclose(backlash_twist([0.0, 0.01, -0.01, 0.03, -0.05], 0.04), [0.0, 0.0, 0.0, 0.01, -0.03], atol=1e-7)
-    assert_allclose(backlash_twist([0.02, -0.02], 0.0), [0.02, -0.02])
-
-
-def test_hysteresis_loop_dissipates_its_area():
-    """A slow twist cycle of amplitude a: the friction torque traces a loop of area ~4 h a."""
-    h, k, amp = 8.0, 1e5, 0.05
-    twist = amp * np.sin(np.linspace(0, 2 * np.pi, 20001))
-    torque, work = 0.0, 0.0
-    for dx in np.diff(twist):
-        new = hysteresis_torque(torque, dx, h, k)
-        work += 0.5 * (torque + new) * dx
-        torque = new
-    # rigid-plastic limit 4 h a, less the elastic stick zone of width 2h/k on each reversal
-    assert work == pytest.approx(4 * h * (amp - h / k), rel=1e-3)
 
 
 def test_road_load_force():

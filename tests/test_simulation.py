@@ -37,7 +37,7 @@ def test_linear_plant_against_an_independent_integration(linear_sedan):
         ref = [p.y(xi)[0]]
         for k in range(tr.t.size - 1):
             u = np.array([[tr.u_ice[i, k], 0.0]])
-            sol = solve_ivp(lambda t, s: p.derivative(s[None], np.zeros(1), u)[0], (0, t0), xi[0],
+            sol = solve_ivp(lambda t, s: p.derivative(s[None], np.zeros((1, 7)), u)[0], (0, t0), xi[0],
                             method="DOP853", rtol=1e-11, atol=1e-12)
             xi = sol.y[:, -1][None]
             ref.append(p.y(xi)[0])

@@ -140,10 +140,20 @@ def test_damper_characteristic_problems(old, new, key, words):
     assert any(k == full and words in what for k, what in info.value.problems), info.value.problems
 
 
-def test_backlash_only_on_the_drive_shaft(vehicle_from):
-    found, _ = problems(vehicle_from, ("stiffness = 2600.0", "stiffness = 2600.0\nbacklash = 0.01"))
+def test_lash_table_and_friction_on_any_coupling(vehicle_from):
+    v = vehicle_from(("stiffness = 2600.0", "stiffness = 2600.0\nbacklash = 0.01"),
+                     ("stiffness = 70000.0", "stiffness = 70000.0\nhysteresis = 3.0\n"
+                      "twist = [-0.01, 0.0, 0.02]\ntorque = [-700.0, 0.0, 1400.0]"))
+    assert v.coupling("torsional_damper").backlash == 0.01
+    prop = v.coupling("propeller_shaft")
+    assert prop.hysteresis == 3.0 and prop.characteristic.torque == (-700.0, 0.0, 1400.0)
+    assert v.coupling("drive_shaft").backlash == 0.0
+
+
+def test_backlash_problems_name_their_coupling(vehicle_from):
+    found, _ = problems(vehicle_from, ("stiffness = 2600.0", "stiffness = 2600.0\nbacklash = -0.01"))
     assert found[0][0] == "couplings.torsional_damper.backlash"
-    assert "unknown key" in found[0][1]
+    assert "negative" in found[0][1]
 
 
 def test_slope_mismatch_is_a_warning_not_an_error():
