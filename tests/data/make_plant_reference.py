@@ -1,9 +1,9 @@
 """Write plant_reference.json: short load changes of the bundled vehicles, as a reference.
 
-Run once with the ajcli to be pinned on the path (it was main at 94d2aa1, before the
+Run once with the ajcli to be pinned on the path (it was main at bbf7139, before the
 coupling laws of couplings.py replaced the plant's hard-coded damper and drive shaft):
 
-    PYTHONPATH=<that checkout> python tests/data/make_plant_reference.py "main at 94d2aa1"
+    PYTHONPATH=<that checkout> python tests/data/make_plant_reference.py "main at bbf7139"
 
 test_couplings.py checks that today's plant reproduces these values to 1e-12.
 """
@@ -19,7 +19,8 @@ from ajcli.vehicle import Scenario, load_vehicle
 HERE = Path(__file__).resolve().parent
 VEHICLES = {"p2-sedan-8at.toml": (1, 4, 8), "p2-suv-7at-lash.toml": (1, 4, 7)}
 SCENARIOS = (Scenario("tip-in", (20.0, 220.0), 0.05, 0.45), Scenario("tip-out", (220.0, -40.0), 0.05, 0.45))
-STRATEGIES = ("none", "feedforward", "p_feedback", "compensated")
+# the plant with a trivial controller: the reference must not move when a controller design does
+STRATEGIES = ("none", "p_feedback")
 EVERY = 15          # keep every 15th sample
 
 
