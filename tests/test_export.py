@@ -395,3 +395,21 @@ def test_single_precision_closed_loop_on_the_detailed_plant(loop, library, monke
         print(f"\n{v.source}: closed loop with the single-precision C: stable, acceleration within "
               f"{worst:.2g} of its swing from the double-precision loop")
     assert worst < 1e-3
+
+
+@pytest.mark.parametrize("limit", [True, False])
+def test_c_equals_python_on_arbitrary_measurements(vehicle_from, tmp_path, limit):
+    """Measurements no closed loop would produce (noise of 10 rad/s): commands of hundreds of N m, clipped or
+    not; the C equals CompensatedFeedback.step to 1e-12 of the largest command."""
+    if compiler() is None:
+        pytest.skip(NO_COMPILER)
+    v = vehicle_from() if limit else vehicle_from(("em_torque_limit = 250.0\n", ""))
+    exp = build_export(v, (3,))
+    files = export_files(exp, ("c",), "ajc", "double")
+    assert ("if (u > 250.0)" in files["ajc.c"]) == limit
+    lib = build_library(files, "ajc", tmp_path)
+    gear = exp.gears[0]
+    y = np.random.default_rng(15).normal(0.0, 10.0, 3000)
+    u = _single_commands(rebuild_controller(gear), gear, y)
+    assert (np.max(np.abs(u)) == 250.0) == limit and np.max(np.abs(u)) > 200.0
+    assert _relative(replay(lib, 3, 0, gear.scenarios[0].start_sample, y), u) <= 1e-12
