@@ -413,3 +413,38 @@ def test_c_equals_python_on_arbitrary_measurements(vehicle_from, tmp_path, limit
     u = _single_commands(rebuild_controller(gear), gear, y)
     assert (np.max(np.abs(u)) == 250.0) == limit and np.max(np.abs(u)) > 200.0
     assert _relative(replay(lib, 3, 0, gear.scenarios[0].start_sample, y), u) <= 1e-12
+
+
+@pytest.mark.parametrize("exists", [False, True])
+def test_a_failure_while_writing_leaves_nothing_behind(tmp_path, monkeypatch, exists):
+    """The disk fills up at the last file: no export file appears, no temporary folder stays."""
+    out = tmp_path / "out"
+    if exists:
+        out.mkdir()
+        (out / "ajc.h").write_text("old")
+    real = Path.write_bytes
+
+    def full(self, data):
+        if self.suffix == ".mat":
+            raise OSError(28, "No space left on device")
+        return real(self, data)
+    monkeypatch.setattr(Path, "write_bytes", full)
+    result = CliRunner().invoke(main, ["export", str(SEDAN), "--gear", "1", "--out", str(out)])
+    assert result.exit_code == 1 and "No space left on device" in result.output
+    assert [p.name for p in tmp_path.iterdir()] == (["out"] if exists else [])
+    if exists:
+        assert [p.name for p in out.iterdir()] == ["ajc.h"] and (out / "ajc.h").read_text() == "old"
+
+
+def test_readme_ecu_example_compiles_against_the_export(sedan_export, tmp_path):
+    """The README's C example of an ECU task, compiled with the generated header and source."""
+    if compiler() is None:
+        pytest.skip(NO_COMPILER)
+    readme = (ROOT / "README.md").read_text()
+    example = readme.split("## Export to the ECU", 1)[1].split("```c\n", 1)[1].split("```", 1)[0]
+    for name, text in export_files(sedan_export, ("c",), "ajc", "double").items():
+        (tmp_path / name).write_text(text)
+    (tmp_path / "task.c").write_text(example)
+    done = subprocess.run([compiler(), *STRICT_FLAGS, "-c", str(tmp_path / "task.c"), "-o", str(tmp_path / "task.o")],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
