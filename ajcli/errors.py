@@ -7,6 +7,12 @@ into ``Error: ...`` and exit code 1.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+#: At most this many problems of one file are listed; the rest are counted.
+MAX_PROBLEMS_SHOWN = 50
+
 
 class AjcliError(Exception):
     """Base class of every error ajcli raises on purpose."""
@@ -31,12 +37,39 @@ class VehicleFileError(AjcliError, ValueError):
 
     def _message(self) -> str:
         lines = []
-        for key, what in self.problems:
+        for key, what in self.problems[:MAX_PROBLEMS_SHOWN]:
             lines.append(f"{self.path}: {key}: {what}" if key else f"{self.path}: {what}")
-        if len(lines) == 1:
+        if len(self.problems) == 1:
             return lines[0]
-        return f"{self.path}: {len(lines)} problems\n" + "\n".join("  " + line for line in lines)
+        more = len(self.problems) - len(lines)
+        if more:
+            lines.append(f"... and {more} more")
+        return f"{self.path}: {len(self.problems)} problems\n" + "\n".join("  " + line for line in lines)
 
 
 class DesignError(AjcliError, ValueError):
     """A valid vehicle for which a design step is impossible (e.g. uncontrollable)."""
+
+
+#: The exceptions numerical code raises when its input is degenerate (LinAlgError is a ValueError).
+NUMERICAL_FAILURES = (ValueError, ArithmeticError)
+
+
+@contextmanager
+def design_step(where: str) -> Iterator[None]:
+    """Turn a numerical failure inside the block into a :class:`DesignError` that says ``where``.
+
+    ``where`` names the gear (and scenario) so that the user learns what could
+    not be designed; ajcli's own errors pass through with ``where`` prefixed
+    unless they already say it.
+    """
+    try:
+        yield
+    except DesignError as err:
+        if where in str(err):
+            raise
+        raise DesignError(f"{where}: {err}") from err
+    except AjcliError:
+        raise
+    except NUMERICAL_FAILURES as err:
+        raise DesignError(f"{where}: numerical failure ({type(err).__name__}: {err})") from err

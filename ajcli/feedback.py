@@ -25,30 +25,46 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import DesignError
 from .discretize import DelayedInput, delayed_input, propagate, whole_and_fraction, zoh
 from .reduction import ThreeMassModel
 from .vehicle import Ecu
 
 #: The observer damps each mode to at least this ratio.
 OBSERVER_DAMPING = 0.7
+#: ... and at most this one, so that an oscillatory pair stays two distinct poles.
+OBSERVER_MAX_DAMPING = 0.95
 
 
 def observer_poles(model: ThreeMassModel, bandwidth: float, sample_time: float) -> np.ndarray:
     """Discrete observer poles: each model mode made at least ``bandwidth`` fast and 0.7 damped.
 
-    The second pair is kept at least 1.5 x the bandwidth so that no pole repeats
-    (a single-output observer cannot place repeated poles).
+    An oscillatory mode (a complex pair, undamped ones included) becomes a pair
+    of natural frequency ``max(|s|, f bandwidth)`` and damping ``max(zeta, 0.7)``
+    (at most OBSERVER_MAX_DAMPING, so that the pair stays two distinct poles); an
+    overdamped mode's two real roots each become a real pole at least
+    ``f bandwidth`` fast. ``f`` is 1 for the slowest mode and grows by 1.5 per
+    mode so that no pole repeats (a single-output observer cannot place repeated
+    poles); real poles are also kept 5 % apart. Continuous magnitudes are capped
+    at (2 + k/2) pi / T0 so that the discrete poles never underflow to a
+    repeated zero (a mode far above the Nyquist frequency).
     """
     s = np.linalg.eigvals(model.A)
-    s = sorted(s[s.imag > 0], key=abs)
-    if len(s) != 2:
-        raise ValueError("observer_poles expects two oscillatory modes")
-    poles = []
-    for i, si in enumerate(s):
-        wn = max(abs(si), bandwidth * (1.0, 1.5)[i])
-        zeta = max(-si.real / abs(si), OBSERVER_DAMPING)
-        pc = wn * (-zeta + 1j * np.sqrt(1 - zeta ** 2))
-        poles += [pc, np.conj(pc)]
+    if not np.all(np.isfinite(s)) or s.size != 4:
+        raise DesignError(f"the three-mass model's eigenvalues are not finite: {s}")
+    slots = sorted([x for x in s if x.imag > 0] + [x for x in s if x.imag == 0], key=abs)
+    poles: list[complex] = []
+    last_real = 0.0
+    for k, si in enumerate(slots):
+        cap = (2.0 + 0.5 * k) * np.pi / sample_time
+        wn = min(max(abs(si), bandwidth * 1.5 ** k), cap)
+        if si.imag > 0:
+            zeta = min(max(-si.real / abs(si), OBSERVER_DAMPING), OBSERVER_MAX_DAMPING)
+            pc = wn * (-zeta + 1j * np.sqrt(1 - zeta ** 2))
+            poles += [pc, np.conj(pc)]
+        else:
+            last_real = min(max(wn, 1.05 * last_real), cap)
+            poles.append(complex(-last_real))
     return np.exp(np.array(poles) * sample_time)
 
 
@@ -376,8 +392,15 @@ def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
         return out
 
     ice_length, em_length = plant.ice.n + 2, plant.em.n + 2
+    try:
+        gain_l = observer_gain(ad, c, poles)
+    except np.linalg.LinAlgError as err:
+        raise DesignError("the observer cannot be designed: the measured output y does not observe "
+                          f"every mode of the three-mass model ({err})") from err
+    if not np.all(np.isfinite(gain_l)):
+        raise DesignError("the observer gain is not finite (the measured output hardly sees a mode)")
     return CompensatorDesign(
-        ad=ad, c=c, observer_gain=observer_gain(ad, c, poles),
+        ad=ad, c=c, observer_gain=gain_l,
         e_horizon=e_horizon, plan_matrix=np.column_stack(cols), ice_step=e_act @ bd[:, 0], em_step=bd[:, 1],
         history_ice=history(b[:, 0], ice_length, 0.0), history_em=history(b[:, 1], em_length, tau_act),
         ice_n=np.array(plant.ice.n), em_n=np.array(plant.em.n),

@@ -12,13 +12,14 @@ has not died out yet cannot bias; without it, the mean over the last FINAL_WINDO
 - peak_jerk: max |da/dt| after t0 (m/s^3);
 - oscillation: peak-to-peak of y = omega_em / i_g - omega_wheel from the end of
   the transition to the end of the run (rad/s), the same window for every strategy;
-- stable: the response settles. A response is unstable when it is not finite,
-  or when the half-wave swings of y in the window (a slow drift or a slow
+- stable: the response settles. A response is unstable when it grew past
+  DIVERGED before it overflowed, or when the half-wave swings of y in the window (a slow drift or a slow
   exponential tail does not change them) do not decay at least at MIN_DECAY_RATE and are
   not negligible against the transient (a growing or sustained oscillation, e.g.
   a limit cycle), or when the EM torque still hits its limit in the last third
   of the window (a limit cycle held by saturation). Metrics of an unstable
-  response are None.
+  response are None. A response that stops being finite without growing first
+  is a numerical failure (DesignError), never a verdict.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from .errors import DesignError
 
 FINAL_WINDOW = 0.1        # s
 SETTLING_BAND = 0.05
@@ -149,6 +152,18 @@ def is_settling(t: np.ndarray, y: np.ndarray, scale: float | None = None) -> boo
     return rate < -MIN_DECAY_RATE
 
 
+#: |y| (rad/s) that no driveline reaches: a response that grew past it before overflowing diverged.
+DIVERGED = 1e30
+
+
+def _diverged(y: np.ndarray, acceleration: np.ndarray) -> bool:
+    """The response grew without bound before it stopped being finite (an unstable loop overflowing)."""
+    finite = np.isfinite(y) & np.isfinite(acceleration)
+    first_bad = int(np.argmin(finite))
+    seen = np.abs(y[:first_bad])
+    return bool(seen.size and seen.max() > DIVERGED)
+
+
 def _saturated_late(u: np.ndarray, limit: float) -> bool:
     """The actuator is at its limit somewhere in the last third of the window."""
     tail = u[-max(u.size // 3, 1):]
@@ -175,7 +190,13 @@ def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, 
     """
     window = t >= start + transition_time
     if not np.all(np.isfinite(y)) or not np.all(np.isfinite(acceleration)):
-        return LoadChangeMetrics(stable=False)
+        if _diverged(y, acceleration):
+            return LoadChangeMetrics(stable=False)
+        raise DesignError("the simulated response is not finite although it did not grow before: "
+                          "a numerical failure, not a verdict on stability")
+    if not np.any(window) or window.sum() < 2:
+        raise DesignError(f"no samples after the transition ({start + transition_time:g} s) to judge the "
+                          "response on")
     transient = y[t >= start]
     scale = float(np.max(np.abs(transient - transient[-1])))
     if not is_settling(t[window], y[window], scale):

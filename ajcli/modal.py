@@ -24,7 +24,9 @@ class Mode:
     frequency_hz : float
         Undamped natural frequency.
     damping_ratio : float
-        ``-Re s / |s|`` of the damped eigenvalue belonging to this mode.
+        ``-Re s / |s|`` of the damped eigenvalue belonging to this mode; for an
+        overdamped mode (a real root p) ``(p / wn + wn / p) / 2`` > 1, the ratio
+        of a pair of real roots whose product is wn^2.
     shape : dict
         Each inertia's angle reflected to the ICE shaft, largest magnitude 1.
     strain_energy : dict
@@ -118,6 +120,11 @@ def modal_analysis(driveline: LinearDriveline) -> ModalAnalysis:
     rows, cols = linear_sum_assignment(-mac)
     zeta = np.empty(flexible.shape[1])
     zeta[rows] = -s[cols].real / np.abs(s[cols])
+    # an overdamped mode has two real roots p, q with p q = wn^2; its ratio is -(p + q) / (2 wn) > 1
+    wn = np.sqrt(np.maximum(w2[1:], 0.0))
+    real = np.abs(s[cols].imag) == 0
+    p = np.abs(s[cols].real[real])
+    zeta[rows[real]] = 0.5 * (p / wn[rows[real]] + wn[rows[real]] / p)
 
     factors = driveline.reflection_factors(0)
     n = driveline.inertias.size

@@ -10,7 +10,7 @@ import numpy as np
 
 from .comfort import ComfortMetrics, comfort_metrics
 from .discretize import spectral_radius
-from .errors import DesignError
+from .errors import DesignError, design_step
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
 from .executor import parallel_map
@@ -88,14 +88,15 @@ def gear_control(vehicle: Vehicle, structure: GearStructure, gains: Iterable[flo
     ``scan_gains=False`` skips the stable-interval scan for the extra gains.
     """
     k = vehicle.controller.feedback_gain
-    return GearControl(
-        structure=structure,
-        p_control=analyse_p_loop(structure, k, vehicle.ecu),
-        by_gain=tuple(analyse_p_loop(structure, g, vehicle.ecu, scan=scan_gains) for g in gains),
-        affordable_gain=affordable_gain(structure, vehicle.ecu.total_dead_time, safety_factor),
-        safety_factor=safety_factor,
-        curve=margin_curve(structure, default_gain_grid(k)) if curve else None,
-    )
+    with design_step(f"gear {structure.gear}"):
+        return GearControl(
+            structure=structure,
+            p_control=analyse_p_loop(structure, k, vehicle.ecu),
+            by_gain=tuple(analyse_p_loop(structure, g, vehicle.ecu, scan=scan_gains) for g in gains),
+            affordable_gain=affordable_gain(structure, vehicle.ecu.total_dead_time, safety_factor),
+            safety_factor=safety_factor,
+            curve=margin_curve(structure, default_gain_grid(k)) if curve else None,
+        )
 
 
 @dataclass(frozen=True)
@@ -193,8 +194,9 @@ def _analyse_gear(job: tuple[Vehicle, int]) -> tuple[GearControl, CompensatedSum
     k = vehicle.controller.feedback_gain
     structure = gear_structure(vehicle, gear)
     gains = (k, 10 * k, 20 * k)
-    return (gear_control(vehicle, structure, gains, curve=True, scan_gains=False),
-            compensated_summary(vehicle, structure), loop_response(structure, gains))
+    with design_step(f"gear {gear}"):
+        return (gear_control(vehicle, structure, gains, curve=True, scan_gains=False),
+                compensated_summary(vehicle, structure), loop_response(structure, gains))
 
 
 def linear_verdicts(control: GearControl, compensated: CompensatedSummary) -> dict[str, bool]:
@@ -224,7 +226,8 @@ def _verdicts(vehicle: Vehicle, control: GearControl, compensated: CompensatedSu
 
 def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int, ThreeMassModel]]) -> Trace:
     vehicle, cases, scenario, models = job
-    return simulate(vehicle, list(cases), scenario, models)
+    with design_step(f"scenario {scenario.name!r}"):
+        return simulate(vehicle, list(cases), scenario, models)
 
 
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
@@ -261,12 +264,13 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
     for scenario, trace in zip(vehicle.scenarios, parallel_map(_simulate_scenario, work, jobs)):
         traces[scenario.name] = (cases, trace)
         for i, case in enumerate(cases):
-            m = trace_metrics(vehicle, scenario, trace, i)
-            metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = m
-            transition = float(trace.transition_time[i]) or vehicle.controller.transition_time
-            comfort[case.gear].setdefault(scenario.name, {})[case.strategy] = comfort_metrics(
-                trace.t, trace.acceleration[i], scenario.start, float(trace.final_acceleration[i]),
-                scenario.start + transition, m.stable)
+            with design_step(f"gear {case.gear}, scenario {scenario.name!r}, {case.strategy}"):
+                m = trace_metrics(vehicle, scenario, trace, i)
+                metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = m
+                transition = float(trace.transition_time[i]) or vehicle.controller.transition_time
+                comfort[case.gear].setdefault(scenario.name, {})[case.strategy] = comfort_metrics(
+                    trace.t, trace.acceleration[i], scenario.start, float(trace.final_acceleration[i]),
+                    scenario.start + transition, m.stable)
         if progress:
             progress(f"scenario {scenario.name}")
     gears_out = []

@@ -20,6 +20,8 @@ from .modal import TWO_PI, ModalAnalysis
 
 #: Frequency band of the reported frequency-response comparison (Hz).
 FRF_BAND_HZ = (0.1, 50.0)
+#: Below this damping ratio a mode counts as undamped: its match is absolute, not relative.
+ZETA_FLOOR = 1e-4
 
 
 @dataclass(frozen=True)
@@ -123,7 +125,8 @@ class Identification:
         FRF_BAND_HZ.
     damping_error : float
         Largest relative error of the model's damping ratios against the
-        targets (zero up to rounding unless the two cannot both be met).
+        targets (zero up to rounding unless the two cannot both be met); for
+        a target below ZETA_FLOOR the error is relative to ZETA_FLOOR.
     """
 
     model: ThreeMassModel
@@ -226,20 +229,23 @@ def identify(driveline: LinearDriveline, modal: ModalAnalysis) -> Identification
         shortcut_frequency_error=tuple(map(float, short_err)),
         frf_error=frequency_response_error(driveline, model),
         shortcut_frf_error=frequency_response_error(driveline, shortcut),
-        damping_error=float(np.max(np.abs(model.damping_ratios() / zeta - 1.0))) if np.all(zeta > 0) else 0.0,
+        damping_error=float(np.max(np.abs(model.damping_ratios() - zeta) / np.maximum(zeta, ZETA_FLOOR))),
     )
 
 
 def _match_damping(j: tuple[float, float, float], ig: float, c1: float, c2: float,
                    zeta: np.ndarray, start: tuple[float, float]) -> tuple[float, float]:
     """d1, d2 that give the two modes the damping ratios ``zeta`` (stiffnesses fixed)."""
-    if np.all(zeta == 0):
+    if np.all(zeta <= ZETA_FLOOR * 1e-3):
         return 0.0, 0.0
+
+    damped = zeta > ZETA_FLOOR                    # relative errors, absolute for (nearly) undamped modes
+    safe = np.where(damped, zeta, 1.0)
 
     def residual(log_d: np.ndarray) -> np.ndarray:
         d1, d2 = np.exp(log_d)
-        m = ThreeMassModel(*j, c1=c1, d1=d1, c2=c2, d2=d2, ig=ig)
-        return m.damping_ratios() / zeta - 1.0
+        ratios = ThreeMassModel(*j, c1=c1, d1=d1, c2=c2, d2=d2, ig=ig).damping_ratios()
+        return np.where(damped, ratios / safe - 1.0, (ratios - zeta) / ZETA_FLOOR)
 
     x0 = np.log(np.maximum(np.asarray(start, dtype=float), 1e-6))
     sol = least_squares(residual, x0, xtol=1e-14, ftol=1e-14, gtol=1e-14)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .errors import design_step
 from .driveline import LinearDriveline, linear_driveline
 from .modal import ModalAnalysis, modal_analysis
 from .reduction import Identification, ThreeMassModel, identify
@@ -37,7 +38,8 @@ class GearStructure:
 
 def gear_structure(vehicle: Vehicle, gear: int) -> GearStructure:
     """Modal analysis and three-mass identification of ``vehicle`` in ``gear``."""
-    driveline = linear_driveline(vehicle, gear)
-    modal = modal_analysis(driveline)
-    return GearStructure(gear, vehicle.gear_ratios[gear - 1], driveline, modal,
-                         identify(driveline, modal))
+    with design_step(f"gear {gear}"):
+        driveline = linear_driveline(vehicle, gear)
+        modal = modal_analysis(driveline)
+        return GearStructure(gear, vehicle.gear_ratios[gear - 1], driveline, modal,
+                             identify(driveline, modal))

@@ -8,12 +8,25 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Iterable
-from typing import Any
+import unicodedata
+from collections.abc import Callable, Iterable
+from typing import Any, Protocol
 
 _REQUIRED = object()
 
 Problems = list[tuple[str, str]]
+
+
+class Range(Protocol):
+    """What a plausibility bound offers (see :mod:`ajcli.bounds`)."""
+
+    def admits(self, value: float) -> bool: ...
+
+    def describe(self) -> str: ...
+
+
+#: Looks up the plausibility range of a key path; None: no range beyond the type's.
+RangeLookup = Callable[[str], "Range | None"]
 
 
 def _join(prefix: str, key: str) -> str:
@@ -28,8 +41,15 @@ def _describe(value: Any) -> str:
     if isinstance(value, bool):
         return f"the boolean {str(value).lower()}"
     if isinstance(value, str):
-        return f"the string {value!r}"
-    return repr(value)
+        return f"the string {_shorten(repr(value))}"
+    if isinstance(value, int) and value.bit_length() > 64:
+        return f"an integer of {len(str(abs(value)))} digits"
+    return _shorten(repr(value))
+
+
+def _shorten(text: str, length: int = 60) -> str:
+    """At most ``length`` characters of ``text`` (a message must not echo a megabyte)."""
+    return text if len(text) <= length else text[:length - 3] + "..."
 
 
 def unknown_key_message(key: str, allowed: Iterable[str]) -> str:
@@ -52,12 +72,17 @@ class TableReader:
         Key path of this table (``""`` for the document root).
     allowed : iterable of str
         Every key the table may hold; any other key is reported as unknown.
+    ranges : callable, optional
+        Plausibility range of a key path (inherited by sub-tables): numbers
+        outside it are problems.
     """
 
-    def __init__(self, problems: Problems, data: dict, path: str, allowed: Iterable[str]):
+    def __init__(self, problems: Problems, data: dict, path: str, allowed: Iterable[str],
+                 ranges: RangeLookup | None = None):
         self.problems = problems
         self.data = data
         self.path = path
+        self.ranges = ranges
         allowed = tuple(allowed)
         for key in data:
             if key not in allowed:
@@ -94,7 +119,11 @@ class TableReader:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.problem(key, f"must be a number, got {_describe(value)}")
             return None
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:                   # an integer with hundreds of digits
+            self.problem(key, f"must be a number of plausible size, got an integer of {len(str(abs(value)))} digits")
+            return None
         if not math.isfinite(value):
             self.problem(key, f"must be finite, got {value}")
             return None
@@ -106,6 +135,10 @@ class TableReader:
             return None
         if limit is not None and abs(value) >= limit:
             self.problem(key, f"must lie strictly between {-limit:g} and {limit:g}, got {value:g}")
+            return None
+        plausible = self.ranges(_join(self.path, key)) if self.ranges else None
+        if plausible is not None and not plausible.admits(value):
+            self.problem(key, f"{value:g} is implausible: must lie between {plausible.describe()}")
             return None
         return value
 
@@ -119,8 +152,8 @@ class TableReader:
             return None
         return value
 
-    def string(self, key: str, default: Any = _REQUIRED) -> Any:
-        """A non-empty string."""
+    def string(self, key: str, default: Any = _REQUIRED, *, max_length: int | None = None) -> Any:
+        """A non-empty string without control characters (it labels tables, plots and XML)."""
         value = self._get(key, default)
         if key not in self.data:
             return value
@@ -129,6 +162,13 @@ class TableReader:
             return None
         if not value.strip():
             self.problem(key, "must not be empty")
+            return None
+        if max_length is not None and len(value) > max_length:
+            self.problem(key, f"must hold at most {max_length} characters, got {len(value)}")
+            return None
+        bad = next((ch for ch in value if unicodedata.category(ch) in ("Cc", "Cs", "Co", "Cn")), None)
+        if bad is not None:
+            self.problem(key, f"must not contain control or unassigned characters, got U+{ord(bad):04X}")
             return None
         return value
 
@@ -162,7 +202,7 @@ class TableReader:
         if not isinstance(value, dict):
             self.problem(key, f"must be a table, got {_describe(value)}")
             return None
-        return TableReader(self.problems, value, _join(self.path, key), allowed)
+        return TableReader(self.problems, value, _join(self.path, key), allowed, self.ranges)
 
     def table_list(self, key: str, allowed: Iterable[str]) -> list[TableReader] | None:
         """An array of tables (``[[key]]``), or None when absent or wrong."""
@@ -173,5 +213,5 @@ class TableReader:
             self.problem(key, f"must be an array of tables ([[{key}]]), got {_describe(value)}")
             return None
         allowed = tuple(allowed)
-        return [TableReader(self.problems, v, f"{_join(self.path, key)}[{i}]", allowed)
+        return [TableReader(self.problems, v, f"{_join(self.path, key)}[{i}]", allowed, self.ranges)
                 for i, v in enumerate(value)]

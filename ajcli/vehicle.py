@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from . import bounds
 from .errors import VehicleFileError
 from .validation import Problems, TableReader
 
@@ -235,7 +236,12 @@ def load_vehicle(path: str | Path) -> Vehicle:
     """
     shown = str(path)
     try:
-        text = Path(path).read_bytes().decode("utf-8")
+        with open(path, "rb") as handle:       # read no more than the limit (``ajcli check /dev/zero``)
+            raw = handle.read(bounds.MAX_FILE_BYTES + 1)
+        if len(raw) > bounds.MAX_FILE_BYTES:
+            raise VehicleFileError(shown, [("", f"larger than {bounds.MAX_FILE_BYTES // 1024} KiB; "
+                                                "a vehicle file is a few kB of TOML")])
+        text = raw.decode("utf-8")
     except OSError as err:
         raise VehicleFileError(shown, [("", f"cannot read the file: {err.strerror or err}")]) from err
     except UnicodeDecodeError as err:
@@ -254,8 +260,12 @@ def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise VehicleFileError(source, [("", f"not valid TOML: {err}")]) from err
+    except RecursionError as err:
+        raise VehicleFileError(source, [("", "not a vehicle file: arrays or tables nested too deeply")]) from err
+    except ValueError as err:                  # e.g. an integer beyond Python's digit limit
+        raise VehicleFileError(source, [("", f"not valid TOML: {err}")]) from err
     problems: Problems = []
-    root = TableReader(problems, data, "", _TOP_KEYS)
+    root = TableReader(problems, data, "", _TOP_KEYS, bounds.bound_for)
     fmt = root.integer("format")
     if fmt is not None and fmt != FORMAT:
         root.problem("format", f"unsupported format {fmt}; this ajcli reads format {FORMAT}")
@@ -264,9 +274,37 @@ def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
         ecu=_read_ecu(root), controller=_read_controller(root), road=_read_road(root),
         scenarios=_read_scenarios(root), report=_read_report(root),
     )
+    if not problems:
+        _check_costs(root, parts["ecu"], parts["controller"], parts["scenarios"])
     if problems:
         raise VehicleFileError(source, problems)
     return Vehicle(**parts.pop("body"), **parts, source=source, source_text=text)
+
+
+def _check_costs(root: TableReader, ecu: Ecu, controller: Controller, scenarios: tuple[Scenario, ...]) -> None:
+    """Limits that join several keys: what a run costs, what the sampling can observe."""
+    t0 = ecu.sample_time
+    delay = round(ecu.dead_time / t0, 6)
+    if delay > bounds.MAX_DELAY_SAMPLES:
+        root.problem("ecu", f"measurement + actuator dead time is {delay:g} samples of {t0:g} s; at most "
+                            f"{bounds.MAX_DELAY_SAMPLES} (each sample of dead time is a state of the "
+                            "sampled loop): lengthen sample_time or shorten the dead times")
+    nyquist = math.pi / t0
+    if 1.5 * controller.observer_bandwidth > bounds.NYQUIST_MARGIN * nyquist:
+        root.problem("controller.observer_bandwidth",
+                     f"{controller.observer_bandwidth:g} rad/s cannot be observed at sample_time {t0:g} s: "
+                     f"the faster observer pair (1.5 x bandwidth) must stay below the Nyquist frequency "
+                     f"{nyquist:g} rad/s, i.e. bandwidth <= {bounds.NYQUIST_MARGIN * nyquist / 1.5:.4g} rad/s")
+    for i, s in enumerate(scenarios if "scenario" in root.data else ()):
+        samples = s.duration / t0
+        if samples > bounds.MAX_SAMPLES:
+            root.problem(f"scenario[{i}].duration",
+                         f"{s.duration:g} s at sample_time {t0:g} s is {samples:.4g} samples; at most "
+                         f"{bounds.MAX_SAMPLES} per load change (memory grows with them)")
+        if s.start + controller.transition_time + bounds.MIN_WINDOW > s.duration:
+            root.problem(f"scenario[{i}].start",
+                         f"the transition ({controller.transition_time:g} s from {s.start:g} s) must end at "
+                         f"least {bounds.MIN_WINDOW:g} s before the run does ({s.duration:g} s)")
 
 
 def _read_body(root: TableReader) -> dict | None:
@@ -275,7 +313,7 @@ def _read_body(root: TableReader) -> dict | None:
     if t is None:
         return None
     return dict(
-        name=t.string("name"), mass=t.number("mass", minimum="positive"),
+        name=t.string("name", max_length=bounds.MAX_NAME_LENGTH), mass=t.number("mass", minimum="positive"),
         wheel_radius=t.number("wheel_radius", minimum="positive"),
         wheel_inertia=t.number("wheel_inertia", 0.0, minimum="nonnegative"),
         final_drive_ratio=t.number("final_drive_ratio", minimum="positive"),
@@ -381,7 +419,7 @@ def _read_scenarios(root: TableReader) -> tuple[Scenario, ...]:
         return DEFAULT_SCENARIOS
     out, seen = [], set()
     for i, t in enumerate(tables):
-        name = t.string("name", f"scenario-{i + 1}")
+        name = t.string("name", f"scenario-{i + 1}", max_length=bounds.MAX_NAME_LENGTH)
         torque = t.number_list("ice_torque", length=2)
         start = t.number("start", 0.1, minimum="nonnegative")
         duration = t.number("duration", 2.0, minimum="positive")

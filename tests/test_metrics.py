@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from ajcli.errors import DesignError
 from ajcli.metrics import is_settling, load_change_metrics
 
 T = np.linspace(0.0, 12.0, 12001)
@@ -49,9 +50,18 @@ def test_sustained_oscillation_is_unstable():
     assert not load_change_metrics(T, 1 + y, y, START, 0.0).stable
 
 
-def test_non_finite_is_unstable():
-    y = np.where(T > 3, np.inf, 0.0)
+def test_growth_until_overflow_is_unstable():
+    with np.errstate(over="ignore"):
+        y = np.sin(30 * T) * np.exp(80.0 * T)        # overflows near T = 8.9 s after passing 1e30
+    assert np.isinf(y).any() and np.abs(y[np.isfinite(y)]).max() > 1e30
     assert not load_change_metrics(T, y, y, START, 0.0).stable
+
+
+@pytest.mark.parametrize("bad", [np.inf, np.nan])
+def test_non_finite_without_growth_is_a_numerical_failure_not_a_verdict(bad):
+    y = np.where(T > 3, bad, np.sin(30 * T))
+    with pytest.raises(DesignError, match="not finite"):
+        load_change_metrics(T, y, y, START, 0.0)
 
 
 def test_slow_drift_is_not_an_oscillation():
