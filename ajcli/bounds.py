@@ -5,8 +5,9 @@ A finite number can still be absurd (an inertia of 1e-308 kg m^2, a dead time of
 the range of the physical quantity in road vehicles with a generous margin, not
 the range of the bundled files; docs/vehicle-format.md shows this table.
 
-Key patterns use ``*`` for any one key and drop list indices (``scenario[2].start``
-is ``scenario.start``, ``gear_ratios[3]`` is ``gear_ratios``).
+Key patterns use ``*`` for any one key and ``scenario[]`` for every scenario (as
+docs/vehicle-format.md does); a number in a list has its list's bound
+(``vehicle.gear_ratios[3]`` that of ``vehicle.gear_ratios``).
 """
 
 from __future__ import annotations
@@ -66,9 +67,9 @@ BOUNDS: dict[str, Bound] = {
     "road.rolling_resistance": Bound(0.0, 0.5, "", "tyres on asphalt about 0.01, deep sand about 0.3"),
     "road.drag_area": Bound(0.0, 50.0, "m^2", "cd A of a car about 0.6, of a truck about 6"),
     "road.air_density": Bound(0.0, 5.0, "kg/m^3", "1.2 at sea level, about 1.5 in arctic cold"),
-    "scenario.ice_torque": Bound(-1e5, 1e5, "N m", "above any vehicle engine"),
-    "scenario.start": Bound(0.0, 600.0, "s", "a load change within ten minutes of simulated time"),
-    "scenario.duration": Bound(0.0, 600.0, "s", "ten minutes of simulated time, see also the sample limit"),
+    "scenario[].ice_torque": Bound(-1e5, 1e5, "N m", "above any vehicle engine"),
+    "scenario[].start": Bound(0.0, 600.0, "s", "a load change within ten minutes of simulated time"),
+    "scenario[].duration": Bound(0.0, 600.0, "s", "ten minutes of simulated time, see also the sample limit"),
 }
 
 #: The file reader refuses larger inputs (a vehicle file is a few kB).
@@ -91,14 +92,15 @@ def bound_for(key_path: str) -> Bound | None:
     """The bound of a key path (``couplings.gearbox.damping``, ``scenario[1].ice_torque[0]``), if any."""
     plain = _INDEX.sub("", key_path)
     for pattern, bound in BOUNDS.items():
-        if fnmatch.fnmatchcase(plain, pattern) and plain.count(".") == pattern.count("."):
+        bare = pattern.replace("[]", "")
+        if fnmatch.fnmatchcase(plain, bare) and plain.count(".") == bare.count("."):
             return bound
     return None
 
 
 def bounds_table() -> str:
     """The bounds as a Markdown table (docs/vehicle-format.md holds a copy; a test compares)."""
-    lines = ["| key | accepted range | why |", "| --- | --- | --- |"]
-    for pattern, bound in BOUNDS.items():
-        lines.append(f"| `{pattern}` | {bound.describe('to')} | {bound.why} |")
+    lines = ["| bounded key | accepted range | why |", "| --- | --- | --- |"]
+    for pattern, bound in BOUNDS.items():      # plain keys: the key table above is the one in backticks
+        lines.append(f"| {pattern} | {bound.describe('to')} | {bound.why} |")
     return "\n".join(lines)

@@ -44,8 +44,8 @@ def observer_poles(model: ThreeMassModel, bandwidth: float, sample_time: float) 
     (at most OBSERVER_MAX_DAMPING, so that the pair stays two distinct poles); an
     overdamped mode's two real roots each become a real pole at least
     ``f bandwidth`` fast. ``f`` is 1 for the slowest mode and grows by 1.5 per
-    mode so that no pole repeats (a single-output observer cannot place repeated
-    poles); real poles are also kept 5 % apart. Continuous magnitudes are capped
+    mode so that no pole repeats (repeated poles make the single-output gain
+    ill-conditioned); real poles are also kept 5 % apart. Continuous magnitudes are capped
     at (2 + k/2) pi / T0 so that the discrete poles never underflow to a
     repeated zero (a mode far above the Nyquist frequency).
     """

@@ -3,6 +3,7 @@ import json
 import numpy as np
 import pytest
 
+from ajcli.errors import DesignError
 from ajcli.pipeline import design
 from ajcli.jsonout import dumps
 from ajcli.vehicle import parse_vehicle
@@ -96,3 +97,48 @@ def test_results_json_has_comfort_ratings_and_a_recommendation(hard_result):
         # K = 150 is far above what P feedback affords on the SUV: never recommended above the affordable gain
         if rec["strategy"] == "p_feedback":
             assert rec["gain"] <= gear.control.affordable_gain
+
+
+# --------------------------------------------------------------- degenerate physics (issue 10)
+def _assert_honest(result):
+    """stable: true always comes with every metric, and no number of results.json is NaN."""
+    data = json.loads(dumps(result.to_dict()))
+    text = json.dumps(data)
+    assert "NaN" not in text and "Infinity" not in text.replace('"inf"', "")
+    for gear in data["gears"]:
+        for strategies in gear["scenarios"].values():
+            for m in strategies.values():
+                if m["stable"]:
+                    numbers = {k: v for k, v in m.items() if k != "stable" and not isinstance(v, bool)}
+                    assert all(isinstance(v, float) and np.isfinite(v) for v in numbers.values()
+                               if v is not None), m
+    return data
+
+
+def test_overdamped_mode_is_designed(sedan_text):
+    """Drive-shaft damping 242 makes the first mode overdamped in 7th and 8th gear."""
+    vehicle = parse_vehicle(edited(sedan_text, "damping = 38.0", "damping = 242.0"), "od.toml")
+    data = _assert_honest(design(vehicle, gears=[8], jobs=1))
+    (gear,) = data["gears"]
+    assert gear["modes"][0]["damping_ratio"] > 1.0
+    assert gear["compensated"]["stable"]
+    assert all(m["stable"] for s in gear["scenarios"].values() for m in s.values())
+
+
+def test_undamped_chain_is_designed(sedan_text):
+    text = sedan_text
+    for old in ("damping = 4.0", "damping = 5.0", "damping = 2.0", "damping = 10.0", "damping = 38.0"):
+        text = text.replace(old, "damping = 0.0")
+    data = _assert_honest(design(parse_vehicle(text, "zd.toml"), gears=[1], jobs=1))
+    (gear,) = data["gears"]
+    assert all(abs(m["damping_ratio"]) < 1e-9 for m in gear["modes"])
+    # without damping the open chain keeps swinging: the verdict, not a crash
+    assert gear["scenarios"]["tip-in"]["none"]["stable"] is False
+
+
+def test_transition_lengthened_past_the_run_is_a_design_error(sedan_text):
+    vehicle = parse_vehicle(edited(sedan_text, "ice_torque_rate_limit = 2000.0", "ice_torque_rate_limit = 5.0"),
+                            "slow.toml")
+    with pytest.raises(DesignError, match=r"gear 1, scenario 'tip-in': the transition, lengthened to .* by "
+                                          r"the ICE torque rate limit of 5 N m/s.*too late for a run of 2 s"):
+        design(vehicle, gears=[1], jobs=1)

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -147,3 +149,31 @@ def test_stacked_steps_equal_single_steps(sedan):
         ub = bank.step(y, plan, 0.1)
         us = [s.step(y[i], plan[i, :s.plan_length], 0.1) for i, s in enumerate(singles)]
         assert_allclose(ub, us, rtol=1e-12, atol=1e-12)
+
+
+def _observer_error_eigenvalues(cf):
+    d = cf.design
+    return np.linalg.eigvals(d.ad - np.outer(d.observer_gain, d.c))
+
+
+@pytest.mark.parametrize("d1, d2", [(0.0, 0.0), (400.0, 0.0), (3.6, 900.0), (400.0, 900.0)])
+def test_observer_for_undamped_and_overdamped_models(sedan3, d1, d2):
+    """Zero damping and overdamped modes are physics: the observer is placed for them too."""
+    model = dataclasses.replace(sedan3.three_mass, d1=d1, d2=d2)
+    cf = CompensatedFeedback(model, Ecu(0.001, 0.010, 0.008), gain=30.0)
+    s = np.linalg.eigvals(model.A)
+    assert (np.sum(s.imag == 0) > 0) == (d1 > 100 or d2 > 100)
+    poles = cf.poles
+    assert np.all(np.abs(poles) < 1) and np.min(np.abs(poles[:, None] - poles[None, :]) + np.eye(4)) > 1e-4
+    assert_allclose(np.sort_complex(_observer_error_eigenvalues(cf)), np.sort_complex(poles), atol=1e-8)
+    slowest = np.min(np.abs(np.log(poles))) / 0.001                    # continuous |s| of the slowest
+    assert slowest >= 60.0 * (1 - 1e-9)
+
+
+def test_observer_of_a_mode_far_above_nyquist(sedan3):
+    """A stiff model whose second mode lies far above pi / T0: no pole underflows to a repeated zero."""
+    model = dataclasses.replace(sedan3.three_mass, c1=1e8)
+    assert np.max(np.abs(np.linalg.eigvals(model.A))) * 0.001 > 10 * np.pi
+    cf = CompensatedFeedback(model, Ecu(0.001, 0.010, 0.008), gain=30.0)
+    assert np.min(np.abs(cf.poles)) > 1e-6
+    assert_allclose(np.sort_complex(_observer_error_eigenvalues(cf)), np.sort_complex(cf.poles), atol=1e-6)

@@ -90,3 +90,15 @@ def test_shape_normalised(sedan):
     # shuffle mode: the powertrain swings against the vehicle
     shape = ma.modes[0].shape
     assert shape["ice"] == pytest.approx(1.0, abs=0.05) and shape["vehicle"] < 0
+
+
+@pytest.mark.parametrize("d", [100.0, 300.0])
+def test_overdamped_two_inertia_closed_form(d):
+    """An overdamped mode is physics: its ratio -(p + q) / (2 wn) > 1 from the two real roots."""
+    j1, j2, c, r = 0.2, 5.0, 1500.0, 2.5
+    (mode,) = modal_analysis(build_chain([j1, j2], [c], [d], [r], em_index=0)).modes
+    lam = 1 / (j1 * r ** 2) + 1 / j2
+    expected = d * lam / (2 * np.sqrt(c * lam))
+    assert expected > 1.0
+    assert mode.frequency_hz == pytest.approx(np.sqrt(c * lam) / (2 * np.pi), rel=1e-12)
+    assert mode.damping_ratio == pytest.approx(expected, rel=1e-9)

@@ -72,3 +72,36 @@ def test_shortcut_converges_to_identification(sedan):
         _, _, real = identified(sedan, gear)
         assert abs(real.shortcut_frequency_error[0]) > 10 * abs(idn.shortcut_frequency_error[0])
     assert COUPLING_NAMES[0] == "torsional_damper"
+
+
+def _sedan_with(sedan, **damping):
+    couplings = tuple(dataclasses.replace(c, damping=damping.get(c.name, c.damping)) for c in sedan.couplings)
+    return dataclasses.replace(sedan, couplings=couplings)
+
+
+def test_undamped_chain_gives_an_undamped_model(sedan):
+    vehicle = _sedan_with(sedan, **{name: 0.0 for name in COUPLING_NAMES})
+    for gear in (1, 8):
+        dl = linear_driveline(vehicle, gear)
+        idn = identify(dl, modal_analysis(dl))
+        assert idn.model.d1 == pytest.approx(0.0, abs=1e-6) and idn.model.d2 == pytest.approx(0.0, abs=1e-6)
+        assert_allclose(idn.model.undamped_frequencies_hz(), idn.target_frequencies_hz, rtol=1e-9)
+        assert np.isfinite(idn.damping_error)
+
+
+def test_one_undamped_coupling_is_identified(sedan):
+    """Only the drive shaft undamped (the fuzz campaign's 'Residuals are not finite')."""
+    dl = linear_driveline(_sedan_with(sedan, drive_shaft=0.0), 4)
+    idn = identify(dl, modal_analysis(dl))
+    assert np.isfinite(idn.damping_error) and idn.damping_error < 0.5
+    assert_allclose(idn.model.undamped_frequencies_hz(), idn.target_frequencies_hz, rtol=1e-9)
+
+
+def test_overdamped_mode_is_identified(sedan):
+    """Drive shaft damping 242: the first mode is overdamped in the top gears; the model matches it."""
+    dl = linear_driveline(_sedan_with(sedan, drive_shaft=242.0), 8)
+    ma = modal_analysis(dl)
+    assert ma.damping_ratios[0] > 1.0
+    idn = identify(dl, ma)
+    assert idn.damping_error < 1e-6
+    assert_allclose(idn.model.damping_ratios(), ma.damping_ratios[:2], rtol=1e-6)
