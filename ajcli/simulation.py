@@ -24,6 +24,8 @@ import scipy.linalg
 
 from . import strategies
 from .discretize import whole_and_fraction
+from .bounds import MIN_WINDOW
+from .errors import DesignError
 from .metrics import LoadChangeMetrics, load_change_metrics
 from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
@@ -93,10 +95,24 @@ class Trace:
 
 
 def trace_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace, row: int) -> LoadChangeMetrics:
-    """The load-change metrics of one simulated case (metrics.py)."""
+    """The load-change metrics of one simulated case (metrics.py).
+
+    Raises
+    ------
+    DesignError
+        If the transition (lengthened by the ICE rate limit) leaves less than
+        MIN_WINDOW of the run to judge the response on.
+    """
+    transition = float(trace.transition_time[row]) or vehicle.controller.transition_time
+    end = scenario.start + transition
+    if end + MIN_WINDOW > scenario.duration:
+        rate = vehicle.controller.ice_torque_rate_limit
+        why = f", lengthened to {transition:.4g} s by the ICE torque rate limit of {rate:g} N m/s," if rate else ""
+        raise DesignError(f"the transition{why} ends at {end:.4g} s, too late for a run of {scenario.duration:g} s "
+                          f"(at least {MIN_WINDOW:g} s must follow it): lengthen the scenario's duration"
+                          + (" or raise controller.ice_torque_rate_limit" if rate else ""))
     return load_change_metrics(
-        trace.t, trace.acceleration[row], trace.y[row], scenario.start,
-        float(trace.transition_time[row]) or vehicle.controller.transition_time,
+        trace.t, trace.acceleration[row], trace.y[row], scenario.start, transition,
         float(trace.final_acceleration[row]), trace.u_em[row], vehicle.controller.em_torque_limit)
 
 

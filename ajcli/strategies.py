@@ -38,8 +38,6 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from .bounds import MIN_WINDOW
-from .errors import DesignError
 from .feedback import CompensatedFeedback
 from .feedforward import Feedforward, fit_transition
 from .reduction import ThreeMassModel
@@ -112,22 +110,9 @@ class StrategyContext:
             u0, u1 = self.scenario.ice_torque
             ff = fit_transition(self.models[gear], u0, u1, self.scenario.start, ctrl.transition_time,
                                 ctrl.ice_torque_rate_limit)
-            _check_transition_fits(ff, self.scenario, gear, ctrl.ice_torque_rate_limit)
             held = np.where(self.known, ff.interval_means(self.t, self.sample_time), u0)
             self._feedforwards[gear] = (ff, Plan(held, ff.evaluate(self.t).r, ff.duration))
         return self._feedforwards[gear]
-
-
-def _check_transition_fits(ff: Feedforward, scenario: Scenario, gear: int, rate_limit: float | None) -> None:
-    """The metrics judge the response after the transition: it must end well before the run does."""
-    end = scenario.start + ff.duration
-    if end + MIN_WINDOW > scenario.duration:
-        why = f" by the ICE torque rate limit of {rate_limit:g} N m/s" if rate_limit else ""
-        raise DesignError(
-            f"gear {gear}, scenario {scenario.name!r}: the transition, lengthened to {ff.duration:.4g} s{why}, "
-            f"ends at {end:.4g} s, too late for a run of "
-            f"{scenario.duration:g} s (at least {MIN_WINDOW:g} s must follow it): lengthen the scenario's "
-            "duration or raise controller.ice_torque_rate_limit")
 
 
 @dataclass(frozen=True)
