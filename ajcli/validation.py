@@ -47,6 +47,11 @@ def _describe(value: Any) -> str:
     return _shorten(repr(value))
 
 
+def _not_xml(ch: str) -> bool:
+    """A character XML 1.0 cannot hold: C0/C1 controls but tab, LF and CR; surrogates; U+FFFE/U+FFFF."""
+    return (unicodedata.category(ch) in ("Cc", "Cs") and ch not in "\t\n\r") or ch in "\ufffe\uffff"
+
+
 def _shorten(text: str, length: int = 60) -> str:
     """At most ``length`` characters of ``text`` (a message must not echo a megabyte)."""
     return text if len(text) <= length else text[:length - 3] + "..."
@@ -153,7 +158,7 @@ class TableReader:
         return value
 
     def string(self, key: str, default: Any = _REQUIRED, *, max_length: int | None = None) -> Any:
-        """A non-empty string without control characters (it labels tables, plots and XML)."""
+        """A non-empty string that XML can hold (it labels tables, plots and SVG)."""
         value = self._get(key, default)
         if key not in self.data:
             return value
@@ -166,9 +171,9 @@ class TableReader:
         if max_length is not None and len(value) > max_length:
             self.problem(key, f"must hold at most {max_length} characters, got {len(value)}")
             return None
-        bad = next((ch for ch in value if unicodedata.category(ch) in ("Cc", "Cs", "Co", "Cn")), None)
+        bad = next((ch for ch in value if _not_xml(ch)), None)
         if bad is not None:
-            self.problem(key, f"must not contain control or unassigned characters, got U+{ord(bad):04X}")
+            self.problem(key, f"must not contain control characters (XML cannot hold them), got U+{ord(bad):04X}")
             return None
         return value
 

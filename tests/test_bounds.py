@@ -121,11 +121,15 @@ def test_an_integer_beyond_pythons_digit_limit(sedan_text):
     assert found[0][0] == "" and "not valid TOML" in found[0][1]
 
 
-@pytest.mark.parametrize("name", ["tip\u0007in", "a\nb", "x" * 201])
+@pytest.mark.parametrize("name", ["tip\u0007in", "a\u001bb", "\u0085", "x" * 201])
 def test_names_that_tables_plots_and_xml_cannot_hold(sedan_text, name):
-    escaped = name.replace("\n", "\\n").replace("\u0007", "\\u0007")
+    escaped = "".join(c if c.isprintable() else f"\\u{ord(c):04x}" for c in name)
     found = refused(edited(sedan_text, 'name = "tip-in"', f'name = "{escaped}"'))
     assert [k for k, _ in found] == ["scenario[0].name"]
+
+
+def test_names_with_tabs_and_newlines_are_fine(vehicle_from):
+    assert vehicle_from(('name = "tip-in"', 'name = "tip\\tin\\n2"')).scenarios[0].name == "tip\tin\n2"
 
 
 def test_a_long_string_is_not_echoed_whole(sedan_text):
