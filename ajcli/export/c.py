@@ -16,7 +16,7 @@ import re
 import numpy as np
 
 from ..errors import DesignError
-from .model import ControllerExport, GearExport
+from .model import GEAR_FIELDS, ControllerExport, GearExport
 
 __all__ = ["C_KEYWORDS", "check_prefix", "c_files", "state_members", "gear_members", "table_members",
            "ctypes_struct"]
@@ -54,14 +54,12 @@ def state_members(dims: dict[str, int]) -> list[tuple[str, str, tuple[int, ...],
 
 def gear_members(dims: dict[str, int]) -> list[tuple[str, str, tuple[int, ...], str]]:
     p, li = dims["plan_length"], dims["ice_history"]
-    return [("int", "gear", (), "gear number"),
-            ("real", "ad", (4, 4), ""), ("real", "c", (4,), ""), ("real", "observer_gain", (4,), ""),
-            ("real", "e_horizon", (4, 4), ""), ("real", "plan_matrix", (4, p), ""),
-            ("real", "ice_step", (4,), ""), ("real", "em_step", (4,), ""),
-            ("real", "history_ice", (4, li), ""),
-            ("real", "ice_before", (4,), ""), ("real", "ice_after", (4,), ""),
-            ("real", "em_before", (4,), ""), ("real", "em_after", (4,), ""),
-            ("real", "gain", (), ""), ("real", "equilibrium", (4,), "")]
+    shapes = {"ad": (4, 4), "e_horizon": (4, 4), "plan_matrix": (4, p), "history_ice": (4, li), "gain": ()}
+    names = ("ad", "c", "observer_gain", "e_horizon", "plan_matrix", "ice_step", "em_step", "history_ice",
+             "ice_before", "ice_after", "em_before", "em_after", "gain", "equilibrium")
+    doc = {f.name: f for f in GEAR_FIELDS}
+    return [("int", "gear", (), "gear number")] + [
+        ("real", n, shapes.get(n, (4,)), f"{doc[n].unit}: {doc[n].meaning}") for n in names]
 
 
 def table_members() -> list[tuple[str, str, tuple[int, ...], str]]:
