@@ -448,3 +448,25 @@ def test_readme_ecu_example_compiles_against_the_export(sedan_export, tmp_path):
     done = subprocess.run([compiler(), *STRICT_FLAGS, "-c", str(tmp_path / "task.c"), "-o", str(tmp_path / "task.o")],
                           capture_output=True, text=True, cwd=tmp_path)
     assert done.returncode == 0, done.stderr
+
+
+def test_octave_runs_the_documented_step_on_the_mat_file(tmp_path):
+    """Octave loads the MAT file by the documented names and, with the step of docs/export-format.md,
+    gives the Python controller's commands (an implementation that shares no code with ajcli)."""
+    import shutil
+    octave = shutil.which("octave-cli") or shutil.which("octave")
+    if octave is None:
+        pytest.skip("Octave is not installed: the MAT file cannot be checked in Octave here")
+    v = load_vehicle(FRACTIONAL)
+    exp = build_export(v, (2, 5))
+    (tmp_path / "c.mat").write_bytes(to_mat(exp))
+    y = 0.05 * np.sin(0.07 * np.arange(300))
+    np.savetxt(tmp_path / "y.txt", y, fmt="%.17g")
+    done = subprocess.run([octave, "--no-gui", "-q", str(ROOT / "tests" / "data" / "export_step.m"),
+                           str(tmp_path / "c.mat"), "2", str(tmp_path / "y.txt"), str(tmp_path / "u.txt")],
+                          capture_output=True, text=True, timeout=120)
+    assert (tmp_path / "u.txt").exists(), done.stderr
+    gear = exp.gears[1]
+    u = _single_commands(rebuild_controller(gear), gear, y)
+    assert np.max(np.abs(u)) == 0.1                    # the limit is reached, both sides clip
+    assert _relative(np.loadtxt(tmp_path / "u.txt"), u) <= 1e-12
