@@ -195,8 +195,25 @@ def _analyse_gear(job: tuple[Vehicle, int]) -> tuple[GearControl, CompensatedSum
     structure = gear_structure(vehicle, gear)
     gains = (k, 10 * k, 20 * k)
     with design_step(f"gear {gear}"):
-        return (gear_control(vehicle, structure, gains, curve=True, scan_gains=False),
-                compensated_summary(vehicle, structure), loop_response(structure, gains))
+        control = gear_control(vehicle, structure, gains, curve=True, scan_gains=False)
+        return (control, compensated_summary(vehicle, structure),
+                loop_response(structure, gains, bode_frequencies(control)))
+
+
+#: Points per decade of the Bode diagram's frequency grid.
+BODE_POINTS_PER_DECADE = 150
+
+
+def bode_frequencies(control: GearControl, low_hz: float = 0.1, high_hz: float = 200.0) -> np.ndarray:
+    """The Bode grid (Hz): ``low_hz`` to past the highest gain crossover of every analysed gain.
+
+    The crossovers that set the margins at 10 K and 20 K can lie far above the
+    shuffle modes (365-683 Hz on the SUV); the grid ends at 1.5 times the highest.
+    """
+    top = max([high_hz / 1.5] + [c.frequency / (2 * np.pi) for q in control.by_gain or (control.p_control,)
+                                 for m in (q.three_mass, q.detailed) for c in m.crossovers])
+    high = 1.5 * top
+    return np.geomspace(low_hz, high, int(BODE_POINTS_PER_DECADE * np.log10(high / low_hz)) + 1)
 
 
 def linear_verdicts(control: GearControl, compensated: CompensatedSummary) -> dict[str, bool]:

@@ -244,7 +244,7 @@ REGISTRY: dict[str, Strategy] = {s.name: s for s in (
     Strategy("none", "no anti-jerk control: the ICE torque steps, the EM gives no torque",
              frozenset(), step_plan, None, colour="#7f7f7f", baseline=True),
     Strategy("feedforward", "flatness-based ICE transition (paper eq. 8/9) alone, no EM torque",
-             frozenset(), feedforward_plan, None, colour="#1f77b4"),
+             frozenset(), feedforward_plan, None, colour="#1f77b4", line_style="--"),
     Strategy("p_feedback", "the ICE feedforward plus P feedback on the EM, u_EM = K (r - y) on the delayed "
              "measurement, no dead-time compensation", frozenset({"dead_time", "gain"}), feedforward_plan,
              p_feedback_controller, colour="#d62728", p_loop=True),

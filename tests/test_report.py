@@ -59,9 +59,20 @@ def test_one_section_per_gear_with_its_plots(html, result):
     page.feed(html)
     gears = [s for s in page.sections if s["class"] == "gear"]
     assert [s["id"] for s in gears] == ["gear-1", "gear-8"]
-    for s in gears:
-        assert s["svg"] == 3 + len(result.vehicle.scenarios)      # modes, Bode, margin, one per load change
+    plots_of = {s["id"]: s["svg"] for s in page.sections}
+    for g in (1, 8):
+        # modes; Bode and margin next to the P-loop table; every scenario in one figure next to its table
+        assert (plots_of[f"gear-{g}"], plots_of[f"gear-{g}-p"], plots_of[f"gear-{g}-load"]) == (1, 2, 1)
+    assert plots_of["summary"] == 2                                   # the overview charts
     assert {s["class"] for s in page.sections} >= {"summary", "appendix"}
+
+
+def test_contents_links_and_summary_links_reach_every_gear(html):
+    targets = set(re.findall(r'id="([^"]+)"', html))
+    links = re.findall(r'href="#([^"]+)"', html)
+    assert {"gear-1", "gear-8", "recommendation", "overview", "ratings", "appendix"} <= set(links)
+    assert set(links) <= targets
+    assert html.count('href="#gear-8"') >= 4          # contents, recommendation, margins and ratings rows
 
 
 def test_self_contained(html):
@@ -78,9 +89,11 @@ def test_user_text_is_escaped(html):
 
 
 def test_contents(html):
-    for words in ("Summary", "Gear 1", "Gear 8", "Mode shapes", "Bode diagram", "Delay margin over the gain",
-                  'Load change "tip-in"', 'Load change "tip-out"', "settling time", "The vehicle file as read",
-                  "format = 1", "ajcli 0."):
+    for words in ("Recommendation per gear", "Overview across gears", "Ratings per gear and scenario",
+                  "Strategies and thresholds", "Gear 1", "Gear 8", "Mode shapes", "Bode diagram",
+                  "Delay margin of P feedback over the gain", "load changes on the detailed nonlinear plant",
+                  "settling time", "residual MTVV", "MTVV", "VDV", "kick", "The vehicle file as read",
+                  "format = 1", "ajcli 0.", "ζ", "m/s³"):
         assert words in html
 
 
@@ -89,17 +102,21 @@ def test_pdf_pages_and_text(html):
     reader = pypdf.PdfReader(io.BytesIO(html_to_pdf(html)))
     pages = [p.extract_text() for p in reader.pages]
     assert len(pages) >= 6
-    assert "Summary" in pages[0] and "page 1 of" in pages[0]
-    starts = [i for i, text in enumerate(pages) if re.search(r"^\s*Gear 1\s*$", text, re.M)]
-    assert starts and starts[0] >= 1                                 # gears start on pages of their own
-    assert "Appendix" in "".join(pages)
+    assert "Recommendation per gear" in pages[0] and "page 1 of" in pages[0]
+    starts = [i for i, text in enumerate(pages) if "Recommended:" in text]          # a gear's first page
+    appendix = next(i for i, text in enumerate(pages) if "Appendix: method and definitions" in text and i > 0)
+    assert len(starts) == 2 and starts[0] >= 1                       # gears start on pages of their own
+    for first, last in zip(starts, starts[1:] + [appendix]):
+        assert last - first <= 3                                     # at most 3 pages per gear
+        assert any("Bode" in pages[i] and "P feedback on the EM" in pages[i] for i in range(first, last))
 
 
 def test_plots_are_deterministic(result):
     gear = result.gears[0]
     cases, trace = result.traces["tip-in"]
+    panel = plots.LoadChangePanel("tip-in", cases, trace, {}, (0.05, 0.6))
     for draw in (lambda: plots.mode_shapes(gear), lambda: plots.bode(gear),
-                 lambda: plots.load_change(cases, trace, 1, {}, "t")):
+                 lambda: plots.load_changes([panel], 1)):
         first, second = draw(), draw()
         assert first == second
         assert "<svg" in first and "Date" not in first
@@ -120,7 +137,8 @@ def test_sweep_page(sedan):
     page_html = sweep_report_html(sweep(sedan, measurement_dead_times=[0.0, 0.02, 0.04], gains=[300.0], gears=[1], jobs=1))
     page = Outline()
     page.feed(page_html)
-    assert page.urls == [] and page_html.count("<svg") == 2 and "Gear 1, K = 300" in page_html
+    # the gear x dead time overview, then per gear and gain the map and the comfort
+    assert page.urls == [] and page_html.count("<svg") == 3 and 'gear 1, K = 300' in page_html
 
 
 @pytest.mark.slow

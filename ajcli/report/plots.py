@@ -1,27 +1,40 @@
-"""Report plots as deterministic inline SVG strings (matplotlib, no date, fixed ids)."""
+"""Report plots as deterministic inline SVG strings (matplotlib, no date, fixed ids).
+
+Conventions of every plot: Unicode notation (ζ, ω, m/s²), log axes labelled at 1, 2
+and 5 of each decade, legends outside the data, strategies in their registry
+colour and line style, unstable traces clipped to the settling ones with the
+clipped amplitude written in the panel.
+"""
 
 from __future__ import annotations
 
 import io
+import math
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import matplotlib
 
 matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..pipeline import GearDesign  # noqa: E402
 from .. import strategies as registry  # noqa: E402
+from ..pipeline import GearDesign  # noqa: E402
 from ..simulation import Case, Trace  # noqa: E402
 from ..vehicle import INERTIA_NAMES  # noqa: E402
 
+__all__ = ["LoadChangePanel", "mode_shapes", "bode", "bode_range_hz", "margin_over_gain", "load_changes",
+           "overview_margins", "overview_ratings", "sweep_map", "sweep_comfort", "sweep_overview", "log_ticks"]
+
 _RC = {"svg.hashsalt": "ajcli", "svg.fonttype": "none", "font.size": 8, "axes.grid": True,
        "grid.alpha": 0.3, "axes.titlesize": 9, "legend.fontsize": 7, "figure.dpi": 100,
-       "lines.linewidth": 1.2}
-
-
+       "lines.linewidth": 1.2, "axes.formatter.use_mathtext": False, "axes.unicode_minus": True}
+#: Colours of the ratings (the report's table colours, darker).
+RATING_COLOURS = {"good": "#59a14f", "acceptable": "#edc948", "poor": "#e15759", "unstable": "#9c2f2f"}
 #: Traces are drawn with at most this many points (min/max per bin keeps every peak).
 PLOT_POINTS = 600
 
@@ -40,6 +53,18 @@ def _envelope(t: np.ndarray, y: np.ndarray, points: int = PLOT_POINTS) -> tuple[
             tt.append(t[k])
             yy.append(y[k])
     return np.array(tt), np.array(yy)
+
+
+def _tick_label(value: float, _pos=None) -> str:
+    return f"{value:g}"
+
+
+def log_ticks(axis) -> None:
+    """Label a log axis at 1, 2 and 5 of every decade (``axis``: ax.xaxis or ax.yaxis)."""
+    axis.set_major_locator(mticker.LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(mticker.FuncFormatter(_tick_label))
+    axis.set_minor_locator(mticker.LogLocator(base=10.0, subs=(3.0, 4.0, 6.0, 7.0, 8.0, 9.0)))
+    axis.set_minor_formatter(mticker.NullFormatter())
 
 
 _SVG_NS = "http://www.w3.org/2000/svg"
@@ -63,9 +88,9 @@ def _flatten(element: ET.Element) -> None:
 
 
 def _svg(fig, left: float = 0.11, right: float = 0.98, bottom: float = 0.14, top: float = 0.9,
-         hspace: float | None = None) -> str:
+         hspace: float | None = None, wspace: float | None = None) -> str:
     # fixed margins: a "tight" bounding box would draw every figure twice
-    fig.subplots_adjust(left=left, right=right, bottom=bottom, top=top, hspace=hspace)
+    fig.subplots_adjust(left=left, right=right, bottom=bottom, top=top, hspace=hspace, wspace=wspace)
     buffer = io.StringIO()
     fig.savefig(buffer, format="svg", metadata={"Date": None, "Creator": None})
     plt.close(fig)
@@ -79,120 +104,354 @@ def _svg(fig, left: float = 0.11, right: float = 0.98, bottom: float = 0.14, top
     return ET.tostring(root, encoding="unicode")     # no XML prolog inside HTML
 
 
+def _style(name: str) -> dict:
+    """Matplotlib keywords of a strategy's line (registry colour, style, width)."""
+    s = registry.get(name)
+    return {"color": s.colour, "linestyle": s.line_style, "linewidth": s.line_width}
+
+
 def mode_shapes(gear: GearDesign) -> str:
     """The first two mode shapes, each inertia's angle reflected to the ICE shaft (paper Fig. 3/4)."""
     with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 2.4))
+        fig, ax = plt.subplots(figsize=(6.4, 2.2))
         x = np.arange(len(INERTIA_NAMES))
         for mode, marker in zip(gear.structure.modal.modes[:2], ("o", "s")):
             ax.plot(x, [mode.shape[n] for n in INERTIA_NAMES], marker=marker,
-                    label=f"{mode.frequency_hz:.2f} Hz, zeta {mode.damping_ratio:.3f}")
+                    label=f"{mode.frequency_hz:.3g} Hz, ζ = {mode.damping_ratio:.3g}")
         ax.axhline(0.0, color="black", linewidth=0.6)
-        ax.set_xticks(x, [n.replace("_", " ") for n in INERTIA_NAMES], rotation=20)
+        ax.set_xticks(x, [n.replace("_", " ") for n in INERTIA_NAMES], rotation=15)
         ax.set_ylabel("reflected angle (normalised)")
-        ax.set_title("Mode shapes of the first two modes")
-        ax.legend(loc="best")
-        return _svg(fig, bottom=0.24)
+        fig.legend(loc="upper center", ncol=2, frameon=False)
+        return _svg(fig, bottom=0.22, top=0.86)
+
+
+def _crossovers_hz(gear: GearDesign) -> list[tuple[int, str, float, float, bool]]:
+    """(gain index, model, crossover Hz, phase margin °, sets the margin) of every P loop shown."""
+    out = []
+    for i, q in enumerate(gear.control.by_gain or (gear.control.p_control,)):
+        for model, margin in (("three-mass", q.three_mass), ("detailed", q.detailed)):
+            for c in margin.crossovers:
+                sets = math.isfinite(margin.frequency) and math.isclose(c.frequency, margin.frequency, rel_tol=1e-9)
+                out.append((i, model, c.frequency / (2 * math.pi), c.phase_margin, sets))
+    return out
+
+
+def bode_range_hz(gear: GearDesign) -> tuple[float, float]:
+    """The Bode diagram's frequency range: the loop response's grid (it covers every crossover)."""
+    f = gear.loop_response.frequency_hz
+    return float(f[0]), float(f[-1])
 
 
 def bode(gear: GearDesign) -> str:
-    """|L| and arg L of P feedback for K, 10 K, 20 K: three-mass (solid) and detailed (thin)."""
+    """|L| and arg L of P feedback for K, 10 K, 20 K: three-mass (solid) and detailed (dashed), crossovers marked.
+
+    Every gain crossover is marked on the 0 dB line (○ three-mass, □ detailed), the
+    one that sets each loop's delay margin filled; the phase plot marks the phase
+    margin of the detailed chain's margin-setting crossover of each gain.
+    """
     r = gear.loop_response
-    r_points = slice(None, None, 2)        # 300 points draw the curves smoothly
+    step = max(1, r.frequency_hz.size // 400)
+    f = r.frequency_hz[::step]
+    crossings = _crossovers_hz(gear)
     with plt.rc_context(_RC):
-        fig, (mag, phase) = plt.subplots(2, 1, figsize=(6.4, 3.6), sharex=True)
+        fig, (mag, phase) = plt.subplots(2, 1, figsize=(6.4, 3.9), sharex=True)
         for i, k in enumerate(r.gains):
             colour = f"C{i}"
-            mag.semilogx(r.frequency_hz[r_points], 20 * np.log10(np.abs(r.three_mass[i]))[r_points], color=colour,
+            mag.semilogx(f, 20 * np.log10(np.abs(r.three_mass[i, ::step])), color=colour,
                          label=f"K = {k:g} N m s/rad, three-mass")
-            mag.semilogx(r.frequency_hz[r_points], 20 * np.log10(np.abs(r.detailed[i]))[r_points], color=colour,
-                         linewidth=0.7, linestyle="--", label=f"K = {k:g}, detailed chain")
-        phase.semilogx(r.frequency_hz, np.degrees(np.unwrap(np.angle(r.three_mass[0]))), color="C0")
-        phase.semilogx(r.frequency_hz, np.degrees(np.unwrap(np.angle(r.detailed[0]))), color="C0",
-                       linewidth=0.7, linestyle="--")
+            mag.semilogx(f, 20 * np.log10(np.abs(r.detailed[i, ::step])), color=colour, linewidth=0.8,
+                         linestyle="--", label=f"K = {k:g}, detailed chain")
+        phase3 = np.degrees(np.unwrap(np.angle(r.three_mass[0])))
+        phase8 = np.degrees(np.unwrap(np.angle(r.detailed[0])))
+        phase.semilogx(f, phase3[::step], color="C0", label="three-mass")
+        phase.semilogx(f, phase8[::step], color="C0", linewidth=0.8, linestyle="--", label="detailed chain")
+        for i, model, fc, pm, sets in crossings:
+            marker = "o" if model == "three-mass" else "s"
+            mag.plot([fc], [0.0], marker=marker, markersize=5 if sets else 3.5, color=f"C{i}",
+                     markerfacecolor=f"C{i}" if sets else "white", linestyle="none", zorder=5)
+            if sets and model == "detailed":
+                at = float(np.interp(math.log(fc), np.log(r.frequency_hz), phase8))
+                phase.plot([fc], [at], marker="s", markersize=5, color=f"C{i}", linestyle="none", zorder=5)
+                phase.annotate(f"PM {pm:.3g}° at {fc:.3g} Hz", (fc, at), xytext=(4, 4 + 9 * i),
+                               textcoords="offset points", fontsize=6.5, color=f"C{i}")
         mag.axhline(0.0, color="black", linewidth=0.6)
-        phase.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+        mag.set_xlim(r.frequency_hz[0], r.frequency_hz[-1])
+        log_ticks(phase.xaxis)
         mag.set_ylabel("|L| (dB)")
-        phase.set_ylabel("arg L (deg)")
+        phase.set_ylabel("arg L (°)")
         phase.set_xlabel("frequency (Hz)")
-        mag.set_title("Open loop of P feedback on the EM (phase: the same for every K)")
-        mag.legend(loc="lower left", ncol=2)
-        return _svg(fig, bottom=0.11, top=0.93, hspace=0.12)
+        mag.set_title("Open loop of P feedback on the EM (phase: the same for every K); "
+                      "● □ crossovers, filled: sets the margin", fontsize=8)
+        fig.legend(*mag.get_legend_handles_labels(), loc="lower center", ncol=3, frameon=False)
+        return _svg(fig, bottom=0.22, top=0.93, hspace=0.1)
 
 
 def margin_over_gain(gear: GearDesign, total_dead_time: float, file_gain: float) -> str:
-    """Continuous delay margin over the gain on both models, the loop's total dead time marked."""
+    """Continuous delay margin over the gain on both models; dead time, safety line, file's and affordable K."""
     c = gear.control.curve
+    safety = gear.control.safety_factor
+    affordable = gear.control.affordable_gain
     with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 2.6))
+        fig, ax = plt.subplots(figsize=(6.4, 2.7))
         ax.loglog(c.gains, 1e3 * c.three_mass, label="three-mass model")
         ax.loglog(c.gains, 1e3 * c.detailed, linestyle="--", label="detailed chain")
         ax.axhline(1e3 * total_dead_time, color="#d62728", linewidth=0.9,
-                   label=f"total dead time {1e3 * total_dead_time:.1f} ms")
-        ax.axvline(file_gain, color="black", linewidth=0.6, linestyle=":", label=f"file's K = {file_gain:g}")
-        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
-        ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+                   label=f"total dead time {1e3 * total_dead_time:.3g} ms")
+        ax.axhline(1e3 * safety * total_dead_time, color="#d62728", linewidth=0.7, linestyle=":",
+                   label=f"{safety:g} × total dead time")
+        ax.axvline(file_gain, color="black", linewidth=0.7, linestyle="-.", label=f"file's K = {file_gain:g}")
+        ax.axvline(affordable, color="#9467bd", linewidth=0.9, linestyle=":",
+                   label=f"K affordable = {affordable:.3g}")
+        log_ticks(ax.xaxis)
+        log_ticks(ax.yaxis)
         ax.set_xlabel("feedback gain K (N m s/rad)")
         ax.set_ylabel("delay margin (ms)")
-        ax.set_title("Delay margin of P feedback over the gain")
-        ax.legend(loc="best")
-        return _svg(fig, bottom=0.17)
+        fig.legend(loc="upper center", bbox_to_anchor=(0.5, 0.99), ncol=3, frameon=False)
+        return _svg(fig, bottom=0.16, top=0.78)
 
 
-def load_change(cases: tuple[Case, ...], trace: Trace, gear: int, stable: dict[str, bool], title: str) -> str:
-    """Acceleration, jerk, y, u_ICE, u_EM of the four strategies in one gear."""
-    rows = [i for i, c in enumerate(cases) if c.gear == gear]
-    signals = [("vehicle acceleration (m/s²)", trace.acceleration), ("jerk (m/s³)", trace.jerk),
-               ("y = ω_em/i_g − ω_wheel (rad/s)", trace.y), ("u_ICE (N m)", trace.u_ice),
-               ("u_EM (N m)", trace.u_em)]
+@dataclass(frozen=True)
+class LoadChangePanel:
+    """One scenario's column of the load-change figure.
+
+    ``window`` is the zoomed time range (s) of the detailed panels; the last panel
+    shows y over the whole run with the window shaded.
+    """
+
+    name: str
+    cases: tuple[Case, ...]
+    trace: Trace
+    stable: dict[str, bool]
+    window: tuple[float, float]
+
+
+_SIGNALS = (("a (m/s²)", "acceleration"), ("jerk (m/s³)", "jerk"), ("y (rad/s)", "y"),
+            ("u_ICE (N m)", "u_ice"), ("u_EM (N m)", "u_em"))
+_UNITS = {"acceleration": "m/s²", "jerk": "m/s³", "y": "rad/s", "u_ice": "N m", "u_em": "N m"}
+
+
+def _draw_order(names: Sequence[str]) -> list[str]:
+    """Wide lines first, so that a narrower (or dashed) one on top stays visible where they coincide."""
+    return sorted(names, key=lambda n: -registry.get(n).line_width)
+
+
+def load_changes(panels: Sequence[LoadChangePanel], gear: int) -> str:
+    """Acceleration, jerk, y, u_ICE, u_EM of every strategy in one gear, one column per scenario.
+
+    The detailed panels show the panel's window; the last row y over the whole run.
+    Each panel is scaled to the settling responses; an unstable one is clipped and
+    its largest magnitude is written in the panel.
+    """
+    columns = len(panels)
     with plt.rc_context(_RC):
-        fig, axes = plt.subplots(len(signals), 1, figsize=(6.4, 7.2), sharex=True)
-        for ax, (label, data) in zip(axes, signals):
-            settled = [data[i] for i in rows if stable.get(cases[i].strategy, True)]
-            for i in rows:
-                strategy = registry.get(cases[i].strategy)
-                name = strategy.name + ("" if stable.get(strategy.name, True) else " (unstable)")
-                ax.plot(*_envelope(trace.t, data[i]), color=strategy.colour, linestyle=strategy.line_style,
-                        linewidth=strategy.line_width, label=name)
-            if settled:                       # scale to the settling responses; an unstable one is clipped
-                lo, hi = np.min(settled), np.max(settled)
+        fig, axes = plt.subplots(len(_SIGNALS) + 1, columns, figsize=(6.9, 6.6), squeeze=False,
+                                 gridspec_kw={"height_ratios": [1] * len(_SIGNALS) + [0.7]})
+        handles = {}
+        for col, panel in enumerate(panels):
+            rows = [i for i, c in enumerate(panel.cases) if c.gear == gear]
+            by_name = {panel.cases[i].strategy: i for i in rows}
+            order = _draw_order(list(by_name))
+            t = panel.trace.t
+            lo_t, hi_t = panel.window
+            inside = (t >= lo_t) & (t <= hi_t)
+            for r, (label, attribute) in enumerate(_SIGNALS):
+                ax = axes[r, col]
+                data = getattr(panel.trace, attribute)
+                settled = [data[by_name[n]][inside] for n in order if panel.stable.get(n, True)]
+                lo = hi = None
+                if settled:
+                    lo, hi = float(np.min(settled)), float(np.max(settled))
+                    pad = 0.08 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.1
+                    lo, hi = lo - pad, hi + pad
+                clipped = []
+                for name in order:
+                    series = data[by_name[name]][inside]
+                    line, = ax.plot(*_envelope(t[inside], series), **_style(name),
+                                    alpha=1.0 if panel.stable.get(name, True) else 0.6)
+                    handles.setdefault(name, line)
+                    if lo is not None and (np.nanmin(series) < lo or np.nanmax(series) > hi):
+                        peak = float(np.nanmax(np.abs(series))) if np.any(np.isfinite(series)) else float("inf")
+                        clipped.append(f"{name} clipped, |{attribute.replace('_', '')}| up to "
+                                       f"{peak:.3g} {_UNITS[attribute]}")
+                if lo is not None:
+                    ax.set_ylim(lo, hi)
+                if clipped:
+                    ax.text(0.99, 0.04, "; ".join(clipped), transform=ax.transAxes, ha="right", va="bottom",
+                            fontsize=6, color="#9c2f2f", bbox={"facecolor": "white", "alpha": 0.8, "pad": 1,
+                                                               "edgecolor": "none"})
+                ax.set_xlim(lo_t, hi_t)
+                if col == 0:
+                    ax.set_ylabel(label, fontsize=7)
+                if r < len(_SIGNALS) - 1:
+                    ax.tick_params(labelbottom=False)
+            axes[0, col].set_title(f"{panel.name}, gear {gear}")
+            axes[len(_SIGNALS) - 1, col].set_xlabel("time (s)", fontsize=7)
+            whole = axes[-1, col]
+            for name in order:
+                series = panel.trace.y[by_name[name]]
+                whole.plot(*_envelope(t, series), **_style(name))
+            settled_y = [panel.trace.y[by_name[n]] for n in order if panel.stable.get(n, True)]
+            if settled_y:
+                lo, hi = float(np.min(settled_y)), float(np.max(settled_y))
                 pad = 0.08 * (hi - lo) if hi > lo else 1.0
-                ax.set_ylim(lo - pad, hi + pad)
-            ax.set_ylabel(label, fontsize=7)
-        axes[-1].set_xlabel("time (s)")
-        axes[0].set_title(title)
-        axes[0].legend(loc="best", ncol=2)
-        fig.align_ylabels(axes)
-        return _svg(fig, left=0.13, bottom=0.06, top=0.96, hspace=0.15)
+                whole.set_ylim(lo - pad, hi + pad)
+            whole.axvspan(lo_t, hi_t, color="#bbbbbb", alpha=0.3, linewidth=0)
+            whole.set_xlim(t[0], t[-1])
+            whole.set_xlabel("time (s): the whole run, the window above shaded", fontsize=7)
+            if col == 0:
+                whole.set_ylabel("y (rad/s)", fontsize=7)
+        shown = [n for n in registry.names() if n in handles]
+        labels = [n + ("" if all(p.stable.get(n, True) for p in panels) else " (unstable in a scenario)")
+                  for n in shown]
+        fig.legend([handles[n] for n in shown], labels, loc="upper center", ncol=len(handles), frameon=False)
+        fig.align_ylabels(axes[:, 0])
+        return _svg(fig, left=0.1, right=0.99, bottom=0.07, top=0.91, hspace=0.35, wspace=0.18)
 
 
-def sweep_map(axis_ms: np.ndarray, labels: list[str], stable: np.ndarray, title: str) -> str:
-    """Stable (green) / unstable (red) cells: one row per strategy, one column per dead time."""
+def overview_margins(gears: Sequence[int], dm_three_mass_ms: Sequence[float], dm_detailed_ms: Sequence[float],
+                     total_dead_time_ms: float, safety: float, affordable: Sequence[float], file_gain: float) -> str:
+    """Across gears: the delay margins of P at the file's K against the dead time; K affordable against the file's K."""
+    x = np.arange(len(gears))
     with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 0.45 * len(labels) + 0.9))
-        colours = matplotlib.colors.ListedColormap(["#d62728", "#2ca02c"])
-        ax.pcolormesh(np.arange(len(axis_ms) + 1), np.arange(len(labels) + 1), stable.astype(float),
+        fig, (dm, k) = plt.subplots(1, 2, figsize=(6.9, 2.5))
+        dm.semilogy(x, dm_three_mass_ms, marker="o", linestyle="none", label="three-mass")
+        dm.semilogy(x, dm_detailed_ms, marker="s", linestyle="none", markerfacecolor="none", label="detailed")
+        dm.axhline(total_dead_time_ms, color="#d62728", linewidth=0.9, label="total dead time")
+        dm.axhline(safety * total_dead_time_ms, color="#d62728", linewidth=0.7, linestyle=":",
+                   label=f"{safety:g} × dead time")
+        log_ticks(dm.yaxis)
+        dm.set_xticks(x, [str(g) for g in gears])
+        dm.set_xlim(-0.5, len(gears) - 0.5)
+        dm.set_xlabel("gear")
+        dm.set_ylabel("delay margin of P (ms)")
+        dm.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=2, frameon=False, fontsize=6.5)
+        colours = ["#e15759" if a < file_gain else "#59a14f" for a in affordable]
+        k.bar(x, affordable, color=colours, width=0.6, label="K affordable (red: below the file's K)")
+        k.axhline(file_gain, color="black", linewidth=0.9, linestyle="-.", label=f"file's K = {file_gain:g}")
+        k.set_xticks(x, [str(g) for g in gears])
+        k.set_xlim(-0.5, len(gears) - 0.5)
+        k.set_xlabel("gear")
+        k.set_ylabel("gain (N m s/rad)")
+        k.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=1, frameon=False, fontsize=6.5)
+        return _svg(fig, left=0.09, right=0.99, bottom=0.17, top=0.8, wspace=0.3)
+
+
+def overview_ratings(gears: Sequence[int], ratings: dict[str, dict[str, list[str]]],
+                     best: dict[str, list[str | None]]) -> str:
+    """Across gears: the rating of every strategy, one map per scenario, the best of each gear starred.
+
+    ``ratings[scenario][strategy]`` holds the rating of each gear, ``best[scenario]`` the
+    best strategy of each gear.
+    """
+    levels = list(RATING_COLOURS)
+    cmap = matplotlib.colors.ListedColormap([RATING_COLOURS[lv] for lv in levels])
+    scenarios = list(ratings)
+    strategies_shown = max((len(v) for v in ratings.values()), default=1)
+    with plt.rc_context(_RC):
+        fig, axes = plt.subplots(1, len(scenarios), figsize=(6.9, 0.28 * strategies_shown + 1.1), squeeze=False)
+        for ax, scenario in zip(axes[0], scenarios):
+            names = list(ratings[scenario])
+            codes = np.array([[levels.index(v) for v in ratings[scenario][n]] for n in names], dtype=float)
+            ax.pcolormesh(np.arange(len(gears) + 1), np.arange(len(names) + 1), codes, cmap=cmap, vmin=-0.5,
+                          vmax=len(levels) - 0.5, edgecolors="white", linewidth=1.0)
+            for j, b in enumerate(best[scenario]):
+                if b is not None:
+                    ax.text(j + 0.5, names.index(b) + 0.5, "★", ha="center", va="center", fontsize=8)
+            ax.set_xticks(np.arange(len(gears)) + 0.5, [str(g) for g in gears])
+            ax.set_yticks(np.arange(len(names)) + 0.5, names if ax is axes[0, 0] else [])
+            ax.set_xlabel("gear")
+            ax.invert_yaxis()
+            ax.grid(False)
+            ax.set_title(f'"{scenario}"')
+        handles = [matplotlib.patches.Patch(color=RATING_COLOURS[lv], label=lv) for lv in levels]
+        fig.legend(handles=handles + [matplotlib.lines.Line2D([], [], linestyle="none", marker="$★$", color="black",
+                                                              label="best")],
+                   loc="upper center", ncol=len(levels) + 1, frameon=False)
+        return _svg(fig, left=0.14, right=0.99, bottom=0.3, top=0.7, wspace=0.08)
+
+
+def _second_axis_ticks(ax, positions: np.ndarray, labels: Sequence[str], title: str) -> None:
+    top = ax.secondary_xaxis("top")
+    top.set_xticks(positions, labels)
+    top.set_xlabel(title, fontsize=7)
+    top.tick_params(labelsize=6.5)
+
+
+def sweep_map(values: Sequence[str], totals_ms: np.ndarray, labels: list[str], stable: np.ndarray, title: str,
+              file_index: float | None, margin_index: float | None, axis_title: str) -> str:
+    """Stable (green) / unstable (red) cells: a row per strategy, a column per swept value.
+
+    Columns are labelled with the values as given (``values``) and, on top, the total
+    dead time; the file's dead time and the delay margin are marked where they fall.
+    """
+    with plt.rc_context(_RC):
+        fig, ax = plt.subplots(figsize=(6.4, 0.42 * len(labels) + 1.3))
+        colours = matplotlib.colors.ListedColormap(["#e15759", "#59a14f"])
+        ax.pcolormesh(np.arange(len(values) + 1), np.arange(len(labels) + 1), stable.astype(float),
                       cmap=colours, vmin=0, vmax=1, edgecolors="white", linewidth=0.5)
-        step = max(1, len(axis_ms) // 12)
-        ax.set_xticks(np.arange(len(axis_ms))[::step] + 0.5, [f"{v:.0f}" for v in axis_ms[::step]])
+        _sweep_axes(ax, values, totals_ms, file_index, margin_index, axis_title)
         ax.set_yticks(np.arange(len(labels)) + 0.5, labels)
-        ax.set_xlabel("total dead time (ms)")
-        ax.set_title(title + " (green stable, red unstable)")
+        ax.invert_yaxis()
+        ax.set_title(title + " (green stable, red unstable)", pad=22)
         ax.grid(False)
-        return _svg(fig, left=0.22, bottom=0.3 if len(labels) < 4 else 0.18, top=0.85)
+        return _svg(fig, left=0.24, bottom=0.32 if len(labels) < 4 else 0.22, top=0.72 if len(labels) < 4 else 0.8)
 
 
-def sweep_comfort(axis_ms: np.ndarray, series: dict[str, np.ndarray], title: str) -> str:
-    """Oscillation over the total dead time per strategy (gaps where unstable)."""
+def _sweep_axes(ax, values: Sequence[str], totals_ms: np.ndarray, file_index: float | None,
+                margin_index: float | None, axis_title: str) -> None:
+    """Cell-centred columns: the given values below, the total dead time on top, markers."""
+    centres = np.arange(len(values)) + 0.5
+    step = max(1, math.ceil(len(values) / 14))
+    ax.set_xticks(centres[::step], list(values)[::step])
+    ax.set_xlim(0, len(values))
+    ax.set_xlabel(axis_title)
+    _second_axis_ticks(ax, centres[::step], [f"{v:.3g}" for v in totals_ms[::step]], "total dead time (ms)")
+    if file_index is not None:
+        ax.axvline(file_index + 0.5, color="black", linewidth=1.4, linestyle="-")
+        ax.text(file_index + 0.5, 1.0, " file", transform=ax.get_xaxis_transform(), fontsize=6.5, va="bottom")
+    if margin_index is not None:
+        ax.axvline(margin_index + 0.5, color="#9467bd", linewidth=1.4, linestyle=":")
+        ax.text(margin_index + 0.5, 0.0, " delay margin", transform=ax.get_xaxis_transform(), fontsize=6.5,
+                va="bottom", color="#9467bd")
+
+
+def sweep_comfort(values: Sequence[str], totals_ms: np.ndarray, series: dict[str, np.ndarray], title: str,
+                  file_index: float | None, margin_index: float | None, axis_title: str) -> str:
+    """Oscillation over the swept values per strategy (gaps where unstable), columns as in sweep_map."""
     with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 2.4))
-        for name, values in series.items():
-            strategy = registry.get(name)
-            ax.semilogy(axis_ms, values, marker=".", color=strategy.colour, linestyle=strategy.line_style,
-                        label=name)
-        ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
-        ax.set_xlabel("total dead time (ms)")
+        fig, ax = plt.subplots(figsize=(6.4, 2.6))
+        centres = np.arange(len(values)) + 0.5
+        for name, data in series.items():
+            ax.plot(centres, data, marker=".", label=name, **_style(name))
+        if any(np.any(np.isfinite(d) & (d > 0)) for d in series.values()):
+            ax.set_yscale("log")
+            log_ticks(ax.yaxis)
+        _sweep_axes(ax, values, totals_ms, file_index, margin_index, axis_title)
         ax.set_ylabel("oscillation of y (rad/s)")
+        ax.set_title(title, pad=22)
+        fig.legend(loc="lower center", ncol=len(series), frameon=False)
+        # the same left and right margins as sweep_map: the columns line up
+        return _svg(fig, left=0.24, bottom=0.3, top=0.75)
+
+
+def sweep_overview(gears: Sequence[int], values: Sequence[str], share: np.ndarray, title: str,
+                   axis_title: str, file_index: float | None) -> str:
+    """Gear × dead time map: the share of strategies (or the P loop) that is stable in each cell."""
+    with plt.rc_context(_RC):
+        fig, ax = plt.subplots(figsize=(6.4, 0.35 * len(gears) + 1.4))
+        mesh = ax.pcolormesh(np.arange(len(values) + 1), np.arange(len(gears) + 1), share, cmap="RdYlGn",
+                             vmin=0, vmax=1, edgecolors="white", linewidth=0.5)
+        centres = np.arange(len(values)) + 0.5
+        step = max(1, math.ceil(len(values) / 14))
+        ax.set_xticks(centres[::step], list(values)[::step])
+        ax.set_xlim(0, len(values))
+        ax.set_xlabel(axis_title)
+        ax.set_yticks(np.arange(len(gears)) + 0.5, [str(g) for g in gears])
+        ax.set_ylabel("gear")
+        ax.invert_yaxis()
+        if file_index is not None:
+            ax.axvline(file_index + 0.5, color="black", linewidth=1.4)
+        ax.grid(False)
         ax.set_title(title)
-        ax.legend(loc="best", ncol=2)
-        return _svg(fig, left=0.13, bottom=0.17)
+        fig.colorbar(mesh, ax=ax, label="share stable", fraction=0.04, pad=0.02)
+        return _svg(fig, left=0.24, right=0.9, bottom=0.25, top=0.85)

@@ -1,4 +1,8 @@
-"""The report's view model: every number formatted here, templates only loop and print."""
+"""The report's view model: every number formatted here, templates only loop and print.
+
+Numbers are shown to three significant figures (spectral radii, compared with 1,
+to four decimals), frequencies in Hz, in Unicode notation.
+"""
 
 from __future__ import annotations
 
@@ -6,26 +10,34 @@ import datetime as dt
 import math
 import os
 
+import numpy as np
 from markupsafe import Markup
 
-from .. import __version__, strategies as registry
-from ..pipeline import DesignResult, GearDesign
-from ..metrics import METRIC_DEFINITIONS, METRIC_NAMES, LoadChangeMetrics
+from .. import __version__
+from .. import strategies as registry
+from ..comfort import COMFORT_DEFINITIONS, JERK_LOWPASS_HZ, ComfortMetrics
 from ..executor import parallel_map
+from ..metrics import METRIC_DEFINITIONS, METRIC_NAMES, LoadChangeMetrics
+from ..pipeline import DesignResult, GearDesign
+from ..ploop import SampledVerdict
+from ..rating import CRITERIA, Rating, best_strategy
 from ..sweeps import SweepResult
+from ..vehicle import Vehicle
 from . import plots
+
+__all__ = ["design_view", "sweep_view", "load_change_window", "stable_intervals_text", "METHOD"]
 
 METHOD = (
     "The detailed driveline has eight inertias (ICE, separation clutch, EM, gear clutch, input "
-    "shaft, output shaft, final drive, vehicle) and seven couplings; its modes come from K v = w² M v, "
-    "damping ratios from the damped eigenvalues.",
+    "shaft, output shaft, final drive, vehicle) and seven couplings; its modes come from K v = ω² M v, "
+    "damping ratios ζ from the damped eigenvalues.",
     "The three-mass control model (J1 = ICE, J2 = everything between damper and drive shaft at EM "
     "speed, J3 = vehicle at the wheel) has c1, c2 chosen so that its two modes have the detailed "
     "model's first two frequencies, and d1, d2 their damping ratios.",
     "The delay margin of P feedback u_EM = K (r − y) is the smallest delay that destabilises the "
     "loop, over every gain crossover, on the three-mass model and on the detailed chain. The sampled "
     "loop (zero-order hold at T0, dead times as delay states, fractional parts exact) is judged by "
-    "its spectral radius at the file's dead times; stability is not monotonic in the delay.",
+    "its spectral radius ρ at the file's dead times; stability is not monotonic in the delay.",
     "The feedforward on the ICE is flatness-based: a degree-9 trajectory of the flat output between "
     "the equilibria of the two ICE torques, lengthened if the ICE rate limit requires it.",
     "The compensated feedback observes the delayed state with a Luenberger observer fed with the "
@@ -33,20 +45,39 @@ METHOD = (
     "with the commands already sent, and applies P feedback to the predicted output. With a perfect "
     "model its closed-loop eigenvalues do not depend on the dead times.",
     "Load changes run on the detailed nonlinear plant (damper characteristic with friction, lash, road "
-    "load, EM saturation, ICE rate limit) with the dead times exact, the ECU sampled at T0.",
+    "load, EM saturation, ICE rate limit) with the dead times exact, the ECU sampled at T0. Comfort "
+    "follows ISO 2631-1:1997: the longitudinal acceleration weighted with Wd (band limits 0.4 Hz and "
+    "100 Hz, acceleration-velocity transition at 2 Hz).",
+    "Ratings: each load change is good, acceptable or poor by the worst of its oscillation, overshoot "
+    "and residual weighted vibration against the [report] thresholds of the vehicle file, unstable "
+    "when it does not settle. The recommendation per gear is the strategy with the best worst-case "
+    "rating over the scenarios; plain P feedback gets the file's gain if its detailed delay margin "
+    "keeps the safety factor, else the affordable gain; a strategy whose linear loop is unstable at "
+    "the file's dead times is not recommended.",
 )
 
+_LEVEL_CLASS = {"good": "ok", "acceptable": "warn", "poor": "bad", "unstable": "bad"}
 
-def _num(value: float | None, fmt: str = ".3g", scale: float = 1.0, unit: str = "") -> str:
+
+def _num(value: float | None, unit: str = "", scale: float = 1.0, digits: int = 3) -> str:
+    """``value * scale`` to ``digits`` significant figures, with its unit; – for none, ∞ for infinity."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "–"
     if isinstance(value, float) and math.isinf(value):
         return "∞"
-    return f"{value * scale:{fmt}}{(' ' + unit) if unit else ''}"
+    v = value * scale
+    text = f"{v:.{digits}g}"
+    if "e" in text:                                   # 3 figures without an exponent where it fits
+        text = f"{v:.{max(digits - 1 - math.floor(math.log10(abs(v))), 0)}f}" if 1e-4 < abs(v) < 1e6 else text
+    return f"{text} {unit}" if unit else text
 
 
-def _cell(text: str, verdict: bool | None = None) -> dict:
-    return {"text": text, "cls": "" if verdict is None else ("ok" if verdict else "bad")}
+def _cell(text: str, cls: str = "", href: str = "", note: int | None = None) -> dict:
+    return {"text": text, "cls": cls, "href": href, "note": note}
+
+
+def _verdict(ok: bool) -> str:
+    return "ok" if ok else "bad"
 
 
 def _report_date() -> str:
@@ -55,26 +86,136 @@ def _report_date() -> str:
     return when.strftime("%Y-%m-%d")
 
 
-def _strategy_cell(m: LoadChangeMetrics, reference: LoadChangeMetrics | None) -> dict:
-    if not m.stable:
-        return _cell("unstable", False)
-    text = f"{_num(m.oscillation, '.3g')} rad/s, {_num(m.overshoot, '.1f', 100)} %"
-    verdict = None
-    if reference is not None and reference.stable and reference.oscillation:
-        verdict = m.oscillation <= 0.5 * reference.oscillation
-    return _cell(text, verdict)
+class _Notes:
+    """Numbered footnotes of the summary, each text once."""
+
+    def __init__(self):
+        self.texts: list[str] = []
+
+    def add(self, text: str) -> int:
+        if text not in self.texts:
+            self.texts.append(text)
+        return self.texts.index(text) + 1
 
 
-def _metrics_table(strategies: dict[str, LoadChangeMetrics]) -> dict:
-    headers = ["strategy", "stable", "overshoot", "settling time", "response time", "peak jerk", "oscillation"]
+def stable_intervals_text(sampled: SampledVerdict) -> str:
+    """The stable total dead times, an interval that reaches the scan's end read as going on."""
+    parts = []
+    for lo, hi in sampled.stable_delay_intervals:
+        if hi >= sampled.scan_limit * (1 - 1e-9):
+            parts.append(f"{_num(lo, 'ms', 1e3)} to beyond {_num(hi, 'ms', 1e3)} (the end of the scan)")
+        else:
+            parts.append(f"{_num(lo, scale=1e3)}–{_num(hi, 'ms', 1e3)}")
+    return ", ".join(parts) or f"none up to {_num(sampled.scan_limit, 'ms', 1e3)}"
+
+
+def _nonlinearities(vehicle: Vehicle, saturated: bool) -> str:
+    """What the simulated plant has that the linear loop does not: lash, friction, characteristics, saturation."""
+    parts = []
+    for c in vehicle.couplings:
+        name = c.name.replace("_", " ")
+        if c.backlash > 0:
+            parts.append(f"{_num(c.backlash, 'rad')} of lash in the {name}")
+        if c.hysteresis > 0:
+            parts.append(f"{_num(c.hysteresis, 'N m')} of friction in the {name}")
+        if c.characteristic is not None:
+            parts.append(f"the {name}'s nonlinear characteristic")
+    if saturated:
+        parts.append("the EM at its torque limit")
+    return ", ".join(parts) if parts else "road load only (the chain itself is linear)"
+
+
+def _saturated(result: DesignResult, gear: int, strategy: str) -> bool:
+    """The EM of ``strategy`` in ``gear`` reaches its torque limit in some scenario."""
+    limit = result.vehicle.controller.em_torque_limit
+    if limit is None:
+        return False
+    for cases, trace in result.traces.values():
+        for i, c in enumerate(cases):
+            if c.gear == gear and c.strategy == strategy and np.nanmax(np.abs(trace.u_em[i])) >= (1 - 1e-9) * limit:
+                return True
+    return False
+
+
+def _linear_verdicts(gear: GearDesign) -> dict[str, tuple[bool, str]]:
+    """Per strategy with a linear verdict at the file's dead times: (stable, what the verdict is of)."""
+    out = {}
+    p_loop = registry.p_loop_strategy()
+    if p_loop is not None:
+        out[p_loop.name] = (gear.control.p_control.sampled.stable, "the sampled linear P loop")
+    for s in registry.strategies():
+        if s.designed_for_dead_time:
+            out[s.name] = (gear.compensated.stable, "the compensated loop on the linear detailed chain")
+    return out
+
+
+def _disagreement(result: DesignResult, gear: GearDesign, strategy: str, simulated: bool) -> str | None:
+    """The footnote when the linear verdict and the nonlinear simulation of ``strategy`` disagree."""
+    verdicts = _linear_verdicts(gear)
+    if strategy not in verdicts or verdicts[strategy][0] == simulated:
+        return None
+    linear, what = verdicts[strategy]
+    causes = _nonlinearities(result.vehicle, _saturated(result, gear.structure.gear, strategy))
+    if simulated:
+        return (f"Gear {gear.structure.gear}, {strategy}: {what} is unstable at the file's dead times, yet the "
+                f"simulated load change settles. The simulation has what the linear loop does not: {causes}; "
+                "these can hold an oscillation the linear loop lets grow. Not a safe operating point.")
+    return (f"Gear {gear.structure.gear}, {strategy}: {what} is stable at the file's dead times, yet the "
+            f"simulated load change does not settle. The simulation has what the linear loop does not: {causes} "
+            "(a limit cycle of lash, friction or saturation).")
+
+
+def _rating_cell(rating: Rating, m: LoadChangeMetrics, c: ComfortMetrics, best: bool,
+                 note: int | None = None) -> dict:
+    if rating.level == "unstable":
+        return _cell("unstable", "bad", note=note)
+    text = (f"{'★ ' if best else ''}{rating.level}: {_num(m.oscillation, 'rad/s')}, {_num(m.overshoot, '%', 100)}, "
+            f"{_num(c.residual_mtvv, 'm/s²')}")
+    return _cell(text, _LEVEL_CLASS[rating.level] + (" best" if best else ""), note=note)
+
+
+def load_change_window(gear: GearDesign, scenario: str, start: float, transition: float,
+                       end: float) -> tuple[float, float]:
+    """The zoomed window of a load change: the transition and the settling of the slowest strategy that settles.
+
+    A strategy settles when its settling time ends before the run does. The window
+    runs from shortly before ``start`` to 1.25 times the later of the two, within the run.
+    """
+    settles = [m.settling_time for m in gear.scenarios[scenario].values()
+               if m.stable and m.settling_time is not None and start + m.settling_time < end - 1e-9]
+    length = 1.25 * max([transition] + settles)
+    return max(start - 0.08 * length, start - 0.05, 0.0), min(start + length, end)
+
+
+def _transition(result: DesignResult, scenario: str, gear: int) -> float:
+    cases, trace = result.traces[scenario]
+    times = [float(trace.transition_time[i]) for i, c in enumerate(cases) if c.gear == gear]
+    return max(times + [result.vehicle.controller.transition_time])
+
+
+_LOAD_HEADERS = ["scenario", "strategy", "rating", "overshoot (%)", "settling time (s)", "response time (s)",
+                 "oscillation (rad/s)", "peak jerk (m/s³)", f"peak jerk, {JERK_LOWPASS_HZ:g} Hz low-pass (m/s³)",
+                 "kick (m/s²)", "delay (s)", "a_w (m/s²)", "MTVV (m/s²)", "VDV (m/s^1.75)", "residual MTVV (m/s²)"]
+
+
+def _load_table(gear: GearDesign) -> dict:
+    """One row per scenario and strategy: the rating, today's metrics and the comfort figures (units in the headers)."""
     rows = []
-    for name in registry.names():
-        m = strategies[name]
-        rows.append([_cell(name), _cell("yes" if m.stable else "no", m.stable),
-                     _cell(_num(m.overshoot, ".1f", 100, "%")), _cell(_num(m.settling_time, ".3f", 1, "s")),
-                     _cell(_num(m.response_time, ".3f", 1, "s")), _cell(_num(m.peak_jerk, ".3g", 1, "m/s³")),
-                     _cell(_num(m.oscillation, ".3g", 1, "rad/s"))])
-    return {"headers": headers, "rows": rows}
+    for name, per in gear.scenarios.items():
+        best = _best(gear, name)
+        for k, strategy in enumerate(n for n in registry.names() if n in per):
+            m, c, r = per[strategy], gear.comfort[name][strategy], gear.ratings[name][strategy]
+            rows.append([_cell(name if k == 0 else ""), _cell(("★ " if strategy == best else "") + strategy),
+                         _cell(r.level, _LEVEL_CLASS[r.level])]
+                        + [_cell(_num(value, scale=scale)) for value, scale in (
+                            (m.overshoot, 100), (m.settling_time, 1), (m.response_time, 1), (m.oscillation, 1),
+                            (m.peak_jerk, 1), (c.peak_jerk_filtered, 1), (c.kick, 1), (c.response_delay, 1),
+                            (c.a_w, 1), (c.mtvv, 1), (c.vdv, 1), (c.residual_mtvv, 1))])
+    return {"headers": _LOAD_HEADERS, "rows": rows}
+
+
+def _best(gear: GearDesign, scenario: str) -> str | None:
+    return best_strategy(gear.ratings.get(scenario, {}))
 
 
 def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
@@ -83,49 +224,62 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
     m = s.three_mass
     p = c.p_control
     total = v.ecu.total_dead_time
-    modes = [[_cell(str(i + 1)), _cell(_num(mode.frequency_hz, ".3f", 1, "Hz")), _cell(_num(mode.damping_ratio, ".3f")),
+    k_file = v.controller.feedback_gain
+    modes = [[_cell(str(i + 1)), _cell(_num(mode.frequency_hz, "Hz")), _cell(_num(mode.damping_ratio)),
               _cell(mode.dominant_coupling.replace("_", " "))] for i, mode in enumerate(s.modal.modes)]
     p_rows = []
     for q in (p, *c.by_gain[1:]):
-        p_rows.append([_cell(_num(q.gain, "g")), _cell(_num(q.three_mass.delay_margin, ".2f", 1e3, "ms")),
-                       _cell(_num(q.three_mass.frequency, ".1f", 1, "rad/s")),
-                       _cell(_num(q.detailed.delay_margin, ".2f", 1e3, "ms"), q.detailed.delay_margin > total),
-                       _cell(_num(q.detailed.frequency, ".1f", 1, "rad/s")),
-                       _cell(("stable" if q.sampled.stable else "unstable") + f" (ρ {q.sampled.spectral_radius:.4f})",
-                             q.sampled.stable)])
-    intervals = ", ".join(f"{1e3 * lo:.1f}–{1e3 * hi:.1f} ms" for lo, hi in p.sampled.stable_delay_intervals) or "none"
+        p_rows.append([_cell(_num(q.gain)), _cell(_num(q.three_mass.delay_margin, "ms", 1e3)),
+                       _cell(_num(q.three_mass.frequency, "Hz", 1 / (2 * math.pi))),
+                       _cell(_num(q.detailed.delay_margin, "ms", 1e3), _verdict(q.detailed.delay_margin > total)),
+                       _cell(_num(q.detailed.frequency, "Hz", 1 / (2 * math.pi))),
+                       _cell(("stable" if q.sampled.stable else "unstable") + f" (ρ = {q.sampled.spectral_radius:.4f})",
+                             _verdict(q.sampled.stable))])
     facts = [
-        ("gear ratio, total ratio i_g", f"{s.gear_ratio:.3f}, {s.total_ratio:.3f}"),
-        ("three-mass J1, J2, J3", f"{m.J1:.4g}, {m.J2:.4g}, {m.J3:.4g} kg m²"),
-        ("three-mass c1, d1", f"{m.c1:.4g} N m/rad, {m.d1:.3g} N m s/rad"),
-        ("three-mass c2, d2 (at the wheel)", f"{m.c2:.4g} N m/rad, {m.d2:.3g} N m s/rad"),
+        ("gear ratio, total ratio i_g", f"{_num(s.gear_ratio)}, {_num(s.total_ratio)}"),
+        ("three-mass J1, J2, J3", f"{_num(m.J1)}, {_num(m.J2)}, {_num(m.J3)} kg m²"),
+        ("three-mass c1, d1", f"{_num(m.c1, 'N m/rad')}, {_num(m.d1, 'N m s/rad')}"),
+        ("three-mass c2, d2 (at the wheel)", f"{_num(m.c2, 'N m/rad')}, {_num(m.d2, 'N m s/rad')}"),
         ("paper's shortcut c1 = c_td, c2 = c_ds: frequency error",
-         ", ".join(f"{100 * e:+.1f} %" for e in s.identification.shortcut_frequency_error)),
-        ("frequency-response error of u_EM → y up to 50 Hz", f"{100 * s.identification.frf_error:.1f} %"),
-        ("sampled P loop stable for total dead times", f"{intervals} (scanned to {1e3 * p.sampled.scan_limit:.1f} ms)"),
-        (f"largest gain with detailed margin ≥ {c.safety_factor:g} × total dead time", f"{c.affordable_gain:.4g} N m s/rad"),
-        ("compensated loop on the detailed chain", ("stable" if gear.compensated.stable else "unstable")
-         + f" (ρ {gear.compensated.spectral_radius_detailed:.4f})"),
+         ", ".join(f"{100 * e:+.2g} %" for e in s.identification.shortcut_frequency_error)),
+        ("frequency-response error of u_EM → y up to 50 Hz", _num(s.identification.frf_error, "%", 100)),
     ]
-    figures = [{"caption": "Mode shapes", "svg": Markup(plots.mode_shapes(gear))},
-               {"caption": "Bode diagram of the P loop (paper Fig. 6)", "svg": Markup(plots.bode(gear))},
-               {"caption": "Delay margin over the gain", "svg": Markup(plots.margin_over_gain(gear, total, v.controller.feedback_gain))}]
-    scenarios = []
-    for name, strategies in gear.scenarios.items():
+    p_facts = [
+        ("sampled P loop (file's K) stable for total dead times", stable_intervals_text(p.sampled)),
+        (f"largest gain with detailed margin ≥ {c.safety_factor:g} × total dead time (K affordable)",
+         _num(c.affordable_gain, "N m s/rad") + ("" if c.affordable_gain >= k_file else
+                                                 f", below the file's K = {_num(k_file)}")),
+        ("compensated loop on the detailed chain", ("stable" if gear.compensated.stable else "unstable")
+         + f" (ρ = {gear.compensated.spectral_radius_detailed:.4f})"),
+    ]
+    panels = []
+    for name in gear.scenarios:
         cases, trace = result.traces[name]
-        stable = {k: mm.stable for k, mm in strategies.items()}
-        scenarios.append({"name": name, "table": _metrics_table(strategies),
-                          "svg": Markup(plots.load_change(cases, trace, s.gear, stable, f"{name}, gear {s.gear}"))})
+        scenario = next(sc for sc in v.scenarios if sc.name == name)
+        window = load_change_window(gear, name, scenario.start, _transition(result, name, s.gear), float(trace.t[-1]))
+        panels.append(plots.LoadChangePanel(name, cases, trace, {k: mm.stable for k, mm in gear.scenarios[name].items()},
+                                            window))
+    rec = gear.recommendation
+    notes = list(dict.fromkeys(text for per in gear.scenarios.values() for k, mm in per.items()
+                               if (text := _disagreement(result, gear, k, mm.stable))))
     return {"id": f"gear-{s.gear}", "title": f"Gear {s.gear}", "facts": facts,
-            "modes": {"headers": ["mode", "frequency", "damping ratio", "dominant coupling"], "rows": modes},
-            "p_table": {"headers": ["K", "DM three-mass", "crossover", "DM detailed", "crossover", "sampled loop"],
-                        "rows": p_rows},
-            "figures": figures, "scenarios": scenarios}
+            "recommendation": _recommendation_text(rec),
+            "modes": {"headers": ["mode", "frequency", "damping ratio ζ", "dominant coupling"], "rows": modes},
+            "mode_figure": Markup(plots.mode_shapes(gear)),
+            "p_table": {"headers": ["K (N m s/rad)", "DM three-mass", "crossover", "DM detailed", "crossover",
+                                    "sampled loop at the file's dead times"], "rows": p_rows},
+            "p_facts": p_facts,
+            "bode": Markup(plots.bode(gear)),
+            "margin": Markup(plots.margin_over_gain(gear, total, k_file)),
+            "load_table": _load_table(gear), "notes": notes,
+            "load_figure": Markup(plots.load_changes(panels, s.gear))}
 
 
-def _strategy_definitions() -> list[tuple[str, str]]:
-    """(name, one-line definition) of every strategy, from the registry."""
-    return [(s.name, s.definition) for s in registry.strategies()]
+def _recommendation_text(rec) -> str:
+    if rec is None or rec.strategy is None:
+        return "no strategy settles in every scenario"
+    gain = "" if rec.gain is None else f" with K = {_num(rec.gain, 'N m s/rad')}"
+    return f"{rec.strategy}{gain} ({rec.rating}): {rec.reason}"
 
 
 def _gear_view_job(job: tuple[DesignResult, int]) -> dict:
@@ -133,47 +287,135 @@ def _gear_view_job(job: tuple[DesignResult, int]) -> dict:
     return _gear_view(result, result.gears[index])
 
 
+def _summary(result: DesignResult, notes: _Notes) -> dict:
+    v = result.vehicle
+    total = v.ecu.total_dead_time
+    k_file = v.controller.feedback_gain
+    p_loop = registry.p_loop_strategy()
+    rows = []
+    for gear in result.gears:
+        s, p = gear.structure, gear.control.p_control
+        f = s.modal.frequencies_hz
+        href = f"#gear-{s.gear}"
+        dm_note = None
+        if p.detailed.delay_margin <= total and p.sampled.stable:
+            dm_note = notes.add(
+                "A continuous delay margin below the total dead time next to a stable sampled loop is no "
+                "contradiction: the sampled loop holds the command over T0 and its stability is not monotonic "
+                "in the dead time (see the stable intervals of the gear).")
+        p_note = None
+        if p_loop is not None:
+            simulated = all(per[p_loop.name].stable for per in gear.scenarios.values() if p_loop.name in per)
+            text = _disagreement(result, gear, p_loop.name, simulated)
+            p_note = notes.add(text) if text else None
+        comp_note = None
+        for strat in registry.strategies():
+            if strat.designed_for_dead_time:
+                sim = all(per[strat.name].stable for per in gear.scenarios.values() if strat.name in per)
+                text = _disagreement(result, gear, strat.name, sim)
+                comp_note = notes.add(text) if text else comp_note
+        affordable = gear.control.affordable_gain
+        rows.append([
+            _cell(str(s.gear), href=href), _cell(_num(f[0])), _cell(_num(f[1])),
+            _cell(_num(p.three_mass.delay_margin, scale=1e3), _verdict(p.three_mass.delay_margin > total)),
+            _cell(_num(p.detailed.delay_margin, scale=1e3), _verdict(p.detailed.delay_margin > total), note=dm_note),
+            _cell("stable" if p.sampled.stable else "unstable", _verdict(p.sampled.stable), note=p_note),
+            _cell(_num(affordable), _verdict(affordable >= k_file)),
+            _cell("stable" if gear.compensated.stable else "unstable", _verdict(gear.compensated.stable),
+                  note=comp_note)])
+    return {"headers": ["gear", "f1 (Hz)", "f2 (Hz)", "DM three-mass (ms)", "DM detailed (ms)", "P at dead time",
+                        "K affordable (N m s/rad)", "compensated"], "rows": rows}
+
+
+def _ratings_table(result: DesignResult, notes: _Notes) -> dict:
+    rows = []
+    names = registry.names()
+    for gear in result.gears:
+        first = True
+        for scenario, per in gear.scenarios.items():
+            best = _best(gear, scenario)
+            cells = [_cell(str(gear.structure.gear) if first else "", href=f"#gear-{gear.structure.gear}"),
+                     _cell(scenario)]
+            first = False
+            for k in names:
+                if k not in per:
+                    cells.append(_cell("–"))
+                    continue
+                text = _disagreement(result, gear, k, per[k].stable)
+                cells.append(_rating_cell(gear.ratings[scenario][k], per[k], gear.comfort[scenario][k], k == best,
+                                          notes.add(text) if text else None))
+            rows.append(cells)
+    return {"headers": ["gear", "scenario", *names], "rows": rows}
+
+
+def _recommendations(result: DesignResult) -> dict:
+    rows = []
+    for gear in result.gears:
+        rec = gear.recommendation
+        g = gear.structure.gear
+        if rec is None or rec.strategy is None:
+            rows.append([_cell(str(g), href=f"#gear-{g}"), _cell("none", "bad"), _cell("–"), _cell("unstable", "bad"),
+                         _cell("no strategy settles in every scenario")])
+            continue
+        gain = "not used" if rec.gain is None else _num(rec.gain) + ("" if rec.gain_simulated else " (not simulated)")
+        rows.append([_cell(str(g), href=f"#gear-{g}"), _cell(rec.strategy), _cell(gain),
+                     _cell(rec.rating, _LEVEL_CLASS[rec.rating]), _cell(rec.reason)])
+    return {"headers": ["gear", "strategy", "K (N m s/rad)", "worst rating", "why"], "rows": rows}
+
+
+def _overview(result: DesignResult) -> tuple[str, str]:
+    v = result.vehicle
+    gears = [g.structure.gear for g in result.gears]
+    scenarios = list(result.gears[0].scenarios) if result.gears else []
+    ratings = {sc: {k: [g.ratings[sc][k].level for g in result.gears] for k in registry.names()
+                    if k in result.gears[0].ratings.get(sc, {})} for sc in scenarios}
+    best = {sc: [_best(g, sc) for g in result.gears] for sc in scenarios}
+    return (plots.overview_margins(gears, [1e3 * g.control.p_control.three_mass.delay_margin for g in result.gears],
+                                   [1e3 * g.control.p_control.detailed.delay_margin for g in result.gears],
+                                   1e3 * v.ecu.total_dead_time, result.gears[0].control.safety_factor,
+                                   [g.control.affordable_gain for g in result.gears], v.controller.feedback_gain),
+            plots.overview_ratings(gears, ratings, best))
+
+
+def _thresholds(v: Vehicle) -> list[list[dict]]:
+    t = v.report
+    return [[_cell(label), _cell(f"≤ {_num(getattr(t, name + '_good'), unit, scale)}", "ok"),
+             _cell(f"≤ {_num(getattr(t, name + '_acceptable'), unit, scale)}", "warn"),
+             _cell(f"[report] {name}_good, {name}_acceptable")]
+            for name, label, unit, scale in CRITERIA]
+
+
 def design_view(result: DesignResult, jobs: int | None = None) -> dict:
     """Everything ``report.html.j2`` shows, as strings; the gears' plots drawn over ``jobs`` processes."""
     v = result.vehicle
     e = v.ecu
-    total = e.total_dead_time
-    summary = []
-    comfort = []
-    baseline = registry.baseline().name if registry.baseline() else None
-    for gear in result.gears:
-        s, p = gear.structure, gear.control.p_control
-        f = s.modal.frequencies_hz
-        summary.append([
-            _cell(str(s.gear)), _cell(f"{f[0]:.2f}"), _cell(f"{f[1]:.1f}"),
-            _cell(f"{s.three_mass.c1:.4g} / {s.three_mass.c2:.4g}"),
-            _cell(_num(p.three_mass.delay_margin, ".1f", 1e3), p.three_mass.delay_margin > total),
-            _cell(_num(p.detailed.delay_margin, ".1f", 1e3), p.detailed.delay_margin > total),
-            _cell("stable" if p.sampled.stable else "unstable", p.sampled.stable),
-            _cell(f"{gear.control.affordable_gain:.3g}"),
-            _cell("stable" if gear.compensated.stable else "unstable", gear.compensated.stable)])
-        for name, strategies in gear.scenarios.items():
-            reference = strategies[baseline] if baseline else None
-            comfort.append([_cell(str(s.gear)), _cell(name)] +
-                           [_strategy_cell(strategies[k], None if k == baseline else reference)
-                            for k in registry.names()])
+    notes = _Notes()
+    summary = _summary(result, notes)
+    ratings = _ratings_table(result, notes)
+    gears = list(parallel_map(_gear_view_job, [(result, i) for i in range(len(result.gears))], jobs))
+    toc = [("recommendation", "Recommendation per gear"), ("overview", "Overview across gears"),
+           ("margins", "Margins and gains per gear"), ("ratings", "Ratings per gear and scenario"),
+           ("strategies", "Strategies and thresholds")]
+    toc += [(g["id"], g["title"]) for g in gears] + [("appendix", "Appendix: method and definitions")]
     return {
         "title": f"Anti-jerk design: {v.name}",
         "vehicle_name": v.name, "vehicle_file": v.source, "version": __version__, "date": _report_date(),
-        "ecu": [("sample time T0", f"{1e3 * e.sample_time:g} ms"),
-                ("measurement dead time τ_ms", f"{1e3 * e.measurement_dead_time:g} ms"),
-                ("actuator dead time τ_act", f"{1e3 * e.actuator_dead_time:g} ms"),
-                ("total dead time τ_ms + τ_act + T0/2", f"{1e3 * total:g} ms"),
-                ("feedback gain K", f"{v.controller.feedback_gain:g} N m s/rad"),
-                ("observer bandwidth", f"{v.controller.observer_bandwidth:g} rad/s")],
-        "summary": {"headers": ["gear", "f1 Hz", "f2 Hz", "c1 / c2 N m/rad", "DM 3-mass ms", "DM detailed ms",
-                                "P at dead time", "K affordable", "compensated"], "rows": summary},
-        "comfort": {"headers": ["gear", "scenario"] + list(registry.names()), "rows": comfort},
-        "baseline": baseline or "",
-        "strategy_definitions": _strategy_definitions(),
+        "toc": toc,
+        "ecu": [("sample time T0", _num(e.sample_time, "ms", 1e3)),
+                ("measurement dead time τ_ms", _num(e.measurement_dead_time, "ms", 1e3)),
+                ("actuator dead time τ_act", _num(e.actuator_dead_time, "ms", 1e3)),
+                ("total dead time τ_ms + τ_act + T0/2", _num(e.total_dead_time, "ms", 1e3)),
+                ("feedback gain K", _num(v.controller.feedback_gain, "N m s/rad")),
+                ("observer bandwidth", _num(v.controller.observer_bandwidth, "rad/s"))],
+        "recommendations": _recommendations(result),
+        "overview": [Markup(svg) for svg in _overview(result)] if result.gears else [],
+        "summary": summary, "ratings": ratings, "notes": notes.texts,
+        "strategy_definitions": [(s.name, s.definition) for s in registry.strategies()],
         "target_cost": _target_cost_table(result),
-        "gears": list(parallel_map(_gear_view_job, [(result, i) for i in range(len(result.gears))], jobs)),
-        "metric_definitions": [(name.replace("_", " "), METRIC_DEFINITIONS[name]) for name in METRIC_NAMES],
+        "thresholds": {"headers": ["criterion", "good", "acceptable", "vehicle-file keys"], "rows": _thresholds(v)},
+        "gears": gears,
+        "metric_definitions": [(name.replace("_", " "), METRIC_DEFINITIONS[name]) for name in METRIC_NAMES]
+        + [(name.replace("_", " "), text) for name, text in COMFORT_DEFINITIONS.items()],
         "method": METHOD,
         "source_text": v.source_text,
     }
@@ -188,30 +430,87 @@ def _target_cost_table(result: DesignResult) -> dict:
             "rows": rows}
 
 
-def sweep_view(result: SweepResult) -> dict:
-    """Everything ``sweep.html.j2`` shows: per gear and gain a stability map and the comfort."""
-    import numpy as np
+def _ms(value: float) -> str:
+    """A dead time in ms as the user typed it (no float noise)."""
+    return f"{round(1e3 * value, 9):g}"
 
+
+def _position(target: float | None, totals: np.ndarray) -> float | None:
+    """Fractional column index of ``target`` on increasing ``totals``; None outside or unordered."""
+    if target is None or not math.isfinite(target) or totals.size == 0:
+        return None
+    if totals.size == 1:
+        return 0.0 if math.isclose(target, totals[0], rel_tol=1e-9) else None
+    if np.any(np.diff(totals) <= 0) or not totals[0] <= target <= totals[-1]:
+        return None
+    return float(np.interp(target, totals, np.arange(totals.size)))
+
+
+def sweep_view(result: SweepResult) -> dict:
+    """Everything ``sweep.html.j2`` shows: per scenario, gear and gain a stability map, the comfort and a table.
+
+    Columns are the swept dead-time pairs in the order given, labelled with the
+    values as given (τ_ms, τ_act or both, in ms) and with the total dead time on a
+    second axis; the file's dead time and the P loop's delay margin are marked.
+    """
     rows = result.rows
-    sections = []
-    for gear, gain in dict.fromkeys((r.gear, r.gain) for r in rows):
-        mine = [r for r in rows if r.gear == gear and r.gain == gain]
-        pairs = list(dict.fromkeys((r.measurement_dead_time, r.actuator_dead_time) for r in mine))
-        totals = np.array([next(r.total_dead_time for r in mine if (r.measurement_dead_time, r.actuator_dead_time) == p)
-                           for p in pairs]) * 1e3
-        pick = {(r.strategy, r.measurement_dead_time, r.actuator_dead_time): r for r in mine}
-        names = list(dict.fromkeys(r.strategy for r in mine))
-        analysed = next((r.strategy for r in mine if r.analysis_stable is not None), None)   # the P-loop strategy
-        labels = names + (["P exact (eigenvalues)"] if analysed else [])
-        grid = np.array([[pick[(s,) + p].stable for p in pairs] for s in names]
-                        + ([[pick[(analysed,) + p].analysis_stable for p in pairs]] if analysed else []))
-        osc = {s: np.array([pick[(s,) + p].oscillation if pick[(s,) + p].stable else np.nan for p in pairs],
-                           dtype=float) for s in names}
-        title = f"Gear {gear}, K = {gain:g}"
-        sections.append({"title": title,
-                         "map": Markup(plots.sweep_map(totals, labels, grid, title)),
-                         "comfort": Markup(plots.sweep_comfort(totals, osc, title + ": oscillation"))})
-    return {"title": f"Dead-time sweep: {result.vehicle.name}", "vehicle_name": result.vehicle.name,
-            "vehicle_file": result.vehicle.source, "mode": result.mode, "scenario": result.scenario,
-            "version": __version__, "date": _report_date(), "sections": sections,
-            "strategy_definitions": _strategy_definitions()}
+    v = result.vehicle
+    e = v.ecu
+    pairs = list(dict.fromkeys((r.measurement_dead_time, r.actuator_dead_time) for r in rows))
+    if len({a for _, a in pairs}) == 1:
+        values, axis_title = [_ms(m) for m, _ in pairs], "measurement dead time τ_ms (ms), as given"
+    elif len({m for m, _ in pairs}) == 1:
+        values, axis_title = [_ms(a) for _, a in pairs], "actuator dead time τ_act (ms), as given"
+    else:
+        values, axis_title = [f"{_ms(m)}/{_ms(a)}" for m, a in pairs], "τ_ms / τ_act (ms), as given"
+    totals = np.array([m + a + 0.5 * e.sample_time for m, a in pairs])
+    file_pair = (e.measurement_dead_time, e.actuator_dead_time)
+    exact = [i for i, p in enumerate(pairs) if all(math.isclose(x, y, abs_tol=1e-12) for x, y in zip(p, file_pair))]
+    file_index = float(exact[0]) if exact else _position(e.total_dead_time, totals)
+    p_loop = registry.p_loop_strategy()
+    names = [n for n in registry.names() if any(r.strategy == n for r in rows)]
+    pick = {(r.scenario, r.gear, r.gain, r.strategy, r.measurement_dead_time, r.actuator_dead_time): r for r in rows}
+    scenarios = list(dict.fromkeys(r.scenario for r in rows))
+    gears = list(dict.fromkeys(r.gear for r in rows))
+    gains = list(dict.fromkeys(r.gain for r in rows))
+    sections, overviews = [], []
+    for scenario in scenarios:
+        for gain in gains:
+            share = np.array([[np.mean([pick[(scenario, g, gain, n) + p].stable for n in names]) for p in pairs]
+                              for g in gears])
+            overviews.append(Markup(plots.sweep_overview(
+                gears, values, share, f'"{scenario}", K = {_num(gain)}: share of the strategies that settle',
+                axis_title, file_index)))
+        for gear in gears:
+            for gain in gains:
+                key = (scenario, gear, gain)
+                labels = list(names)
+                grid = [[pick[key + (n,) + p].stable for p in pairs] for n in names]
+                margin = None
+                if p_loop is not None and p_loop.name in names:
+                    labels.append("P exact (eigenvalues)")
+                    grid.append([bool(pick[key + (p_loop.name,) + p].analysis_stable) for p in pairs])
+                    margin = pick[key + (p_loop.name,) + pairs[0]].delay_margin_detailed
+                margin_index = _position(margin, totals)
+                osc = {n: np.array([pick[key + (n,) + p].oscillation if pick[key + (n,) + p].stable else np.nan
+                                    for p in pairs], dtype=float) for n in names}
+                title = f'"{scenario}", gear {gear}, K = {_num(gain)}'
+                table = {"headers": ["strategy"] + values,
+                         "rows": [[_cell(n)] + [_cell(_num(pick[key + (n,) + p].oscillation))
+                                                if pick[key + (n,) + p].stable else _cell("unstable", "bad")
+                                                for p in pairs] for n in names]}
+                table["rows"].append([_cell("total dead time (ms)")] + [_cell(_num(t, scale=1e3)) for t in totals])
+                sections.append({
+                    "id": f"s-{len(sections) + 1}", "title": title,
+                    "margin": "–" if margin is None else _num(margin, "ms", 1e3),
+                    "map": Markup(plots.sweep_map(values, 1e3 * totals, labels, np.array(grid), title, file_index,
+                                                  margin_index, axis_title)),
+                    "comfort": Markup(plots.sweep_comfort(values, 1e3 * totals, osc, title + ": oscillation",
+                                                          file_index, margin_index, axis_title)),
+                    "table": table})
+    return {"title": f"Dead-time sweep: {v.name}", "vehicle_name": v.name, "vehicle_file": v.source,
+            "mode": result.mode, "scenario": ", ".join(scenarios), "version": __version__, "date": _report_date(),
+            "file_dead_time": f"τ_ms = {_ms(e.measurement_dead_time)} ms, τ_act = {_ms(e.actuator_dead_time)} ms, "
+                              f"total {_num(e.total_dead_time, 'ms', 1e3)}",
+            "overviews": overviews, "sections": sections,
+            "strategy_definitions": [(s.name, s.definition) for s in registry.strategies() if s.name in names]}
