@@ -353,7 +353,7 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 @gear_option
 @click.option("--mode", type=_LazyChoice(".sweeps", "MODES"), default="matched", show_default=True,
               help="matched: compensator redesigned for every dead time; fixed: designed for the file's.")
-@click.option("--scenario", default=None, help="Scenario name (default: the file's first).")
+@click.option("--scenario", default=None, help="Scenario name, or 'all' (default: the file's first).")
 @click.option("--format", "fmt", type=click.Choice(["table", "json", "csv"]), default="table",
               show_default=True, help="What to print.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
@@ -377,11 +377,12 @@ def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario:
     from .jsonout import dumps
     from .pipeline import select_gears
     from .sweep_table import stability_map, to_csv
-    from .sweeps import sweep as run_sweep, sweep_cases
+    from .sweeps import scenarios_to_sweep, sweep as run_sweep, sweep_cases
 
     vehicle = load_vehicle(file)
     chosen = select_gears(vehicle, gears)
-    total = len(sweep_cases(vehicle, tau_ms, tau_act, gains, chosen, mode))
+    total = len(sweep_cases(vehicle, tau_ms, tau_act, gains, chosen, mode)) * \
+        len(scenarios_to_sweep(vehicle, scenario))
     with _progress(total, Path(file).name) as bar:
         result = run_sweep(vehicle, measurement_dead_times=tau_ms, actuator_dead_times=tau_act, gains=gains,
                            gears=chosen, mode=mode, scenario=scenario, jobs=jobs or _jobs(),

@@ -28,16 +28,20 @@ def stability_map(result: SweepResult) -> str:
              ""]
     header = "total dead time ms".rjust(27) + " " + "".join(f"{1e3 * totals[p]:.0f}".rjust(width) for p in pairs)
     lines.append(header)
-    keys = list(dict.fromkeys((r.gear, r.gain) for r in rows))
-    index = {(r.gear, r.gain, r.strategy, r.measurement_dead_time, r.actuator_dead_time): r for r in rows}
+    keys = list(dict.fromkeys((r.scenario, r.gear, r.gain) for r in rows))
+    index = {(r.scenario, r.gear, r.gain, r.strategy, r.measurement_dead_time, r.actuator_dead_time): r
+             for r in rows}
+    several = len({r.scenario for r in rows}) > 1
     strategies = list(dict.fromkeys(r.strategy for r in rows))
     analysed = next((r.strategy for r in rows if r.analysis_stable is not None), None)   # the P-loop strategy
-    for gear, gain in keys:
-        margin = index[(gear, gain, analysed) + pairs[0]].delay_margin_detailed if analysed else None
+    for scenario, gear, gain in keys:
+        margin = index[(scenario, gear, gain, analysed) + pairs[0]].delay_margin_detailed if analysed else None
+        if several:
+            lines.append(f"scenario {scenario}")
         for strategy in strategies + (["analysis"] if analysed else []):
             cells = []
             for p in pairs:
-                row = index[(gear, gain, analysed if strategy == "analysis" else strategy) + p]
+                row = index[(scenario, gear, gain, analysed if strategy == "analysis" else strategy) + p]
                 ok = row.analysis_stable if strategy == "analysis" else row.stable
                 mark = STABLE if ok else UNSTABLE
                 crossed = margin is not None and math.isfinite(margin) and totals[p] > margin and \

@@ -172,7 +172,7 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
         ``matched``: the compensator is designed for each swept dead time;
         ``fixed``: designed for the file's dead times while the plant's vary.
     scenario : str, optional
-        Name of the scenario to run (default the file's first).
+        Name of the scenario to run (default the file's first); ``"all"``: every scenario.
     jobs : int, optional
         Processes (default: the machine's cores); results do not depend on it.
     progress : callable, optional
@@ -186,34 +186,48 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     SweepResult
     """
     grid = _Grid.of(vehicle, measurement_dead_times, actuator_dead_times, gains, gears, mode)
-    sc = _scenario(vehicle, scenario)
+    chosen = scenarios_to_sweep(vehicle, scenario)
     ecu = vehicle.ecu
     structures = {g: gear_structure(vehicle, g) for g in grid.gears}
     models = {g: s.three_mass for g, s in structures.items()}
     cases = grid.cases()
     points = grid.points()
     triples = [(g, k, m + a) for g, m, a, k in points]
-    metrics = []
+    by_case = {}
     with open_executor(jobs, scheduler) as executor:
-        # one chunk per worker: the cases of a chunk are simulated as one batch
-        work = [(vehicle, chunk, sc, models) for chunk in split(cases, executor.workers)]
-        for chunk_metrics in executor.map(_simulate_chunk, work):
-            metrics.extend(chunk_metrics)
-            if progress:
-                progress(len(chunk_metrics))
+        for sc in chosen:
+            # one chunk per worker: the cases of a chunk are simulated as one batch
+            metrics = []
+            work = [(vehicle, chunk, sc, models) for chunk in split(cases, executor.workers)]
+            for chunk_metrics in executor.map(_simulate_chunk, work):
+                metrics.extend(chunk_metrics)
+                if progress:
+                    progress(len(chunk_metrics))
+            by_case[sc.name] = dict(zip(cases, metrics))
         radii = [r for part in executor.map(_analyse_chunk, [(vehicle, c) for c in split(triples, executor.workers)])
                  for r in part]
-    by_case = dict(zip(cases, metrics))
     rows = []
     margins = {(g, k): detailed_margin(structures[g], k).delay_margin for g in grid.gears for k in grid.gains}
-    for (g, m, a, k), rho in zip(points, radii):
-        total = m + a + 0.5 * ecu.sample_time
-        for entry in strategies.strategies():
-            analysis = dict(analysis_stable=bool(rho < 1.0), spectral_radius=rho,
-                            delay_margin_detailed=margins[(g, k)]) if entry.p_loop else {}
-            metrics_of = by_case[grid.case(g, entry.name, m, a, k)].to_dict()
-            rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name, **metrics_of, **analysis))
-    return SweepResult(vehicle, mode, sc.name, tuple(rows))
+    for sc in chosen:
+        for (g, m, a, k), rho in zip(points, radii):
+            total = m + a + 0.5 * ecu.sample_time
+            for entry in strategies.strategies():
+                analysis = dict(analysis_stable=bool(rho < 1.0), spectral_radius=rho,
+                                delay_margin_detailed=margins[(g, k)]) if entry.p_loop else {}
+                metrics_of = by_case[sc.name][grid.case(g, entry.name, m, a, k)].to_dict()
+                rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name, **metrics_of, **analysis))
+    return SweepResult(vehicle, mode, ", ".join(sc.name for sc in chosen), tuple(rows))
+
+
+#: ``scenario=ALL_SCENARIOS`` sweeps every scenario of the file.
+ALL_SCENARIOS = "all"
+
+
+def scenarios_to_sweep(vehicle: Vehicle, name: str | None) -> list[Scenario]:
+    """The scenarios to sweep: ``name``, every one for :data:`ALL_SCENARIOS`, the first by default."""
+    if name == ALL_SCENARIOS and not any(s.name == ALL_SCENARIOS for s in vehicle.scenarios):
+        return list(vehicle.scenarios)
+    return [_scenario(vehicle, name)]
 
 
 def _scenario(vehicle: Vehicle, name: str | None) -> Scenario:

@@ -162,3 +162,162 @@ def test_target_cost_block(html, result):
         for cost in gear.compensated.target_cost:
             assert f">{cost.multiply_adds}</td>" in block and f">{cost.state_bytes} B</td>" in block
     assert block.count("<tr>") == 1 + 2 * len(result.gears)
+
+
+# ------------------------------------------------------------------ the findings of issue 14, one test each
+from ajcli.report import view  # noqa: E402
+from ajcli.report.plots import log_ticks  # noqa: E402
+from conftest import SUV  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def suv_result():
+    """SUV gear 6: K affordable 53 below the file's 60, the sampled P loop unstable, the simulation settling."""
+    return design(parse_vehicle(SUV.read_text(), "suv.toml"), gears=(6,), jobs=1)
+
+
+@pytest.fixture(scope="module")
+def suv_view(suv_result):
+    return view.design_view(suv_result, jobs=1)
+
+
+def test_bode_covers_every_margin_setting_crossover(result, suv_result):
+    # the sedan's 10 K and 20 K loops cross over at several hundred Hz, far above the old 200 Hz axis end
+    highest = 0.0
+    for gear in result.gears + suv_result.gears:
+        lo, hi = plots.bode_range_hz(gear)
+        for q in gear.control.by_gain:
+            for margin in (q.three_mass, q.detailed):
+                for c in margin.crossovers:
+                    assert lo < c.frequency / (2 * 3.141592653589793) < hi
+                    highest = max(highest, c.frequency / (2 * 3.141592653589793))
+    assert highest > 300.0
+
+
+def test_bode_marks_the_crossovers_and_phase_margins(result):
+    svg = plots.bode(result.gears[1])
+    assert "PM " in svg and "°" in svg and "sets the margin" in svg
+
+
+def test_k_affordable_is_red_below_the_file_gain(suv_view, result):
+    row = suv_view["summary"]["rows"][0]
+    k_column = suv_view["summary"]["headers"].index("K affordable (N m s/rad)")
+    assert row[k_column]["cls"] == "bad"                       # 53.2 < 60
+    sedan = view.design_view(result, jobs=1)["summary"]
+    for gear, row in zip(result.gears, sedan["rows"]):                # the sedan's gears: green where affordable
+        affordable = gear.control.affordable_gain >= result.vehicle.controller.feedback_gain
+        assert row[k_column]["cls"] == ("ok" if affordable else "bad")
+
+
+def test_linear_and_nonlinear_verdicts_that_disagree_carry_a_footnote(suv_view):
+    row = suv_view["summary"]["rows"][0]
+    p_column = suv_view["summary"]["headers"].index("P at dead time")
+    cell = row[p_column]
+    assert cell["text"] == "unstable" and cell["note"] is not None
+    note = suv_view["notes"][cell["note"] - 1]
+    assert "settles" in note and "lash" in note and "friction" in note
+
+
+def test_no_rating_cell_is_good_beyond_a_threshold(suv_result, suv_view):
+    t = suv_result.vehicle.report
+    gear = suv_result.gears[0]
+    names = suv_view["ratings"]["headers"][2:]
+    for row, (scenario, per) in zip(suv_view["ratings"]["rows"], gear.scenarios.items()):
+        for name, cell in zip(names, row[2:]):
+            m, c = per[name], gear.comfort[scenario][name]
+            if "ok" in cell["cls"].split():
+                assert m.overshoot <= t.overshoot_good and m.oscillation <= t.oscillation_good
+                assert c.residual_mtvv <= t.residual_mtvv_good
+    # the finding: the SUV's compensated tip-out overshoots 16 % in 6th gear and was green
+    tip_out = suv_view["ratings"]["rows"][1]
+    assert tip_out[2 + names.index("compensated")]["cls"].split()[0] == "bad"
+
+
+def test_recommendation_on_page_one_and_in_each_gear(suv_view, suv_result):
+    rec = suv_result.gears[0].recommendation
+    row = suv_view["recommendations"]["rows"][0]
+    assert row[1]["text"] == rec.strategy and row[0]["href"] == "#gear-6"
+    if rec.strategy == "p_feedback":
+        assert rec.gain < 60.0 and "not simulated" in row[2]["text"]
+    assert suv_view["gears"][0]["recommendation"].startswith(rec.strategy)
+
+
+def test_load_change_window_covers_transition_and_slowest_settling(result):
+    gear = result.gears[0]
+    _, trace = result.traces["tip-in"]
+    end = float(trace.t[-1])
+    lo, hi = view.load_change_window(gear, "tip-in", 0.1, 0.25, end)
+    settled = [m.settling_time for m in gear.scenarios["tip-in"].values()
+               if m.stable and 0.1 + m.settling_time < end - 1e-9]
+    assert lo < 0.1 and hi >= 0.1 + max(settled + [0.25])
+    assert hi - lo < 0.5 * (end - 0.0)                          # the window zooms in; the whole run is below it
+
+
+def test_every_strategy_is_distinguishable_and_narrow_lines_lie_on_top():
+    from ajcli import strategies
+    looks = [(s.colour, s.line_style) for s in strategies.strategies()]
+    assert len(set(looks)) == len(looks)
+    order = plots._draw_order(strategies.names())
+    widths = [strategies.get(n).line_width for n in order]
+    assert widths == sorted(widths, reverse=True)
+
+
+def test_unstable_traces_are_clipped_with_the_amplitude_stated(result):
+    import dataclasses
+    import numpy as np
+    cases, trace = result.traces["tip-in"]
+    rows = [i for i, c in enumerate(cases) if c.gear == 1]
+    bad = next(i for i in rows if cases[i].strategy == "p_feedback")
+    y = trace.y.copy()
+    y[bad] = y[bad] + 1e3 * np.sin(200 * trace.t) * trace.t            # a growing oscillation
+    panel = plots.LoadChangePanel("tip-in", cases, dataclasses.replace(trace, y=y),
+                                  {c.strategy: c.strategy != "p_feedback" for c in cases}, (0.05, 0.8))
+    svg = plots.load_changes([panel], 1)
+    assert re.search(r"p_feedback clipped, \|y\| up to [0-9.e+]+ rad/s", svg)
+    assert "p_feedback (unstable in a scenario)" in svg
+
+
+def test_log_axes_label_1_2_5():
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots()
+    ax.loglog([1, 500], [1, 500])
+    log_ticks(ax.xaxis)
+    fig.canvas.draw()
+    labels = {t.get_text() for t in ax.get_xticklabels() if t.get_text()}
+    plt.close(fig)
+    assert {"1", "2", "5", "10", "20", "50", "100", "200", "500"} <= labels
+
+
+def test_one_notation_in_the_report(html):
+    text = re.sub(r"<svg.*?</svg>", "", html, flags=re.S)
+    text = text[:text.index("The vehicle file as read")]           # the user's own file may say anything
+    for ascii_form in ("zeta", "m/s^3", "m/s^2", "rad/s^2", "omega", "tau_"):
+        assert ascii_form not in text, ascii_form
+
+
+def test_scan_limit_reads_as_going_on():
+    from ajcli.ploop import SampledVerdict
+    text = view.stable_intervals_text(SampledVerdict(True, 0.99, ((0.0005, 0.0505),), 0.0505))
+    assert text == "0.5 ms to beyond 50.5 ms (the end of the scan)"
+    assert view.stable_intervals_text(SampledVerdict(False, 1.1, ((0.0005, 0.01),), 0.05)) == "0.5–10 ms"
+
+
+def test_strategies_defined_in_the_report(html):
+    from ajcli import strategies
+    for s in strategies.strategies():
+        assert view.unicode_notation(s.definition).replace("'", "&#39;") in html
+
+
+def test_sweep_ticks_are_the_given_values_and_the_axes_line_up(sedan):
+    result = sweep(sedan, measurement_dead_times=[0.0, 0.0025, 0.01, 0.02], gains=[100.0], gears=[8], jobs=1)
+    v = view.sweep_view(result)
+    section = v["sections"][0]
+    for svg in (section["map"], section["comfort"]):
+        texts = re.findall(r"<text[^>]*>([^<]*)</text>", str(svg))
+        given = [t for t in texts if t in ("0", "2.5", "10", "20")]
+        assert given[:4] == ["0", "2.5", "10", "20"]                 # as typed, not rounded totals
+        assert "total dead time (ms)" in texts and "file" in " ".join(texts)
+    axes_box = r'<clipPath id="[^"]+">\s*<rect x="([0-9.]+)" y="[0-9.]+" width="([0-9.]+)"'
+    clips = [re.search(axes_box, str(svg)).groups() for svg in (section["map"], section["comfort"])]
+    assert clips[0] == clips[1]                                      # the same x position and width
+    assert [c["text"] for c in section["table"]["rows"][-1][1:]] == ["8.5", "11", "18.5", "28.5"]   # totals

@@ -86,3 +86,11 @@ def test_sweep_on_a_local_dask_cluster_equals_the_local_run(sedan):
     args = dict(measurement_dead_times=[0.005, 0.02], gains=[300.0], gears=[1])
     here = sweep(sedan, jobs=2, **args)
     assert dumps(sweep(sedan, scheduler="local:2", **args).to_dict()) == dumps(here.to_dict())
+
+
+def test_sweep_all_scenarios(sedan):
+    one = sweep(sedan, measurement_dead_times=[0.01], gears=[8], jobs=1)
+    every = sweep(sedan, measurement_dead_times=[0.01], gears=[8], scenario="all", jobs=1)
+    assert {r.scenario for r in every.rows} == {s.name for s in sedan.scenarios}
+    assert len(every.rows) == len(sedan.scenarios) * len(one.rows)
+    assert [r for r in every.rows if r.scenario == one.scenario] == list(one.rows)

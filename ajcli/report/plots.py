@@ -59,11 +59,21 @@ def _tick_label(value: float, _pos=None) -> str:
     return f"{value:g}"
 
 
+#: Up to this many decades a log axis labels 1, 2 and 5 of each; beyond, the labels would overlap
+#: and only the decades are labelled (2 and 5 stay as ticks).
+LABELLED_DECADES = 3.5
+
+
 def log_ticks(axis) -> None:
-    """Label a log axis at 1, 2 and 5 of every decade (``axis``: ax.xaxis or ax.yaxis)."""
-    axis.set_major_locator(mticker.LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+    """Label a log axis (``ax.xaxis`` or ``ax.yaxis``, after plotting) at 1, 2 and 5 of every decade."""
+    ax = axis.axes
+    lo, hi = sorted(ax.get_xlim() if axis is ax.xaxis else ax.get_ylim())      # get_*lim applies autoscaling
+    decades = math.log10(hi / lo) if lo > 0 and hi > 0 else 0.0
+    labelled = (1.0, 2.0, 5.0) if decades <= LABELLED_DECADES else (1.0,)
+    axis.set_major_locator(mticker.LogLocator(base=10.0, subs=labelled, numticks=100))
     axis.set_major_formatter(mticker.FuncFormatter(_tick_label))
-    axis.set_minor_locator(mticker.LogLocator(base=10.0, subs=(3.0, 4.0, 6.0, 7.0, 8.0, 9.0)))
+    axis.set_minor_locator(mticker.LogLocator(base=10.0, subs=tuple(sorted({2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0}
+                                                                           - set(labelled))), numticks=100))
     axis.set_minor_formatter(mticker.NullFormatter())
 
 
@@ -377,7 +387,7 @@ def _second_axis_ticks(ax, positions: np.ndarray, labels: Sequence[str], title: 
     top.tick_params(labelsize=6.5)
 
 
-def sweep_map(values: Sequence[str], totals_ms: np.ndarray, labels: list[str], stable: np.ndarray, title: str,
+def sweep_map(values: Sequence[str], totals_ms: np.ndarray, labels: list[str], stable: np.ndarray,
               file_index: float | None, margin_index: float | None, axis_title: str) -> str:
     """Stable (green) / unstable (red) cells: a row per strategy, a column per swept value.
 
@@ -392,7 +402,6 @@ def sweep_map(values: Sequence[str], totals_ms: np.ndarray, labels: list[str], s
         _sweep_axes(ax, values, totals_ms, file_index, margin_index, axis_title)
         ax.set_yticks(np.arange(len(labels)) + 0.5, labels)
         ax.invert_yaxis()
-        ax.set_title(title + " (green stable, red unstable)", pad=22)
         ax.grid(False)
         return _svg(fig, left=0.24, bottom=0.32 if len(labels) < 4 else 0.22, top=0.72 if len(labels) < 4 else 0.8)
 
@@ -415,7 +424,7 @@ def _sweep_axes(ax, values: Sequence[str], totals_ms: np.ndarray, file_index: fl
                 va="bottom", color="#9467bd")
 
 
-def sweep_comfort(values: Sequence[str], totals_ms: np.ndarray, series: dict[str, np.ndarray], title: str,
+def sweep_comfort(values: Sequence[str], totals_ms: np.ndarray, series: dict[str, np.ndarray],
                   file_index: float | None, margin_index: float | None, axis_title: str) -> str:
     """Oscillation over the swept values per strategy (gaps where unstable), columns as in sweep_map."""
     with plt.rc_context(_RC):
@@ -428,7 +437,6 @@ def sweep_comfort(values: Sequence[str], totals_ms: np.ndarray, series: dict[str
             log_ticks(ax.yaxis)
         _sweep_axes(ax, values, totals_ms, file_index, margin_index, axis_title)
         ax.set_ylabel("oscillation of y (rad/s)")
-        ax.set_title(title, pad=22)
         fig.legend(loc="lower center", ncol=len(series), frameon=False)
         # the same left and right margins as sweep_map: the columns line up
         return _svg(fig, left=0.24, bottom=0.3, top=0.75)

@@ -25,7 +25,7 @@ from ..sweeps import SweepResult
 from ..vehicle import Vehicle
 from . import plots
 
-__all__ = ["design_view", "sweep_view", "load_change_window", "stable_intervals_text", "METHOD"]
+__all__ = ["design_view", "sweep_view", "load_change_window", "stable_intervals_text", "unicode_notation", "METHOD"]
 
 METHOD = (
     "The detailed driveline has eight inertias (ICE, separation clutch, EM, gear clutch, input "
@@ -84,6 +84,18 @@ def _report_date() -> str:
     epoch = os.environ.get("SOURCE_DATE_EPOCH")
     when = dt.datetime.fromtimestamp(int(epoch), dt.timezone.utc) if epoch else dt.datetime.now(dt.timezone.utc)
     return when.strftime("%Y-%m-%d")
+
+
+#: ASCII notation in texts from elsewhere (docstrings, definitions) and its Unicode form in reports.
+_UNICODE = (("m/s^3", "m/s³"), ("m/s^2", "m/s²"), ("omega_em", "ω_EM"), ("omega_wheel", "ω_wheel"),
+            ("omega", "ω"), ("zeta", "ζ"), ("tau_ms", "τ_ms"), ("tau_act", "τ_act"), ("kg m^2", "kg m²"))
+
+
+def unicode_notation(text: str) -> str:
+    """``text`` in the report's one notation (m/s³, ω, ζ, τ)."""
+    for ascii_form, unicode_form in _UNICODE:
+        text = text.replace(ascii_form, unicode_form)
+    return text
 
 
 class _Notes:
@@ -233,8 +245,8 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
                        _cell(_num(q.three_mass.frequency, "Hz", 1 / (2 * math.pi))),
                        _cell(_num(q.detailed.delay_margin, "ms", 1e3), _verdict(q.detailed.delay_margin > total)),
                        _cell(_num(q.detailed.frequency, "Hz", 1 / (2 * math.pi))),
-                       _cell(("stable" if q.sampled.stable else "unstable") + f" (ρ = {q.sampled.spectral_radius:.4f})",
-                             _verdict(q.sampled.stable))])
+                       _cell(("stable" if q.sampled.stable else "unstable")
+                             + f" (ρ = {q.sampled.spectral_radius:.4f})", _verdict(q.sampled.stable))])
     facts = [
         ("gear ratio, total ratio i_g", f"{_num(s.gear_ratio)}, {_num(s.total_ratio)}"),
         ("three-mass J1, J2, J3", f"{_num(m.J1)}, {_num(m.J2)}, {_num(m.J3)} kg m²"),
@@ -257,8 +269,8 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
         cases, trace = result.traces[name]
         scenario = next(sc for sc in v.scenarios if sc.name == name)
         window = load_change_window(gear, name, scenario.start, _transition(result, name, s.gear), float(trace.t[-1]))
-        panels.append(plots.LoadChangePanel(name, cases, trace, {k: mm.stable for k, mm in gear.scenarios[name].items()},
-                                            window))
+        stable = {k: mm.stable for k, mm in gear.scenarios[name].items()}
+        panels.append(plots.LoadChangePanel(name, cases, trace, stable, window))
     rec = gear.recommendation
     notes = list(dict.fromkeys(text for per in gear.scenarios.values() for k, mm in per.items()
                                if (text := _disagreement(result, gear, k, mm.stable))))
@@ -410,12 +422,13 @@ def design_view(result: DesignResult, jobs: int | None = None) -> dict:
         "recommendations": _recommendations(result),
         "overview": [Markup(svg) for svg in _overview(result)] if result.gears else [],
         "summary": summary, "ratings": ratings, "notes": notes.texts,
-        "strategy_definitions": [(s.name, s.definition) for s in registry.strategies()],
+        "strategy_definitions": [(s.name, unicode_notation(s.definition)) for s in registry.strategies()],
         "target_cost": _target_cost_table(result),
         "thresholds": {"headers": ["criterion", "good", "acceptable", "vehicle-file keys"], "rows": _thresholds(v)},
         "gears": gears,
-        "metric_definitions": [(name.replace("_", " "), METRIC_DEFINITIONS[name]) for name in METRIC_NAMES]
-        + [(name.replace("_", " "), text) for name, text in COMFORT_DEFINITIONS.items()],
+        "metric_definitions": [(name.replace("_", " "), unicode_notation(METRIC_DEFINITIONS[name]))
+                               for name in METRIC_NAMES]
+        + [(name.replace("_", " "), unicode_notation(text)) for name, text in COMFORT_DEFINITIONS.items()],
         "method": METHOD,
         "source_text": v.source_text,
     }
@@ -503,14 +516,15 @@ def sweep_view(result: SweepResult) -> dict:
                 sections.append({
                     "id": f"s-{len(sections) + 1}", "title": title,
                     "margin": "–" if margin is None else _num(margin, "ms", 1e3),
-                    "map": Markup(plots.sweep_map(values, 1e3 * totals, labels, np.array(grid), title, file_index,
+                    "map": Markup(plots.sweep_map(values, 1e3 * totals, labels, np.array(grid), file_index,
                                                   margin_index, axis_title)),
-                    "comfort": Markup(plots.sweep_comfort(values, 1e3 * totals, osc, title + ": oscillation",
-                                                          file_index, margin_index, axis_title)),
+                    "comfort": Markup(plots.sweep_comfort(values, 1e3 * totals, osc, file_index, margin_index,
+                                                          axis_title)),
                     "table": table})
     return {"title": f"Dead-time sweep: {v.name}", "vehicle_name": v.name, "vehicle_file": v.source,
             "mode": result.mode, "scenario": ", ".join(scenarios), "version": __version__, "date": _report_date(),
             "file_dead_time": f"τ_ms = {_ms(e.measurement_dead_time)} ms, τ_act = {_ms(e.actuator_dead_time)} ms, "
                               f"total {_num(e.total_dead_time, 'ms', 1e3)}",
             "overviews": overviews, "sections": sections,
-            "strategy_definitions": [(s.name, s.definition) for s in registry.strategies() if s.name in names]}
+            "strategy_definitions": [(s.name, unicode_notation(s.definition)) for s in registry.strategies()
+                                     if s.name in names]}
