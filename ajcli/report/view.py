@@ -408,6 +408,8 @@ def design_view(result: DesignResult, jobs: int | None = None) -> dict:
     toc = [("recommendation", "Recommendation per gear"), ("overview", "Overview across gears"),
            ("margins", "Margins and gains per gear"), ("ratings", "Ratings per gear and scenario"),
            ("strategies", "Strategies and thresholds")]
+    target_cost = _target_cost_table(result)
+    toc += [("target-cost", "The compensated controller on the ECU")] if target_cost["rows"] else []
     toc += [(g["id"], g["title"]) for g in gears] + [("appendix", "Appendix: method and definitions")]
     return {
         "title": f"Anti-jerk design: {v.name}",
@@ -423,7 +425,7 @@ def design_view(result: DesignResult, jobs: int | None = None) -> dict:
         "overview": [Markup(svg) for svg in _overview(result)] if result.gears else [],
         "summary": summary, "ratings": ratings, "notes": notes.texts,
         "strategy_definitions": [(s.name, unicode_notation(s.definition)) for s in registry.strategies()],
-        "target_cost": _target_cost_table(result),
+        "target_cost": target_cost,
         "thresholds": {"headers": ["criterion", "good", "acceptable", "vehicle-file keys"], "rows": _thresholds(v)},
         "gears": gears,
         "metric_definitions": [(name.replace("_", " "), unicode_notation(METRIC_DEFINITIONS[name]))
