@@ -166,8 +166,12 @@ def build_chain(inertias, stiffness, damping, ratios, gear: int = 0,
 
 # --------------------------------------------------------------------------- road load
 
+#: Rolling resistance fades in over this speed (m/s) from standstill.
+ROAD_STANDSTILL_SPEED = 0.1
+
+
 def road_load_force(road: Road, mass: float, speed: np.ndarray,
-                    standstill_speed: float = 0.1) -> np.ndarray:
+                    standstill_speed: float = ROAD_STANDSTILL_SPEED) -> np.ndarray:
     """Driving resistance F (N) against the vehicle at ``speed`` (m/s).
 
     ``F = m g (f_r cos(grade) + sin(grade)) + rho/2 c_w A v |v|``; rolling

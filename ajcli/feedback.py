@@ -306,6 +306,43 @@ class CompensatedFeedback:
                        + np.asarray(u)[..., None] * d.em_step - _mv(d.e_horizon, g))
         return u
 
+    def tapped_form(self, reference: np.ndarray, u_ice0: np.ndarray):
+        """This (stacked) controller in the simulation kernel's tapped linear form (kernel.py).
+
+        :meth:`step` rewritten with the state ``q = [xi, window]`` (8):
+        ``u = clip(gain (rho - C q))`` with ``C q = c e_horizon xi + c window``, and
+        ``q' = A q + By y + Bu u`` plus taps on the command history at the observer's
+        two delays of the EM torque and on the ICE torque at its two delays and now.
+        ``reference`` (cases, samples) is ``rho = r - c plan_matrix plan`` of each step's
+        reference and ICE plan; ``u_ice0`` the torque :meth:`reset` starts from.
+        """
+        from .kernel import TappedController
+
+        d = self.design
+        n = d.gain.shape[0]
+        c, eh = d.c, d.e_horizon
+
+        def stacked(vector: np.ndarray) -> np.ndarray:
+            """[vector; -e_horizon vector]: what an input term adds to xi and to the window."""
+            return np.concatenate([vector, -_mv(eh, vector)], axis=-1)
+
+        a = np.zeros((n, 8, 8))
+        a[:, :4, :4] = d.ad - d.observer_gain[:, :, None] * c[:, None, :]
+        a[:, 4:, 4:] = d.ad
+        zero = np.zeros((n, 4))
+        u0 = np.asarray(u_ice0, dtype=float)
+        window0 = _mv(d.history_ice, np.repeat(u0[:, None], self.ice_length, axis=1))
+        return TappedController(
+            gain=np.asarray(d.gain, float), reference=np.asarray(reference, float), dy=np.zeros(n),
+            limit=np.asarray(d.em_limit, float), a=a, by=np.concatenate([d.observer_gain, zero], 1),
+            bu=np.concatenate([zero, d.em_step], 1), c=np.concatenate([np.einsum("ni,nij->nj", c, eh), c], 1),
+            q0=np.concatenate([u0[:, None] * self.equilibria, window0], 1),
+            u_lags=np.stack([d.em_n + 1, d.em_n], 1).astype(np.int64),
+            u_taps=np.stack([stacked(d.em_before), stacked(d.em_after)], 1),
+            ice_lags=np.stack([d.ice_n + 1, d.ice_n, np.zeros(n, int)], 1).astype(np.int64),
+            ice_taps=np.stack([stacked(d.ice_before), stacked(d.ice_after), np.concatenate([zero, d.ice_step], 1)],
+                              1))
+
     # ------------------------------------------------------------------ analysis
     def state_feedback_eigenvalues(self) -> np.ndarray:
         """eig(Ad - Bd_EM K C): the loop as if there were no dead time."""

@@ -25,6 +25,7 @@ import scipy.linalg
 from . import strategies
 from .discretize import whole_and_fraction
 from .bounds import MIN_WINDOW
+from .driveline import ROAD_STANDSTILL_SPEED
 from .errors import DesignError
 from .metrics import LoadChangeMetrics, load_change_metrics
 from .plant import N_STATE, N_TWIST, Plant
@@ -184,6 +185,7 @@ class _Propagators:
                 big = scipy.linalg.expm(aug)
                 mats[u, j] = (big[:N_STATE, :N_STATE], hj * big[:N_STATE, N_STATE:2 * N_STATE],
                               hj * big[:N_STATE, 2 * N_STATE:])
+        self.matrices, self.schedules = mats, [row for _, row in unique]
         self.grouped = len(unique) * 16 <= plant.size      # dense products pay off for large groups only
         if self.grouped:
             self.members = [np.nonzero(self.group == u)[0] for u in range(len(unique))]
@@ -203,7 +205,7 @@ class _Propagators:
 
 def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
              models: dict[int, ThreeMassModel], max_step: float = MAX_STEP,
-             track_energy: bool = False) -> Trace:
+             track_energy: bool = False, compiled: bool | None = None) -> Trace:
     """Simulate every case of one scenario on the detailed nonlinear plant.
 
     Parameters
@@ -219,6 +221,10 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     track_energy : bool
         Also integrate the energy balance: ``work_ice + work_em = stored change +
         damping + road + friction`` (J) per case.
+    compiled : bool, optional
+        Run the compiled kernel (kernel.py) or step the arrays in Python (the
+        reference it is tested against). Default: compiled when every EM controller
+        of the batch has a kernel form (strategies.KernelController).
 
     Returns
     -------
@@ -241,8 +247,15 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     steps = int(np.ceil(t0 / max_step - 1e-9)) + cuts      # at least one step per piece of the cut interval
     h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
     prop = _Propagators(plant, h)
-
     x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
+    forms = commands.tapped_forms()
+    if compiled is None:
+        compiled = forms is not None
+    if compiled:
+        if forms is None:
+            raise ValueError("a controller of this batch has no kernel form; simulate with compiled=False")
+        return _run_compiled(plant, commands, forms, prop, after_switch, record, n_ms, n_act, mu_act, x, t,
+                             track_energy)
     friction = np.zeros((n, N_TWIST))
     y0 = plant.y(x)
     em_cmd = np.zeros((n, samples + 1))
@@ -320,9 +333,89 @@ class _Commands:
                 self.controllers.append((rows, entry.controller(context, [cases[i] for i in rows],
                                                                 [plans[i] for i in rows])))
 
+    def tapped_forms(self):
+        """Every case's controller in the kernel's form (no EM torque where none), or None if one has none."""
+        from .kernel import TappedController
+
+        n, samples = self.u_ice.shape
+        parts, rows_of = [], []
+        for rows, controller in self.controllers:
+            if not hasattr(controller, "tapped_form"):
+                return None
+            parts.append(controller.tapped_form())
+            rows_of.append(rows)
+        rest = np.setdiff1d(np.arange(n), np.concatenate(rows_of) if rows_of else [])
+        if rest.size:
+            parts.append(TappedController.static(np.zeros(rest.size), np.zeros((rest.size, samples))))
+            rows_of.append(rest)
+        order = np.empty(n, dtype=int)
+        order[np.concatenate(rows_of)] = np.arange(n)
+        return TappedController.concatenate(parts).take(order)
+
     def em_command(self, y_meas: np.ndarray) -> np.ndarray:
         """The EM commands of this sample (call once per sample, in order)."""
         u = np.zeros(y_meas.shape)
         for rows, controller in self.controllers:
             u[rows] = controller.step(y_meas[rows])
         return u
+
+
+
+def _run_compiled(plant: Plant, commands: _Commands, forms, prop: _Propagators, after_switch: np.ndarray,
+                  record: np.ndarray, n_ms: np.ndarray, n_act: np.ndarray, mu_act: np.ndarray, x0: np.ndarray,
+                  t: np.ndarray, track_energy: bool) -> Trace:
+    """:func:`simulate` on the compiled kernel, one group of cases (gear and sub-steps) at a time."""
+    from .kernel import ENERGY_TERMS, GroupInputs, run_group
+
+    n, samples = commands.u_ice.shape
+    names = ("acceleration", "y", "u_em", "y_measured", "em_command")
+    out = {name: np.empty((n, samples)) for name in names}
+    x_end, friction_end = np.empty_like(x0), np.zeros((n, N_TWIST))
+    energy = {k: np.zeros(n) for k in ENERGY_TERMS} if track_energy else None
+    laws = _chain_laws(plant)
+    limit = plant.vehicle.controller.em_torque_limit or np.inf
+    for u, schedule in enumerate(prop.schedules):
+        rows = np.nonzero(prop.group == u)[0]
+        first = rows[0]
+        group = GroupInputs(
+            prop.matrices[u], np.array(schedule), after_switch[rows], record[rows], n_ms[rows], n_act[rows],
+            mu_act[rows] > 0, plant.inertias[first], plant.ratios[first], plant.stiffness[first],
+            plant.damping[first], float(plant.total_ratio[first]), EM_INDEX, commands.u_ice[rows], x0[rows], limit,
+            laws, forms.take(rows))
+        result = run_group(group, track_energy)
+        for name in names:
+            out[name][rows] = getattr(result, name)
+        x_end[rows], friction_end[rows] = result.x, result.friction
+        if track_energy:
+            for i, name in enumerate(ENERGY_TERMS):
+                energy[name][rows] = result.energy[i]
+    final = plant.rigid_acceleration(x_end, np.stack([commands.u_ice[:, -1], out["u_em"][:, -1]], axis=1))
+    if track_energy:
+        energy["stored_change"] = plant.stored_energy(x_end, friction_end) - plant.stored_energy(x0, np.zeros((n, N_TWIST)))
+    return Trace(t, out["acceleration"], out["y"], commands.u_ice.copy(), out["u_em"], commands.transition_time,
+                 final, out["y_measured"], out["em_command"], energy)
+
+
+def _chain_laws(plant: Plant):
+    """The plant's coupling laws (couplings.py) and road load as the kernel's arrays."""
+    from .kernel import ChainLaws
+    from .vehicle import GRAVITY
+
+    laws = plant.laws
+    knots = max([law.table_twist.size for law in laws if law.has_table] + [2])
+    size = np.zeros(N_TWIST, dtype=np.int64)
+    twist, torque = np.zeros((N_TWIST, knots)), np.zeros((N_TWIST, knots))
+    for k, law in enumerate(laws):
+        if law.has_table:
+            size[k] = law.table_twist.size
+            twist[k, :size[k]], torque[k, :size[k]] = law.table_twist, law.table_torque
+    v, r = plant.vehicle, plant.vehicle.road
+    road = np.array([v.mass * GRAVITY * r.rolling_resistance * np.cos(r.grade), v.mass * GRAVITY * np.sin(r.grade),
+                     0.5 * r.air_density * r.drag_area, ROAD_STANDSTILL_SPEED, v.wheel_radius])
+    return ChainLaws(
+        nonlinear=np.array([not law.is_linear for law in laws]), law_stiffness=np.array([law.stiffness for law in laws]),
+        law_damping=np.array([law.damping for law in laws]), table_size=size, table_twist=twist, table_torque=torque,
+        hysteresis=np.array([law.hysteresis for law in laws]),
+        stick_stiffness=np.array([law.stick_stiffness for law in laws]),
+        half_lash=np.array([law.half_lash for law in laws]),
+        rounding=np.array([law.rounding_width if law.has_lash else 1.0 for law in laws]), road=road)

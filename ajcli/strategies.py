@@ -18,6 +18,11 @@ How the simulation uses an entry (simulation.py), per scenario and batch of case
    ``y(t_k - tau_ms)``; the simulation clips it to the EM torque limit and applies
    it from ``t_k + tau_act``.
 
+   A controller that is linear in y and its own commands (:class:`KernelController`:
+   it has ``tapped_form()``) is run by the compiled kernel instead (kernel.py), with
+   the same results; the registry's controllers all are (tests/test_kernel.py), and
+   a batch with any other controller is stepped in Python.
+
 A strategy that needs more than a :class:`Plan` (an EM feedforward part, the
 planned lash crossing, ...) returns a subclass of :class:`Plan` from its ``plan``
 and reads the extra fields in its own ``controller``; a controller may keep any
@@ -46,7 +51,7 @@ from .vehicle import Scenario, Vehicle
 if TYPE_CHECKING:                    # simulation.py imports this module
     from .simulation import Case
 
-__all__ = ["SWEPT_VALUES", "Strategy", "Plan", "EmController", "StrategyContext", "PFeedbackBatch",
+__all__ = ["SWEPT_VALUES", "Strategy", "Plan", "EmController", "KernelController", "StrategyContext", "PFeedbackBatch",
            "CompensatedBatch", "REGISTRY", "strategies", "names", "get", "baseline", "p_loop_strategy",
            "step_plan", "feedforward_plan"]
 
@@ -77,6 +82,17 @@ class EmController(Protocol):
     """
 
     def step(self, y_measured: np.ndarray) -> np.ndarray: ...
+
+
+class KernelController(EmController, Protocol):
+    """An EM controller the compiled simulation kernel can run (kernel.py): a linear one.
+
+    ``tapped_form()`` returns its :class:`ajcli.kernel.TappedController` for the whole
+    run (called instead of ``step``). The simulation takes the compiled path when
+    every controller of a batch has one, and steps the others in Python.
+    """
+
+    def tapped_form(self): ...
 
 
 @dataclass
@@ -192,6 +208,12 @@ class PFeedbackBatch:
         self.k += 1
         return u
 
+    def tapped_form(self):
+        """The compiled kernel's form (kernel.py): no state, ``u = K (r - y_meas)``."""
+        from .kernel import TappedController
+
+        return TappedController.static(self.gains, self.references)
+
 
 def p_feedback_controller(context: StrategyContext, cases: Sequence[Case], plans: Sequence[Plan]
                           ) -> PFeedbackBatch:
@@ -237,6 +259,19 @@ class CompensatedBatch:
         else:
             plan, r = np.repeat(self.ice[:, k:k + 1], self.bank.plan_length, 1), self.reference[:, k]
         return self.bank.step(y_measured, plan, r)
+
+    def tapped_form(self):
+        """The compiled kernel's form (kernel.py) of the whole run, before the first :meth:`step`.
+
+        What :meth:`step` hands the compensator is known in advance, so its part of
+        the command, ``r - c plan_matrix plan``, is computed here for every sample.
+        """
+        d = self.bank.design
+        known = self.known[None, :]
+        r = np.where(known, self.reference_ahead, self.reference)
+        plan = np.where(known[..., None], self.ice_plan, self.ice[:, :, None])
+        planned = np.einsum("nkp,np->nk", plan, np.einsum("ni,nip->np", d.c, d.plan_matrix))
+        return self.bank.tapped_form(r - planned, self.ice[:, 0])
 
 
 # ---------------------------------------------------------------------------- the registry

@@ -104,7 +104,11 @@ def test_steady_twist_inverts_the_spring(kind):
 # ----------------------------------------------------------------------------- plant
 
 def test_plant_reproduces_main_before_the_laws():
-    """Traces of both bundled vehicles equal those of the plant before couplings.py, to 1e-12."""
+    """Traces of both bundled vehicles equal those of the plant before couplings.py, to 1e-12.
+
+    On the Python time loop, which was pinned; the compiled kernel differs from it in the
+    order of floating-point operations and is held to it in test_kernel.py.
+    """
     ref = json.loads((DATA / "plant_reference.json").read_text())
     every = ref["every"]
     groups: dict[tuple, list] = {}
@@ -117,7 +121,7 @@ def test_plant_reproduces_main_before_the_laws():
         cases = [Case(r["gear"], r["strategy"], v.ecu.measurement_dead_time, v.ecu.actuator_dead_time,
                       v.controller.feedback_gain) for r in rows]
         tr = simulate(v, cases, Scenario(scenario, torque, start, duration),
-                      {g: gear_structure(v, g).three_mass for g in gears}, track_energy=True)
+                      {g: gear_structure(v, g).three_mass for g in gears}, track_energy=True, compiled=False)
         for i, r in enumerate(rows):
             for signal in ("acceleration", "y", "u_em"):
                 expected = np.array(r[signal])

@@ -75,7 +75,9 @@ def loop(request) -> Loop:
     models = {g: gear_structure(vehicle, g).three_mass for g in vehicle.gears}
     e, k = vehicle.ecu, vehicle.controller.feedback_gain
     cases = [Case(g, "compensated", e.measurement_dead_time, e.actuator_dead_time, k) for g in vehicle.gears]
-    traces = [simulate(vehicle, cases, s, models) for s in vehicle.scenarios]
+    # the Python loop steps CompensatedFeedback itself, which the tables are replayed against bit for bit
+    # (the compiled kernel runs the same controller rearranged: equal to 4e-12, test_kernel.py)
+    traces = [simulate(vehicle, cases, s, models, compiled=False) for s in vehicle.scenarios]
     python = {}
     for si, trace in enumerate(traces):
         for i, u in enumerate(_python_commands(exp.gears, si, trace.y_measured)):

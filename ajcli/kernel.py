@@ -1,0 +1,467 @@
+"""The time loop of the load-change simulation, compiled (numba): ECU, ETD2 sub-steps, plant laws.
+
+This is the loop of :func:`ajcli.simulation.simulate` with the same arithmetic,
+for a *group* of cases that share a gear and a sub-step schedule (so they share
+the matrix exponentials). The cases of a group are the lanes of every inner
+loop (``array[..., lane]``), which the compiler turns into SIMD instructions.
+Compiled once per install: ``cache=True`` keeps the machine code next to this
+file, or in numba's user-wide cache (or ``NUMBA_CACHE_DIR``) where that is not
+writable.
+
+Everything a case needs arrives as plain arrays (:class:`GroupInputs`): the
+propagators, the chain's parameters, the coupling laws, the road load, the ICE
+torques and each case's EM controller in the *tapped linear form*
+
+    u[k]   = clip(G (rho[k] - (C q[k] + Dy y_meas[k])), -limit, limit)
+    q[k+1] = A q[k] + By y_meas[k] + Bu u[k]
+             + sum_i U_i u[k - lag_i] + sum_j I_j u_ice[k - lag_j]
+
+with ``u[j < 0] = 0`` and ``u_ice[j < 0] = u_ice[0]``. P feedback (no state,
+Dy = 1, rho = r), the dead-time compensated feedback (observer and running
+window, 8 states, taps on its own command history and the ICE torque) and no EM
+torque (G = 0) are of this form (:class:`TappedController`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+__all__ = ["TappedController", "ChainLaws", "GroupInputs", "GroupOutputs", "run_group", "U_TAPS", "ICE_TAPS",
+           "ENERGY_TERMS"]
+
+N_TWIST, N_STATE = 7, 15
+#: Taps of the tapped linear form on the controller's own commands and on the ICE torque.
+U_TAPS, ICE_TAPS = 2, 3
+#: Energy balance terms accumulated per case (J), in this order.
+ENERGY_TERMS = ("work_ice", "work_em", "damping", "road", "friction")
+
+
+@dataclass(frozen=True)
+class TappedController:
+    """EM controllers of some cases in the tapped linear form (module docstring); leading axis = case.
+
+    ``gain``, ``dy``, ``limit`` (n,); ``reference`` rho (n, samples); ``a`` (n, q, q);
+    ``by``, ``bu``, ``c``, ``q0`` (n, q); ``u_lags`` (n, U_TAPS) and ``u_taps``
+    (n, U_TAPS, q); ``ice_lags`` (n, ICE_TAPS) and ``ice_taps`` (n, ICE_TAPS, q).
+    Unused taps are zero.
+    """
+
+    gain: np.ndarray
+    reference: np.ndarray
+    dy: np.ndarray
+    limit: np.ndarray
+    a: np.ndarray
+    by: np.ndarray
+    bu: np.ndarray
+    c: np.ndarray
+    q0: np.ndarray
+    u_lags: np.ndarray
+    u_taps: np.ndarray
+    ice_lags: np.ndarray
+    ice_taps: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return self.gain.shape[0]
+
+    @property
+    def states(self) -> int:
+        return self.a.shape[-1]
+
+    @classmethod
+    def static(cls, gain: np.ndarray, reference: np.ndarray, dy: float = 1.0) -> TappedController:
+        """``u = G (rho[k] - dy y_meas)`` without state or limit: P feedback; G = 0: no EM torque."""
+        gain = np.asarray(gain, dtype=float)
+        n = gain.shape[0]
+        return cls(gain, np.asarray(reference, dtype=float), np.full(n, float(dy)), np.full(n, np.inf),
+                   np.zeros((n, 0, 0)), np.zeros((n, 0)), np.zeros((n, 0)), np.zeros((n, 0)), np.zeros((n, 0)),
+                   np.zeros((n, U_TAPS), np.int64), np.zeros((n, U_TAPS, 0)),
+                   np.zeros((n, ICE_TAPS), np.int64), np.zeros((n, ICE_TAPS, 0)))
+
+    @staticmethod
+    def concatenate(parts: list[TappedController]) -> TappedController:
+        """The controllers of all ``parts`` in order, states zero-padded to the largest."""
+        q = max(p.states for p in parts)
+
+        def pad(arr: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+            width = [(0, 0)] * arr.ndim
+            for ax in axes:
+                width[ax] = (0, q - arr.shape[ax])
+            return np.pad(arr, width)
+
+        padded = {"a": (1, 2), "by": (1,), "bu": (1,), "c": (1,), "q0": (1,), "u_taps": (2,), "ice_taps": (2,)}
+        return TappedController(**{name: np.concatenate([pad(getattr(p, name), padded.get(name, ())) for p in parts])
+                                   for name in TappedController.__dataclass_fields__})
+
+    def take(self, rows: np.ndarray) -> TappedController:
+        """The controllers of cases ``rows``."""
+        return TappedController(**{f: getattr(self, f)[rows] for f in self.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
+class ChainLaws:
+    """The coupling laws and the road load of a vehicle as arrays (couplings.py, driveline.py).
+
+    Per coupling (7): ``nonlinear`` (the law differs from the nominal spring-damper),
+    ``law_stiffness``, ``law_damping``, ``table_size`` (0: the spring is
+    ``law_stiffness * e``), ``table_twist``/``table_torque`` (7, longest table),
+    ``hysteresis`` (0: none), ``stick_stiffness``, ``half_lash`` and ``rounding``
+    (width of the rounded corners; lash 0: none). ``road`` = [rolling coefficient
+    m g f_r cos(grade), climbing m g sin(grade), drag rho/2 c_w A, standstill speed,
+    wheel radius].
+    """
+
+    nonlinear: np.ndarray
+    law_stiffness: np.ndarray
+    law_damping: np.ndarray
+    table_size: np.ndarray
+    table_twist: np.ndarray
+    table_torque: np.ndarray
+    hysteresis: np.ndarray
+    stick_stiffness: np.ndarray
+    half_lash: np.ndarray
+    rounding: np.ndarray
+    road: np.ndarray
+
+
+@dataclass(frozen=True)
+class GroupInputs:
+    """Everything :func:`run_group` reads for one group of cases (lanes = cases of the group).
+
+    ``propagators`` (steps, 3, 15, 15): e^{A h}, h phi1(A h), h phi2(A h) of each
+    sub-step, ``step_lengths`` (steps,) their h; ``after_switch``/``record`` (lanes, steps); ``n_ms``, ``n_act`` whole
+    samples of the dead times and ``fractional_act`` whether tau_act has a fraction;
+    chain parameters of the group's gear: ``inertias`` (8), ``ratios``,
+    ``stiffness``, ``damping`` (7), ``total_ratio``, ``em_index``; ``u_ice``
+    (lanes, samples); ``x0`` (lanes, 15); ``em_limit``.
+    """
+
+    propagators: np.ndarray
+    step_lengths: np.ndarray
+    after_switch: np.ndarray
+    record: np.ndarray
+    n_ms: np.ndarray
+    n_act: np.ndarray
+    fractional_act: np.ndarray
+    inertias: np.ndarray
+    ratios: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    total_ratio: float
+    em_index: int
+    u_ice: np.ndarray
+    x0: np.ndarray
+    em_limit: float
+    laws: ChainLaws
+    controller: TappedController
+
+
+@dataclass(frozen=True)
+class GroupOutputs:
+    """Per lane: traces (lanes, samples) and the final state, friction and energy terms."""
+
+    acceleration: np.ndarray
+    y: np.ndarray
+    u_em: np.ndarray
+    y_measured: np.ndarray
+    em_command: np.ndarray
+    x: np.ndarray
+    friction: np.ndarray
+    energy: np.ndarray | None
+
+
+def run_group(g: GroupInputs, track_energy: bool = False) -> GroupOutputs:
+    """Simulate one group of cases (see :class:`GroupInputs`)."""
+    lanes, samples = g.u_ice.shape
+    c, laws = g.controller, g.laws
+    out = np.empty((5, lanes, samples))
+    x = np.ascontiguousarray(g.x0.T)
+    friction = np.zeros((N_TWIST, lanes))
+    energy = np.zeros((len(ENERGY_TERMS), lanes))
+    t = np.ascontiguousarray
+    _loop(t(g.propagators), g.step_lengths, t(g.after_switch.T), t(g.record.T), g.n_ms.astype(np.int64),
+          g.n_act.astype(np.int64), g.fractional_act.astype(np.bool_),
+          g.inertias, g.ratios, g.stiffness, g.damping, float(g.total_ratio), int(g.em_index),
+          laws.nonlinear, laws.law_stiffness, laws.law_damping, laws.table_size, laws.table_twist,
+          laws.table_torque, laws.hysteresis, laws.stick_stiffness, laws.half_lash, laws.rounding, laws.road,
+          t(g.u_ice), float(g.em_limit),
+          t(c.gain), t(c.reference), t(c.dy), t(c.limit), t(np.transpose(c.a, (1, 2, 0))), t(c.by.T), t(c.bu.T),
+          t(c.c.T), t(c.q0.T), t(c.u_lags.T.astype(np.int64)), t(np.transpose(c.u_taps, (1, 2, 0))),
+          t(c.ice_lags.T.astype(np.int64)), t(np.transpose(c.ice_taps, (1, 2, 0))),
+          x, friction, out, bool(track_energy), energy)
+    return GroupOutputs(out[0], out[1], out[2], out[3], out[4], x.T.copy(), friction.T.copy(),
+                        energy if track_energy else None)
+
+
+# ------------------------------------------------------------------------------------ the laws
+#: Beyond this |argument| numpy's tanh is exactly +-1 and logaddexp(0, v) exactly max(v, 0) (or e^v,
+#: whose log1p is itself) in double precision: the branches below skip the transcendentals there.
+_SATURATED = 40.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _tanh(v: float) -> float:
+    if v >= 0.5 * _SATURATED:
+        return 1.0
+    if v <= -0.5 * _SATURATED:
+        return -1.0
+    return math.tanh(v)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _softplus(v: float) -> float:
+    """log(1 + e^v) as numpy's logaddexp(0, v)."""
+    if v == 0.0:
+        return math.log(2.0)
+    if v >= _SATURATED:
+        return v
+    if v < 0.0:
+        t = math.exp(v)
+        return t if v <= -_SATURATED else math.log1p(t)
+    return v + math.log1p(math.exp(-v))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _lash_twist(delta: float, half: float, width: float) -> float:
+    """The twist behind a rounded lash (couplings.CouplingLaw.lash_twist)."""
+    gap = (abs(delta) - half) / width
+    s = 1.0 if delta > 0 else (-1.0 if delta < 0 else 0.0)
+    return s * width * _softplus(gap)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _contact(delta: float, half: float, width: float) -> float:
+    """d(lash twist)/d(twist) (couplings.CouplingLaw.contact)."""
+    gap = (abs(delta) - half) / width
+    return 0.5 * (1.0 + _tanh(0.5 * gap))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _spring(e: float, k: int, stiffness: np.ndarray, size: np.ndarray, tx: np.ndarray, ty: np.ndarray) -> float:
+    """S(e): the piecewise-linear characteristic (outer segments extended) or the nominal spring."""
+    n = size[k]
+    if n == 0:
+        return stiffness[k] * e
+    if e < tx[k, 0]:
+        return ty[k, 0] + (e - tx[k, 0]) * (ty[k, 1] - ty[k, 0]) / (tx[k, 1] - tx[k, 0])
+    if e > tx[k, n - 1]:
+        return ty[k, n - 1] + (e - tx[k, n - 1]) * (ty[k, n - 1] - ty[k, n - 2]) / (tx[k, n - 1] - tx[k, n - 2])
+    if e == tx[k, n - 1]:
+        return ty[k, n - 1]
+    i = 0
+    while i < n - 2 and tx[k, i + 1] <= e:
+        i += 1
+    slope = (ty[k, i + 1] - ty[k, i]) / (tx[k, i + 1] - tx[k, i])
+    return slope * (e - tx[k, i]) + ty[k, i]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _law_torque(delta: float, rate: float, friction: float, k: int, stiffness: np.ndarray, damping: np.ndarray,
+                size: np.ndarray, tx: np.ndarray, ty: np.ndarray, hysteresis: np.ndarray, half: np.ndarray,
+                width: np.ndarray) -> float:
+    """Torque of coupling k's law: S(e) + g (d rate + F) (couplings.py)."""
+    if half[k] <= 0.0:
+        torque = _spring(delta, k, stiffness, size, tx, ty) + damping[k] * rate
+        return torque + friction if hysteresis[k] > 0.0 else torque
+    g = _contact(delta, half[k], width[k])
+    torque = _spring(_lash_twist(delta, half[k], width[k]), k, stiffness, size, tx, ty) + damping[k] * g * rate
+    return torque + g * friction if hysteresis[k] > 0.0 else torque
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _road_torque(omega: float, road: np.ndarray) -> float:
+    speed = omega * road[4]
+    force = road[0] * _tanh(speed / road[3]) + road[1] + road[2] * speed * abs(speed)
+    return force * road[4]
+
+
+@njit(cache=True, error_model="numpy")
+def _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, nonlinear, law_k, law_d, size,
+                      tx, ty, hysteresis, half, width, road):
+    """What the nonlinear parts add to the speed rows of A x (8, lanes): laws and road load."""
+    lanes = x.shape[1]
+    for lane in range(lanes):
+        for i in range(8):
+            out[i, lane] = 0.0
+        out[7, lane] = -_road_torque(x[14, lane], road) / inertias[7]
+    for k in range(N_TWIST):
+        if not nonlinear[k]:
+            continue
+        for lane in range(lanes):
+            delta = x[k, lane]
+            rate = x[N_TWIST + k, lane] / ratios[k] - x[N_TWIST + k + 1, lane]
+            extra = (_law_torque(delta, rate, friction[k, lane], k, law_k, law_d, size, tx, ty, hysteresis, half,
+                                 width) - (stiffness[k] * delta + damping[k] * rate))
+            out[k, lane] -= extra / (ratios[k] * inertias[k])
+            out[k + 1, lane] += extra / inertias[k + 1]
+
+
+@njit(cache=True, error_model="numpy")
+def _forces(x, friction, out, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, nonlinear, law_k,
+            law_d, size, tx, ty, hysteresis, half, width, road):
+    """B u + the nonlinear parts, on the speed rows (8, lanes): the explicit part of an ETD2 stage."""
+    _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, nonlinear, law_k, law_d, size, tx, ty,
+                      hysteresis, half, width, road)
+    for lane in range(x.shape[1]):
+        out[0, lane] += bu_ice[lane]
+        out[em_index, lane] += bu_em[lane]
+
+
+@njit(cache=True, error_model="numpy")
+def _powers(x, u_ice, u_em, acc, sign, inertias, ratios, damping, em_index, law_d, half, width, road):
+    """Add ``sign`` x (ICE power, EM power, damping power, road power) at state x to acc (4, lanes)."""
+    lanes = x.shape[1]
+    for lane in range(lanes):
+        acc[0, lane] += sign * u_ice[lane] * x[N_TWIST, lane]
+        acc[1, lane] += sign * u_em[lane] * x[N_TWIST + em_index, lane]
+        power = 0.0
+        for k in range(N_TWIST):
+            rate = x[N_TWIST + k, lane] / ratios[k] - x[N_TWIST + k + 1, lane]
+            if half[k] > 0.0:
+                p = law_d[k] * rate ** 2 * _contact(x[k, lane], half[k], width[k])
+            else:
+                p = damping[k] * rate ** 2
+            power += p
+        acc[2, lane] += sign * power
+        acc[3, lane] += sign * _road_torque(x[14, lane], road) * x[14, lane]
+
+
+@njit(cache=True, error_model="numpy")
+def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, ratios, stiffness, damping,
+          total_ratio, em_index, nonlinear, law_k, law_d, size, tx, ty, hysteresis, stick, half, width, road,
+          u_ice, em_limit, cgain, cref, cdy, climit, ca, cby, cbu, cc, q, u_lags, u_taps, ice_lags, ice_taps,
+          x, friction, out, track_energy, energy):
+    lanes, samples = u_ice.shape
+    steps = mats.shape[0]
+    nq = q.shape[0]
+    y_rec = np.zeros((lanes, samples))
+    u_own = np.zeros((lanes, samples))
+    y0 = np.empty(lanes)
+    for lane in range(lanes):
+        y0[lane] = x[N_TWIST + em_index, lane] / total_ratio - x[14, lane]
+    q_new = np.empty((nq, lanes))
+    mid = np.empty((N_STATE, lanes))
+    new = np.empty((N_STATE, lanes))
+    f0 = np.empty((8, lanes))
+    f1 = np.empty((8, lanes))
+    bu_ice = np.empty(lanes)
+    bu_em = np.empty(lanes)
+    em_before = np.empty(lanes)
+    em_after = np.empty(lanes)
+    u_step = np.empty(lanes)
+    p0 = np.zeros((4, lanes))
+    acc, y_out, uem_out, yseen_out, cmd_out = out[0], out[1], out[2], out[3], out[4]
+    for k in range(samples):
+        # ---------------------------------------------------------------- the ECU task
+        for lane in range(lanes):
+            i = k - n_ms[lane] - 1
+            ym = y_rec[lane, i] if i >= 0 else y0[lane]
+            yseen_out[lane, k] = ym
+            output = 0.0
+            for m in range(nq):
+                output += cc[m, lane] * q[m, lane]
+            u = cgain[lane] * (cref[lane, k] - (output + cdy[lane] * ym))
+            u = min(max(u, -climit[lane]), climit[lane])
+            u_own[lane, k] = u
+            cmd_out[lane, k] = min(max(u, -em_limit), em_limit)
+            for r in range(nq):
+                v = cby[r, lane] * ym + cbu[r, lane] * u
+                for m in range(nq):
+                    v += ca[r, m, lane] * q[m, lane]
+                for tap in range(u_lags.shape[0]):
+                    j = k - u_lags[tap, lane]
+                    if j >= 0:
+                        v += u_taps[tap, r, lane] * u_own[lane, j]
+                for tap in range(ice_lags.shape[0]):
+                    j = max(k - ice_lags[tap, lane], 0)
+                    v += ice_taps[tap, r, lane] * u_ice[lane, j]
+                q_new[r, lane] = v
+            for r in range(nq):
+                q[r, lane] = q_new[r, lane]
+            i = k - n_act[lane] - 1
+            em_before[lane] = cmd_out[lane, i] if i >= 0 else 0.0
+            em_after[lane] = cmd_out[lane, i + 1] if i + 1 >= 0 else 0.0
+            uem_out[lane, k] = em_before[lane] if fractional_act[lane] else em_after[lane]
+            # ------------------------------------------------------------ outputs at t_k
+            delta = x[6, lane]
+            rate = x[13, lane] / ratios[6] - x[14, lane]
+            if nonlinear[6]:
+                shaft = _law_torque(delta, rate, friction[6, lane], 6, law_k, law_d, size, tx, ty, hysteresis,
+                                    half, width)
+            else:
+                shaft = stiffness[6] * delta + damping[6] * rate
+            acc_k = (shaft - _road_torque(x[14, lane], road)) / inertias[7] * road[4]
+            acc[lane, k] = acc_k
+            y_out[lane, k] = x[N_TWIST + em_index, lane] / total_ratio - x[14, lane]
+        if k == samples - 1:
+            break
+        # ---------------------------------------------------------------- the plant over [t_k, t_k+1]
+        for lane in range(lanes):
+            bu_ice[lane] = u_ice[lane, k] / inertias[0]
+        for j in range(steps):
+            e_mat, p1, p2 = mats[j, 0], mats[j, 1], mats[j, 2]
+            for lane in range(lanes):
+                u_step[lane] = em_after[lane] if after_switch[j, lane] else em_before[lane]
+                bu_em[lane] = u_step[lane] / inertias[em_index]
+            _forces(x, friction, f0, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, nonlinear, law_k,
+                    law_d, size, tx, ty, hysteresis, half, width, road)
+            # mid = e^{Ah} x + h phi1 f0 (f0 acts on the speed rows only)
+            for i in range(N_STATE):
+                for lane in range(lanes):
+                    mid[i, lane] = 0.0
+                for m in range(N_STATE):
+                    a_im = e_mat[i, m]
+                    for lane in range(lanes):
+                        mid[i, lane] += a_im * x[m, lane]
+                for m in range(8):
+                    b_im = p1[i, N_TWIST + m]
+                    for lane in range(lanes):
+                        mid[i, lane] += b_im * f0[m, lane]
+            _forces(mid, friction, f1, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, nonlinear,
+                    law_k, law_d, size, tx, ty, hysteresis, half, width, road)
+            # new = mid + h phi2 (f1 - f0)
+            for i in range(8):
+                for lane in range(lanes):
+                    f1[i, lane] -= f0[i, lane]
+            for i in range(N_STATE):
+                for lane in range(lanes):
+                    new[i, lane] = mid[i, lane]
+                for m in range(8):
+                    c_im = p2[i, N_TWIST + m]
+                    for lane in range(lanes):
+                        new[i, lane] += c_im * f1[m, lane]
+            if track_energy:
+                for r in range(4):
+                    for lane in range(lanes):
+                        p0[r, lane] = 0.0
+                _powers(x, u_ice[:, k], u_step, p0, 1.0, inertias, ratios, damping, em_index, law_d, half, width,
+                        road)
+                _powers(new, u_ice[:, k], u_step, p0, 1.0, inertias, ratios, damping, em_index, law_d, half,
+                        width, road)
+            for kk in range(N_TWIST):
+                if hysteresis[kk] <= 0.0:
+                    continue
+                for lane in range(lanes):
+                    if half[kk] > 0.0:
+                        travel = (_lash_twist(new[kk, lane], half[kk], width[kk])
+                                  - _lash_twist(x[kk, lane], half[kk], width[kk]))
+                    else:
+                        travel = new[kk, lane] - x[kk, lane]
+                    if track_energy:
+                        energy[4, lane] += friction[kk, lane] * travel
+                    friction[kk, lane] = min(max(friction[kk, lane] + stick[kk] * travel, -hysteresis[kk]),
+                                             hysteresis[kk])
+            for i in range(N_STATE):
+                for lane in range(lanes):
+                    x[i, lane] = new[i, lane]
+            for lane in range(lanes):
+                if record[j, lane]:
+                    y_rec[lane, k] = x[N_TWIST + em_index, lane] / total_ratio - x[14, lane]
+            if track_energy:
+                for r in range(4):
+                    for lane in range(lanes):
+                        energy[r, lane] += 0.5 * h[j] * p0[r, lane]
