@@ -255,9 +255,21 @@ def test_same_input_same_bytes(sedan_export):
 
 
 def test_multiply_adds_by_hand():
-    # 4x4 products: e_horizon xi, ad xi, ad window, e_horizon g (64); the plan 4 P; c . x twice (8);
-    # the four delayed-input columns (16); observer gain, ice_step, em_step (12); the gain (1)
+    # 4x4 products: e_horizon xi, ad xi, ad window, e_horizon g (64); the plan 4 per entry used; c . x twice (8);
+    # the delayed-input columns, 4 each (2 or 4 of them); observer gain, ice_step, em_step (12); the gain (1)
     assert step_multiply_adds(9) == 64 + 36 + 8 + 16 + 12 + 1
+    assert step_multiply_adds(8, False, False) == 64 + 32 + 8 + 8 + 12 + 1      # the sedan: whole samples
+
+
+def test_zero_terms_are_dropped_only_for_whole_sample_dead_times(sedan_export):
+    from ajcli.export.c import c_layout
+    sedan = c_layout(sedan_export.gears[0].design)
+    assert (sedan["plan_used"], sedan["ice_split"], sedan["em_split"]) == (8, 0, 0)
+    assert not np.any(sedan_export.gears[0].design.plan_matrix[:, -1])
+    fractional = c_layout(build_export(load_vehicle(FRACTIONAL), (1,)).gears[0].design)
+    assert (fractional["plan_used"], fractional["ice_split"], fractional["em_split"]) == (2, 1, 1)
+    source = export_files(sedan_export, ("c",), "ajc", "double")["ajc.c"]
+    assert "ice_before" not in source and "em_old" not in source
 
 
 @pytest.mark.parametrize("prefix", ["1abc", "_ajc", "int", "a-b", "", "x" * 20, "ajc;"])
@@ -299,7 +311,7 @@ def test_cli_writes_c_json_mat_for_eight_gears(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["ajc.c", "ajc.h", "ajc.json", "ajc.mat"]
     assert "#define AJC_GEAR_COUNT 8" in (out / "ajc.h").read_text()
     assert len(from_mat((out / "ajc.mat").read_bytes()).gears) == 8
-    assert "multiply-adds/step" in result.output and " 137 " in result.output
+    assert "multiply-adds/step" in result.output and " 125 " in result.output
     exp = from_json((out / "ajc.json").read_text())
     assert [g.gear for g in exp.gears] == list(range(1, 9))
 
@@ -352,7 +364,7 @@ def test_design_result_carries_the_exported_cost(sedan_export):
     summary = compensated_summary(v, gear_structure(v, 8))
     for precision, cost in zip(("double", "single"), summary.target_cost):
         assert cost == target_costs(sedan_export, precision)[-1].step
-    assert summary.to_dict()["target_cost"]["single"]["multiply_adds_per_step"] == 137
+    assert summary.to_dict()["target_cost"]["single"]["multiply_adds_per_step"] == 125
 
 
 def test_format_page_documents_every_field():

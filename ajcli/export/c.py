@@ -16,9 +16,10 @@ import re
 import numpy as np
 
 from ..errors import DesignError
-from .model import GEAR_FIELDS, ControllerExport, GearExport
+from ..feedback import CompensatorDesign
+from .model import GEAR_FIELDS, ControllerExport, GearExport, design_dimensions
 
-__all__ = ["C_KEYWORDS", "check_prefix", "c_files", "state_members", "gear_members", "table_members",
+__all__ = ["C_KEYWORDS", "check_prefix", "c_files", "c_layout", "state_members", "gear_members", "table_members",
            "ctypes_struct"]
 
 C_KEYWORDS = frozenset(
@@ -52,14 +53,45 @@ def state_members(dims: dict[str, int]) -> list[tuple[str, str, tuple[int, ...],
             ("real", "em_history", (dims["em_history"],), "EM commands (ring buffer, N m)")]
 
 
+def c_layout(design: CompensatorDesign) -> dict[str, int]:
+    """The sizes of one design's C code: :func:`~ajcli.export.model.design_dimensions` and what it can drop.
+
+    ``plan_used``: plan entries with an effect (the last column of the plan
+    matrix is zero when tau_act is whole samples); ``ice_split``, ``em_split``:
+    whether a dead time has a fractional part, i.e. the "before" columns are
+    not zero. Dropped terms are exact zeros, so the results do not change.
+    """
+    dims = design_dimensions(design)
+    plan = dims["plan_length"]
+    dims["plan_used"] = plan - 1 if plan > 1 and not np.any(design.plan_matrix[..., -1]) else plan
+    dims["ice_split"] = int(np.any(design.ice_before))
+    dims["em_split"] = int(np.any(design.em_before))
+    return dims
+
+
 def gear_members(dims: dict[str, int]) -> list[tuple[str, str, tuple[int, ...], str]]:
-    p, li = dims["plan_length"], dims["ice_history"]
-    shapes = {"ad": (4, 4), "e_horizon": (4, 4), "plan_matrix": (4, p), "history_ice": (4, li), "gain": ()}
-    names = ("ad", "c", "observer_gain", "e_horizon", "plan_matrix", "ice_step", "em_step", "history_ice",
-             "ice_before", "ice_after", "em_before", "em_after", "gain", "equilibrium")
+    shapes = {"ad": (4, 4), "e_horizon": (4, 4), "plan_matrix": (4, dims["plan_used"]), "gain": ()}
+    names = ["ad", "c", "observer_gain", "e_horizon", "plan_matrix", "ice_step", "em_step"]
+    names += ["ice_before"] * dims["ice_split"] + ["ice_after"] + ["em_before"] * dims["em_split"] + ["em_after"]
+    names += ["gain", "equilibrium"]
     doc = {f.name: f for f in GEAR_FIELDS}
-    return [("int", "gear", (), "gear number")] + [
-        ("real", n, shapes.get(n, (4,)), f"{doc[n].unit}: {doc[n].meaning}") for n in names]
+    return ([("int", "gear", (), "gear number")]
+            + [("real", n, shapes.get(n, (4,)), f"{doc[n].unit}: {doc[n].meaning}") for n in names]
+            + [("real", "window_per_ice_torque", (4,), "state/N m: the window term at rest per N m of ICE torque "
+                                                         "(rows of history_ice summed)")])
+
+
+def gear_constants(g: GearExport, name: str) -> np.ndarray:
+    """The values of the gear struct's member ``name``."""
+    if name == "window_per_ice_torque":
+        return g.design.history_ice.sum(axis=1)
+    if name == "plan_matrix":
+        return g.design.plan_matrix[:, :gear_layout(g)["plan_used"]]
+    return g.array(name)
+
+
+def gear_layout(g: GearExport) -> dict[str, int]:
+    return c_layout(g.design)
 
 
 def table_members() -> list[tuple[str, str, tuple[int, ...], str]]:
@@ -177,8 +209,16 @@ def _header_comment(exp: ControllerExport, precision: str, file_role: str) -> st
     return "/*\n" + body + " */\n"
 
 
+def _layout(exp: ControllerExport) -> dict[str, int]:
+    """The C layout shared by every gear (one ECU, so one layout)."""
+    layouts = [gear_layout(g) for g in exp.gears]
+    if any(lay != layouts[0] for lay in layouts):
+        raise DesignError("the exported gears do not share one controller layout")
+    return layouts[0]
+
+
 def _header(exp: ControllerExport, prefix: str, precision: str) -> str:
-    dims = exp.dimensions()
+    dims = _layout(exp)
     up = prefix.upper()
     real = "double" if precision == "double" else "float"
     return f"""{_header_comment(exp, precision, prefix + ".h")}
@@ -245,7 +285,7 @@ extern const char *const {prefix}_scenario_names[{up}_SCENARIO_COUNT];
 def _gear_initializer(g: GearExport, dims: dict[str, int], precision: str) -> str:
     parts = []
     for kind, name, _, _ in gear_members(dims):
-        value = str(g.gear) if kind == "int" else _initializer(g.array(name), precision, "        ")
+        value = str(g.gear) if kind == "int" else _initializer(gear_constants(g, name), precision, "        ")
         parts.append(f"        /* {name} */ {value}")
     return "    {\n" + ",\n".join(parts) + "\n    }"
 
@@ -269,7 +309,7 @@ def _tables(exp: ControllerExport, prefix: str, precision: str) -> str:
 
 
 def _source(exp: ControllerExport, prefix: str, precision: str) -> str:
-    dims = exp.dimensions()
+    dims = _layout(exp)
     for g in exp.gears:
         if any(len(s.ice_torque) != len(s.reference) for s in g.scenarios):
             raise DesignError("scenario tables of unequal length")
@@ -280,6 +320,9 @@ def _source(exp: ControllerExport, prefix: str, precision: str) -> str:
         f"    if (u > {_number(limit, precision)}) {{\n        u = {_number(limit, precision)};\n"
         f"    }} else if (u < {_number(-limit, precision)}) {{\n        u = {_number(-limit, precision)};\n    }}\n")
     gears = ",\n".join(_gear_initializer(g, dims, precision) for g in exp.gears)
+    delayed, delayed_names = _delayed_inputs(prefix, dims)
+    plan_note = ("" if dims["plan_used"] == dims["plan_length"] else
+                 "        /* the last planned torque acts only after t_k + tau_act (tau_act is whole samples) */\n")
     names = ", ".join(string_literal(n) for n in exp.scenario_names)
     zero = _number(0.0, precision)
     return f"""{_header_comment(exp, precision, prefix + ".c")}
@@ -341,12 +384,8 @@ int {prefix}_init_steady({prefix}_state *state, int gear, {r} ice_torque)
         state->em_history[j] = {zero};
     }}
     for (i = 0; i < 4; ++i) {{
-        {r} acc = {zero};
-        for (j = 0; j < {up}_ICE_HISTORY; ++j) {{
-            acc += d->history_ice[i][j] * ice_torque;
-        }}
         state->xi[i] = ice_torque * d->equilibrium[i];
-        state->window[i] = acc;
+        state->window[i] = ice_torque * d->window_per_ice_torque[i];
     }}
     return 0;
 }}
@@ -360,7 +399,7 @@ int {prefix}_init({prefix}_state *state, int gear)
 {{
     const {prefix}_gear_data *d;
     {r} x_pred[4], g[4], xi_next[4], window_next[4];
-    {r} y_pred = {zero}, y_observed = {zero}, u, innovation, ice_old, ice_new, em_old, em_new;
+    {r} y_pred = {zero}, y_observed = {zero}, u, innovation, {delayed_names};
     int i, j;
     if (state->gear_index < 0 || state->gear_index >= {up}_GEAR_COUNT) {{
         return {zero};
@@ -372,7 +411,7 @@ int {prefix}_init({prefix}_state *state, int gear)
         for (j = 0; j < 4; ++j) {{
             free_response += d->e_horizon[i][j] * state->xi[j];
         }}
-        for (j = 0; j < {up}_PLAN_LENGTH; ++j) {{
+{plan_note}        for (j = 0; j < {dims["plan_used"]}; ++j) {{
             planned += d->plan_matrix[i][j] * ice_plan[j];
         }}
         x_pred[i] = (free_response + state->window[i]) + planned;
@@ -387,14 +426,7 @@ int {prefix}_init({prefix}_state *state, int gear)
     state->ice_history[state->ice_head] = ice_plan[0];
     state->em_head = state->em_head == 0 ? {up}_EM_HISTORY - 1 : state->em_head - 1;
     state->em_history[state->em_head] = u;
-    ice_old = state->ice_history[{prefix}_ring(state->ice_head, {up}_ICE_N + 1, {up}_ICE_HISTORY)];
-    ice_new = state->ice_history[{prefix}_ring(state->ice_head, {up}_ICE_N, {up}_ICE_HISTORY)];
-    em_old = state->em_history[{prefix}_ring(state->em_head, {up}_EM_N + 1, {up}_EM_HISTORY)];
-    em_new = state->em_history[{prefix}_ring(state->em_head, {up}_EM_N, {up}_EM_HISTORY)];
-    for (i = 0; i < 4; ++i) {{
-        g[i] = ice_old * d->ice_before[i] + ice_new * d->ice_after[i]
-             + em_old * d->em_before[i] + em_new * d->em_after[i];
-    }}
+{delayed}
     /* observer of the delayed state */
     for (i = 0; i < 4; ++i) {{
         y_observed += state->xi[i] * d->c[i];
@@ -444,6 +476,26 @@ int {prefix}_schedule(int gear, int scenario, long samples_since_start, {r} ice_
     return 0;
 }}
 """
+
+
+def _delayed_inputs(prefix: str, dims: dict[str, int]) -> tuple[str, str]:
+    """The step's code for g, the inputs of the measured interval, and its variables.
+
+    A "before" term exists only for a fractional dead time; without it the sum
+    is the same number (the dropped product is an exact zero).
+    """
+    up = prefix.upper()
+    lines, names, terms = [], [], []
+    for kind, history, split in (("ice", "ice_history", dims["ice_split"]), ("em", "em_history", dims["em_split"])):
+        parts = (("old", " + 1", "before"),) * split + (("new", "", "after"),)
+        for age, offset, column in parts:
+            names.append(f"{kind}_{age}")
+            lines.append(f"    {kind}_{age} = state->{history}[{prefix}_ring(state->{kind}_head, "
+                         f"{up}_{kind.upper()}_N{offset}, {up}_{history.upper()})];")
+            terms.append(f"{kind}_{age} * d->{kind}_{column}[i]")
+    body = "\n".join(lines) + (f"\n    for (i = 0; i < 4; ++i) {{\n        g[i] = " + " + ".join(terms)
+                                + ";\n    }")
+    return body, ", ".join(names)
 
 
 def c_files(exp: ControllerExport, prefix: str, precision: str) -> dict[str, str]:

@@ -6,8 +6,8 @@ import ctypes
 from dataclasses import dataclass
 
 from ..feedback import CompensatorDesign
-from .c import ctypes_struct, gear_members, state_members, table_members
-from .model import ControllerExport, design_dimensions
+from .c import c_layout, ctypes_struct, gear_members, state_members, table_members
+from .model import ControllerExport
 
 __all__ = ["PRECISIONS", "StepCost", "TargetCost", "step_multiply_adds", "step_cost", "target_costs", "cost_table"]
 
@@ -43,14 +43,18 @@ class TargetCost:
     table_bytes: int
 
 
-def step_multiply_adds(plan_length: int) -> int:
-    """Products in one call of the generated step, term by term in the order of the code."""
+def step_multiply_adds(plan_used: int, ice_split: bool = True, em_split: bool = True) -> int:
+    """Products in one call of the generated step, term by term in the order of the code.
+
+    ``plan_used``: plan entries with an effect; ``*_split``: a fractional dead time
+    (two delayed-input columns instead of one), see :func:`~ajcli.export.c.c_layout`.
+    """
     n = 4
     return (n * n                 # e_horizon @ xi
-            + n * plan_length     # plan_matrix @ plan
+            + n * plan_used       # plan_matrix @ plan
             + n                   # c . x_pred
             + 1                   # gain * (reference - y_pred)
-            + 4 * n               # g: four delayed inputs times their columns
+            + n * (2 + int(ice_split) + int(em_split))   # g: the delayed inputs times their columns
             + n                   # c . xi (innovation)
             + 3 * n * n           # ad @ xi, ad @ window, e_horizon @ g
             + n                   # innovation * observer_gain
@@ -59,8 +63,8 @@ def step_multiply_adds(plan_length: int) -> int:
 
 def step_cost(design: CompensatorDesign, precision: str) -> StepCost:
     """The :class:`StepCost` of ``design`` in the generated C of ``precision``."""
-    dims = design_dimensions(design)
-    return StepCost(precision, step_multiply_adds(dims["plan_length"]),
+    dims = c_layout(design)
+    return StepCost(precision, step_multiply_adds(dims["plan_used"], bool(dims["ice_split"]), bool(dims["em_split"])),
                     ctypes.sizeof(ctypes_struct(gear_members(dims), precision)),
                     ctypes.sizeof(ctypes_struct(state_members(dims), precision)))
 
