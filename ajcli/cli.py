@@ -168,7 +168,7 @@ def modal(file: str | None, fmt: str, gears: tuple[int, ...]) -> None:
 
 def _modal_table(results: list[GearStructure]) -> str:
     headers = ["gear", "ratio", "i_g", "f1 Hz", "zeta1", "f2 Hz", "zeta2", "J1", "J2", "J3",
-               "c1", "d1", "c2", "d2", "shortcut df1", "shortcut df2", "FRF err"]
+               "c1", "d1", "c2", "d2", "paper df1", "paper df2", "FRF err"]
     rows = []
     for r in results:
         m, idn = r.three_mass, r.identification
@@ -178,8 +178,9 @@ def _modal_table(results: list[GearStructure]) -> str:
                      f"{m.J3:.4g}", f"{m.c1:.4g}", f"{m.d1:.3g}", f"{m.c2:.4g}", f"{m.d2:.3g}",
                      f"{100 * idn.shortcut_frequency_error[0]:+.1f} %",
                      f"{100 * idn.shortcut_frequency_error[1]:+.1f} %", f"{100 * idn.frf_error:.1f} %"])
-    note = ("J in kg m^2, c in N m/rad, d in N m s/rad (c2, d2 at the wheel); shortcut = the paper's "
-            "c1=c_td, c2=c_ds; FRF err = max|G3-G8|/max|G8| of u_EM->y up to 50 Hz")
+    note = ("J in kg m^2, c in N m/rad, d in N m s/rad (c2, d2 at the wheel); paper df = frequency error of "
+            "the paper's model J1=J_ICE, J2=J_EM, J3=m r^2, c1=c_td, c2=c_ds; FRF err = max|G3-G8|/max|G8| of "
+            "u_EM->y up to 50 Hz")
     return render_table(headers, rows) + "\n" + note
 
 

@@ -7,11 +7,16 @@ the run (torques and road load over the total inertia), which an oscillation tha
 has not died out yet cannot bias; without it, the mean over the last FINAL_WINDOW.
 
 - overshoot: largest excursion beyond a_f in the direction of da, over |da| (a fraction);
-- settling_time: from t0 until |a - a_f| stays within 5 % of |da| (s);
+- settling_time: from t0 until |a - a_f| stays within 5 % of |da| (s); None, with
+  settled False, when the response is not inside that band for at least the last
+  SETTLED_HOLD of the run (it may settle later: the run was too short to tell);
+- settled: whether it did;
 - response_time: from t0 until a first reaches a0 + 0.9 da (s);
 - peak_jerk: max |da/dt| after t0 (m/s^3);
-- oscillation: peak-to-peak of y = omega_em / i_g - omega_wheel from the end of
-  the transition to the end of the run (rad/s), the same window for every strategy;
+- oscillation: peak-to-peak of y = omega_em / i_g - omega_wheel from the start of
+  the window to the end of the run (rad/s). The window is one per gear and scenario,
+  the same for every strategy: from t0 plus the longest transition any strategy
+  plans in that gear (simulation.window_start);
 - stable: the response settles. A response is unstable when it grew past
   DIVERGED before it overflowed, or when the half-wave swings of y in the window (a slow drift or a slow
   exponential tail does not change them) do not decay at least at MIN_DECAY_RATE and are
@@ -32,6 +37,8 @@ from .errors import DesignError
 
 FINAL_WINDOW = 0.1        # s
 SETTLING_BAND = 0.05
+#: A response is settled when it is inside the band for at least this long before the run ends (s).
+SETTLED_HOLD = 0.1
 RESPONSE_LEVEL = 0.9
 #: Peaks below this fraction of the transient are ripple (numerics, friction stick-slip), not oscillation.
 NEGLIGIBLE = 1e-3
@@ -40,7 +47,7 @@ MIN_DECAY_RATE = 0.02
 #: With too few half-waves for a fit, the second half must stay below this part of the first.
 HALF_DECAY = 0.98
 
-METRIC_NAMES = ("stable", "overshoot", "settling_time", "response_time", "peak_jerk", "oscillation")
+METRIC_NAMES = ("stable", "overshoot", "settling_time", "settled", "response_time", "peak_jerk", "oscillation")
 
 #: What each metric means, for reports (a is the vehicle acceleration, t0 the load change).
 METRIC_DEFINITIONS = {
@@ -50,17 +57,24 @@ METRIC_DEFINITIONS = {
     "overshoot": "Largest excursion of a beyond its final value, in the direction of the change, "
                  "over the size of the change |a_final - a(t0)|; a_final is the rigid-body "
                  "acceleration at the end of the run.",
-    "settling_time": "Time from t0 until a stays within 5 % of the change around a_final.",
+    "settling_time": "Time from t0 until a stays within 5 % of the change around a_final; not given "
+                     "(not settled) when a is not inside that band for at least the last 0.1 s of the run.",
+    "settled": "Whether a entered the 5 % band and stayed in it before the run ended.",
     "response_time": "Time from t0 until a first covers 90 % of the change.",
     "peak_jerk": "Largest |da/dt| after t0 (m/s^3).",
-    "oscillation": "Peak-to-peak of y = omega_em / i_g - omega_wheel from the end of the transition to "
-                   "the end of the run (rad/s), the same window for every strategy.",
+    "oscillation": "Peak-to-peak of y = omega_em / i_g - omega_wheel from t0 plus the longest transition "
+                   "any strategy plans in this gear to the end of the run (rad/s): one window per gear and "
+                   "scenario, the same for every strategy.",
 }
 
 
 @dataclass(frozen=True)
 class LoadChangeMetrics:
-    """The metrics of one response; None where the response is unstable."""
+    """The metrics of one response; None where the response is unstable.
+
+    ``settling_time`` is also None, with ``settled`` False, for a stable response
+    that did not settle before the run ended.
+    """
 
     stable: bool
     overshoot: float | None = None
@@ -68,6 +82,7 @@ class LoadChangeMetrics:
     response_time: float | None = None
     peak_jerk: float | None = None
     oscillation: float | None = None
+    settled: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -212,13 +227,26 @@ def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, 
     size = abs(change)
     if size == 0:
         return LoadChangeMetrics(True, 0.0, 0.0, 0.0, float(np.max(np.abs(np.gradient(a, ta)))),
-                                 float(np.ptp(y[window])))
+                                 float(np.ptp(y[window])), settled=True)
     direction = np.sign(change)
     overshoot = max(float(np.max(direction * (a - final))) / size, 0.0)
-    outside = np.nonzero(np.abs(a - final) > SETTLING_BAND * size)[0]
-    settling = float(ta[outside[-1] + 1] - start) if outside.size and outside[-1] + 1 < ta.size else \
-        (0.0 if not outside.size else float(ta[-1] - start))
+    settling = settling_time(ta, a, final, SETTLING_BAND * size)
     reached = np.nonzero(direction * (a - a0) >= RESPONSE_LEVEL * size)[0]
     response = float(ta[reached[0]] - start) if reached.size else None
     jerk = float(np.max(np.abs(np.gradient(a, ta))))
-    return LoadChangeMetrics(True, float(overshoot), settling, response, jerk, float(np.ptp(y[window])))
+    return LoadChangeMetrics(True, float(overshoot), None if settling is None else settling - start, response,
+                             jerk, float(np.ptp(y[window])), settled=settling is not None)
+
+
+def settling_time(t: np.ndarray, a: np.ndarray, final: float, band: float) -> float | None:
+    """When ``a`` enters ``final +- band`` for good (s, on the clock of ``t``); None if not before the end.
+
+    "For good" means it stays inside to the end of the record, and the record ends at
+    least SETTLED_HOLD after it entered: a response that only just reached the band at
+    the end has not been seen to stay there.
+    """
+    outside = np.nonzero(np.abs(a - final) > band)[0]
+    entered = t[0] if not outside.size else (t[outside[-1] + 1] if outside[-1] + 1 < t.size else None)
+    if entered is None or t[-1] - entered < SETTLED_HOLD - 1e-12:
+        return None
+    return float(entered)

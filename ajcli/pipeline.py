@@ -20,7 +20,7 @@ from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, affordable_gain, a
                     loop_response, margin_curve)
 from .reduction import ThreeMassModel
 from . import strategies
-from .simulation import Case, Trace, simulate, trace_metrics
+from .simulation import Case, Trace, run_length, simulate, trace_metrics
 from .structure import GearStructure, gear_structure
 from .vehicle import Scenario, Vehicle
 
@@ -49,6 +49,12 @@ def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ..
 def vehicle_header(vehicle: Vehicle) -> dict:
     """results.json ``vehicle``."""
     return {"name": vehicle.name, "file": vehicle.source}
+
+
+def scenario_header(vehicle: Vehicle, scenario: Scenario) -> dict:
+    """results.json ``scenarios`` entry: the load change and the simulated time (s) it ran for."""
+    return {"name": scenario.name, "ice_torque": list(scenario.ice_torque), "start": scenario.start,
+            "duration": run_length(vehicle, scenario), "duration_from_file": scenario.duration is not None}
 
 
 def ecu_header(vehicle: Vehicle) -> dict:
@@ -185,6 +191,7 @@ class DesignResult:
                 "ecu": ecu_header(self.vehicle),
                 "controller": dataclasses.asdict(self.vehicle.controller),
                 "strategies": {s.name: s.definition for s in strategies.strategies()},
+                "scenarios": [scenario_header(self.vehicle, sc) for sc in self.vehicle.scenarios],
                 "gears": [g.to_dict() for g in self.gears]}
 
 
@@ -284,10 +291,9 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
             with design_step(f"gear {case.gear}, scenario {scenario.name!r}, {case.strategy}"):
                 m = trace_metrics(vehicle, scenario, trace, i)
                 metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = m
-                transition = float(trace.transition_time[i]) or vehicle.controller.transition_time
                 comfort[case.gear].setdefault(scenario.name, {})[case.strategy] = comfort_metrics(
                     trace.t, trace.acceleration[i], scenario.start, float(trace.final_acceleration[i]),
-                    scenario.start + transition, m.stable)
+                    float(trace.window_start[i]), m.stable)
         if progress:
             progress(f"scenario {scenario.name}")
     gears_out = []

@@ -115,11 +115,15 @@ class Identification:
     model : ThreeMassModel
         c1, c2, d1, d2 matched to the detailed first two modes.
     shortcut : ThreeMassModel
-        The paper's shortcut c1 = c_td, c2 = c_ds, d1 = d_td, d2 = d_ds.
+        The paper's model as it stands (section 2.3): J1 = J_ICE, J2 = J_EM,
+        J3 = m r_w^2, c1 = c_td, c2 = c_ds, d1 = d_td, d2 = d_ds.
+    lumped_shortcut : ThreeMassModel
+        The paper's stiffnesses and dampings on this model's lumped inertias
+        (J2 everything between damper and drive shaft, J3 with the wheels).
     target_frequencies_hz, target_damping_ratios : tuple of float
         The detailed model's first two modes.
-    shortcut_frequency_error : tuple of float
-        Relative error of the shortcut's two frequencies (0.05 = 5 %).
+    shortcut_frequency_error, lumped_shortcut_frequency_error : tuple of float
+        Relative error of the two frequencies of each (0.05 = 5 %).
     frf_error, shortcut_frf_error : float
         max |G_reduced - G_detailed| / max |G_detailed| of u_EM -> y over
         FRF_BAND_HZ.
@@ -137,6 +141,8 @@ class Identification:
     frf_error: float
     shortcut_frf_error: float
     damping_error: float
+    lumped_shortcut: ThreeMassModel
+    lumped_shortcut_frequency_error: tuple[float, float]
 
     def to_dict(self) -> dict:
         """The identification's fit figures (results.json ``identification``)."""
@@ -151,6 +157,8 @@ class Identification:
             "shortcut_frequencies_hz": self.shortcut.undamped_frequencies_hz().tolist(),
             "shortcut_frequency_error": list(self.shortcut_frequency_error),
             "shortcut_frf_error": self.shortcut_frf_error,
+            "lumped_shortcut": self.lumped_shortcut.to_dict(),
+            "lumped_shortcut_frequency_error": list(self.lumped_shortcut_frequency_error),
         }
 
 
@@ -196,8 +204,12 @@ def frequency_response_error(driveline: LinearDriveline, model: ThreeMassModel,
     return float(np.max(np.abs(reduced - detailed)) / np.max(np.abs(detailed)))
 
 
-def identify(driveline: LinearDriveline, modal: ModalAnalysis) -> Identification:
+def identify(driveline: LinearDriveline, modal: ModalAnalysis, vehicle_inertia: float | None = None
+             ) -> Identification:
     """Identify the three-mass model of one gear from its detailed modes.
+
+    ``vehicle_inertia`` is m r_w^2 (kg m^2), the paper's J3 for its shortcut; default
+    the chain's last inertia.
 
     Raises
     ------
@@ -221,12 +233,18 @@ def identify(driveline: LinearDriveline, modal: ModalAnalysis) -> Identification
     c1, c2 = min(pairs, key=lambda p: abs(np.log(p[0] / c_td)) + abs(np.log(p[1] / c2_ref)))
     d1, d2 = _match_damping(j, ig, c1, c2, zeta, (d_td, d_ds))
     model = ThreeMassModel(*j, c1=c1, d1=d1, c2=c2, d2=d2, ig=ig)
-    shortcut = ThreeMassModel(*j, c1=c_td, d1=d_td, c2=c_ds, d2=d_ds, ig=ig)
-    short_err = shortcut.undamped_frequencies_hz() / targets - 1.0
+    lumped = ThreeMassModel(*j, c1=c_td, d1=d_td, c2=c_ds, d2=d_ds, ig=ig)
+    j3 = float(driveline.inertias[-1]) if vehicle_inertia is None else vehicle_inertia
+    shortcut = ThreeMassModel(float(driveline.inertias[0]), float(driveline.inertias[driveline.em_index]), j3,
+                              c1=c_td, d1=d_td, c2=c_ds, d2=d_ds, ig=ig)
+
+    def errors(m: ThreeMassModel) -> tuple[float, float]:
+        return tuple(map(float, m.undamped_frequencies_hz() / targets - 1.0))
     return Identification(
-        model=model, shortcut=shortcut,
+        model=model, shortcut=shortcut, lumped_shortcut=lumped,
+        lumped_shortcut_frequency_error=errors(lumped),
         target_frequencies_hz=tuple(map(float, targets)), target_damping_ratios=tuple(map(float, zeta)),
-        shortcut_frequency_error=tuple(map(float, short_err)),
+        shortcut_frequency_error=errors(shortcut),
         frf_error=frequency_response_error(driveline, model),
         shortcut_frf_error=frequency_response_error(driveline, shortcut),
         damping_error=float(np.max(np.abs(model.damping_ratios() - zeta) / np.maximum(zeta, ZETA_FLOOR))),

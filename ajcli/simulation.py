@@ -24,10 +24,11 @@ import scipy.linalg
 
 from . import strategies
 from .discretize import whole_and_fraction
-from .bounds import MIN_WINDOW
-from .driveline import ROAD_STANDSTILL_SPEED
+from .bounds import MAX_SAMPLES, MIN_WINDOW
+from .driveline import ROAD_STANDSTILL_SPEED, linear_driveline
 from .errors import DesignError
 from .metrics import LoadChangeMetrics, load_change_metrics
+from .modal import undamped_modes
 from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
@@ -36,6 +37,34 @@ from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 INITIAL_SPEED = 10.0
 #: Largest integration step (s); each sample is cut into at least this fine steps.
 MAX_STEP = 0.5e-3
+#: A scenario without ``duration`` runs this many periods of the slowest gear's first mode
+#: after the nominal transition (at least MIN_RUN_LENGTH): enough turning points for the decay
+#: fit of the stability verdict (metrics.py needs 5) in every gear. On the bundled sedan (slowest
+#: shuffle 1.42 Hz) that is 3.2 s; letting `none` settle in 1st gear would take 12-14 s.
+SHUFFLE_PERIODS = 4
+#: Shortest default run (s).
+MIN_RUN_LENGTH = 2.0
+
+
+def slowest_shuffle_period(vehicle: Vehicle) -> float:
+    """Period (s) of the lowest first mode (undamped) over all the vehicle's gears."""
+    lowest = min(undamped_modes(linear_driveline(vehicle, g))[0][1] for g in vehicle.gears)
+    return 2.0 * np.pi / float(np.sqrt(lowest))
+
+
+def run_length(vehicle: Vehicle, scenario: Scenario) -> float:
+    """Simulated time (s) of ``scenario``: its ``duration``, or the default rule.
+
+    The default is ``start + transition_time + SHUFFLE_PERIODS`` periods of the slowest
+    gear's first mode, rounded up to 0.1 s, at least MIN_RUN_LENGTH and at most
+    bounds.MAX_SAMPLES samples: the same for every gear of the vehicle, so a run does
+    not depend on which gears are simulated.
+    """
+    if scenario.duration is not None:
+        return scenario.duration
+    raw = scenario.start + vehicle.controller.transition_time + SHUFFLE_PERIODS * slowest_shuffle_period(vehicle)
+    longest = MAX_SAMPLES * vehicle.ecu.sample_time
+    return min(max(MIN_RUN_LENGTH, float(np.ceil(raw * 10.0 - 1e-9)) / 10.0), longest)
 
 
 @dataclass(frozen=True)
@@ -76,6 +105,9 @@ class Trace:
     ``y_measured`` what the ECU read at each sample (y at t_k - tau_ms) and
     ``em_command`` what it commanded (acting from t_k + tau_act). ``energy``
     (only when asked for) holds the balance terms of :func:`simulate`.
+    ``transition_time`` is each case's own planned transition (s, 0 for a step);
+    ``window_start`` the start of the oscillation window (s), one per gear and scenario
+    for every strategy (:func:`window_start`).
     """
 
     t: np.ndarray
@@ -84,6 +116,7 @@ class Trace:
     u_ice: np.ndarray
     u_em: np.ndarray
     transition_time: np.ndarray
+    window_start: np.ndarray
     final_acceleration: np.ndarray
     y_measured: np.ndarray
     em_command: np.ndarray
@@ -96,25 +129,44 @@ class Trace:
 
 
 def trace_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace, row: int) -> LoadChangeMetrics:
-    """The load-change metrics of one simulated case (metrics.py).
+    """The load-change metrics of one simulated case (metrics.py), in the shared window of its gear.
 
     Raises
     ------
     DesignError
-        If the transition (lengthened by the ICE rate limit) leaves less than
-        MIN_WINDOW of the run to judge the response on.
+        If the window (after the longest transition of the gear, lengthened by the ICE
+        rate limit) leaves less than MIN_WINDOW of the run to judge the response on.
     """
-    transition = float(trace.transition_time[row]) or vehicle.controller.transition_time
-    end = scenario.start + transition
-    if end + MIN_WINDOW > scenario.duration:
+    end = float(trace.window_start[row])
+    transition = end - scenario.start
+    run = float(trace.t[-1])
+    if end + MIN_WINDOW > run + 1e-9:
         rate = vehicle.controller.ice_torque_rate_limit
         why = f", lengthened to {transition:.4g} s by the ICE torque rate limit of {rate:g} N m/s," if rate else ""
-        raise DesignError(f"the transition{why} ends at {end:.4g} s, too late for a run of {scenario.duration:g} s "
+        raise DesignError(f"the transition{why} ends at {end:.4g} s, too late for a run of {run:g} s "
                           f"(at least {MIN_WINDOW:g} s must follow it): lengthen the scenario's duration"
                           + (" or raise controller.ice_torque_rate_limit" if rate else ""))
     return load_change_metrics(
         trace.t, trace.acceleration[row], trace.y[row], scenario.start, transition,
         float(trace.final_acceleration[row]), trace.u_em[row], vehicle.controller.em_torque_limit)
+
+
+def window_start(context: strategies.StrategyContext, gear: int) -> float:
+    """Start (s) of the oscillation window of ``gear``: one window for every strategy.
+
+    The scenario's start plus the longest transition any registered strategy plans
+    in this gear (for the file's dead times and gain), at least the file's
+    ``transition_time``: the feedforward's transition, lengthened where the ICE
+    rate limit needs it, for the bundled strategies. It depends neither on which
+    strategies nor on which dead times a batch simulates.
+    """
+    v = context.vehicle
+    longest = v.controller.transition_time
+    for entry in strategies.strategies():
+        case = Case(gear, entry.name, v.ecu.measurement_dead_time, v.ecu.actuator_dead_time,
+                    v.controller.feedback_gain)
+        longest = max(longest, entry.plan(context, case).transition_time)
+    return context.scenario.start + longest
 
 
 def rate_limited(u: np.ndarray, rate: float | None, sample_time: float) -> np.ndarray:
@@ -232,7 +284,7 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     """
     t0 = vehicle.ecu.sample_time
     n = len(cases)
-    samples = int(round(scenario.duration / t0))
+    samples = int(round(run_length(vehicle, scenario) / t0))
     t = np.arange(samples + 1) * t0
     plant = Plant.build(vehicle, [c.gear for c in cases])
     tau_ms = np.array([c.measurement_dead_time for c in cases])
@@ -299,7 +351,7 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     if track_energy:
         energy["stored_change"] = plant.stored_energy(x, friction) - e0
     return Trace(t, out["acceleration"], out["y"], out["u_ice"], out["u_em"], commands.transition_time,
-                 final, y_seen, em_cmd, energy)
+                 commands.window_start, final, y_seen, em_cmd, energy)
 
 
 def _accumulate(energy: dict, plant: Plant, x0: np.ndarray, x1: np.ndarray, friction: np.ndarray,
@@ -325,6 +377,8 @@ class _Commands:
         rate, t0 = vehicle.controller.ice_torque_rate_limit, vehicle.ecu.sample_time
         self.u_ice = rate_limited(np.array([p.ice_torque for p in plans], dtype=float), rate, t0)
         self.transition_time = np.array([p.transition_time for p in plans], dtype=float)
+        windows = {g: window_start(context, g) for g in sorted({c.gear for c in cases})}
+        self.window_start = np.array([windows[c.gear] for c in cases])
         plans = [dataclasses.replace(p, ice_torque=u) for p, u in zip(plans, self.u_ice)]
         self.controllers = []                 # (rows, controller) per strategy with an EM controller
         for entry in strategies.strategies():

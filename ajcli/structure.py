@@ -42,4 +42,4 @@ def gear_structure(vehicle: Vehicle, gear: int) -> GearStructure:
         driveline = linear_driveline(vehicle, gear)
         modal = modal_analysis(driveline)
         return GearStructure(gear, vehicle.gear_ratios[gear - 1], driveline, modal,
-                             identify(driveline, modal))
+                             identify(driveline, modal, vehicle.mass * vehicle.wheel_radius ** 2))

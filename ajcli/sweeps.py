@@ -51,6 +51,7 @@ class SweepRow:
     response_time: float | None
     peak_jerk: float | None
     oscillation: float | None
+    settled: bool = False
     analysis_stable: bool | None = None
     spectral_radius: float | None = None
     delay_margin_detailed: float | None = None

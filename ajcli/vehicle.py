@@ -114,12 +114,16 @@ class Controller:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A load change: a step in the driver's ICE torque request."""
+    """A load change: a step in the driver's ICE torque request.
+
+    ``duration`` is the simulated time (s); None: long enough for the slowest gear's
+    shuffle to show (simulation.run_length).
+    """
 
     name: str
     ice_torque: tuple[float, float]
     start: float = 0.1
-    duration: float = 2.0
+    duration: float | None = None
 
 
 DEFAULT_SCENARIOS = (Scenario("tip-in", (0.0, 150.0)),)
@@ -296,6 +300,8 @@ def _check_costs(root: TableReader, ecu: Ecu, controller: Controller, scenarios:
                      f"the faster observer pair (1.5 x bandwidth) must stay below the Nyquist frequency "
                      f"{nyquist:g} rad/s, i.e. bandwidth <= {bounds.NYQUIST_MARGIN * nyquist / 1.5:.4g} rad/s")
     for i, s in enumerate(scenarios if "scenario" in root.data else ()):
+        if s.duration is None:            # the default run length (simulation.run_length) keeps within both
+            continue
         samples = s.duration / t0
         if samples > bounds.MAX_SAMPLES:
             root.problem(f"scenario[{i}].duration",
@@ -422,7 +428,7 @@ def _read_scenarios(root: TableReader) -> tuple[Scenario, ...]:
         name = t.string("name", f"scenario-{i + 1}", max_length=bounds.MAX_NAME_LENGTH)
         torque = t.number_list("ice_torque", length=2)
         start = t.number("start", 0.1, minimum="nonnegative")
-        duration = t.number("duration", 2.0, minimum="positive")
+        duration = t.number("duration", None, minimum="positive")
         if name in seen:
             t.problem("name", f"duplicate scenario name {name!r}")
         seen.add(name)

@@ -43,9 +43,17 @@ def test_results_json_fields(hard_result):
         for strategies in g["scenarios"].values():
             assert set(strategies) == {"none", "feedforward", "p_feedback", "compensated"}
             for m in strategies.values():
-                assert set(m) == {"stable", "overshoot", "settling_time", "response_time", "peak_jerk", "oscillation"}
+                assert set(m) == {"stable", "overshoot", "settling_time", "settled", "response_time", "peak_jerk",
+                                  "oscillation"}
                 if not m["stable"]:
-                    assert all(m[k] is None for k in m if k != "stable")
+                    assert all(m[k] is None for k in m if k not in ("stable", "settled")) and not m["settled"]
+                assert (m["settling_time"] is None) == (not m["settled"])
+    runs = {sc["name"]: sc["duration"] for sc in data["scenarios"]}
+    for g in data["gears"]:             # no settling time is the run length: it is null then, settled false
+        for name, strategies in g["scenarios"].items():
+            start = next(sc["start"] for sc in data["scenarios"] if sc["name"] == name)
+            assert all(m["settling_time"] is None or m["settling_time"] < runs[name] - start - 0.099
+                       for m in strategies.values())
 
 
 def test_compensated_holds_where_p_feedback_cannot(hard_result):

@@ -84,3 +84,20 @@ def test_two_periods_of_a_slow_light_mode_are_judged():
     assert is_settling(t, decaying)
     assert not is_settling(t, sustained)
     assert not is_settling(t, np.exp(0.05 * t) * np.sin(w * t))
+
+
+def test_a_response_that_has_not_settled_says_so():
+    """A first-order response cut before it reaches the 5 % band: settling time null, settled false."""
+    tau = 0.2
+    settles_at = START + tau * np.log(20)                                  # 1.099 s
+    for end, settled in ((settles_at - 0.05, False), (settles_at + 0.05, False), (settles_at + 0.2, True)):
+        keep = T <= end
+        a = np.where(T >= START, 1 - np.exp(-(T - START) / tau), 0.0)[keep]
+        m = load_change_metrics(T[keep], a, np.zeros_like(a), START, 0.0, final=1.0)
+        assert m.stable and m.settled == settled, end       # inside the band for 0.05 s is not seen to stay
+        if settled:
+            assert m.settling_time == pytest.approx(tau * np.log(20), abs=2e-3)
+        else:
+            assert m.settling_time is None
+    unstable = load_change_metrics(T, np.exp(T), np.exp(0.5 * T) * np.sin(20 * T), START, 0.0)
+    assert not unstable.stable and not unstable.settled and unstable.settling_time is None

@@ -7,6 +7,7 @@ from numpy.testing import assert_allclose
 from ajcli.driveline import build_chain, linear_driveline
 from ajcli.modal import modal_analysis
 from ajcli.reduction import ThreeMassModel, identify
+from ajcli.structure import gear_structure
 from ajcli.vehicle import COUPLING_NAMES
 
 
@@ -67,10 +68,24 @@ def test_shortcut_converges_to_identification(sedan):
         _, _, idn = identified(rigidish, gear)
         assert idn.model.c1 == pytest.approx(sedan.coupling("torsional_damper").stiffness, rel=1e-3)
         assert idn.model.c2 == pytest.approx(sedan.coupling("drive_shaft").stiffness, rel=1e-3)
-        assert max(abs(e) for e in idn.shortcut_frequency_error) < 1e-3
+        assert max(abs(e) for e in idn.lumped_shortcut_frequency_error) < 1e-3
         # and the errors shrink from the real vehicle's
         _, _, real = identified(sedan, gear)
-        assert abs(real.shortcut_frequency_error[0]) > 10 * abs(idn.shortcut_frequency_error[0])
+        assert abs(real.lumped_shortcut_frequency_error[0]) > 10 * abs(idn.lumped_shortcut_frequency_error[0])
+
+
+def test_the_papers_model_as_it_stands(sedan):
+    """J1 = J_ICE, J2 = J_EM, J3 = m r_w^2, c1 = c_td, c2 = c_ds: its modes from an independent chain."""
+    for gear in (1, 8):
+        s = gear_structure(sedan, gear)
+        m = s.identification.shortcut
+        assert (m.J1, m.J2, m.J3) == (sedan.inertias[0], sedan.inertias[2], sedan.mass * sedan.wheel_radius ** 2)
+        assert (m.c1, m.c2) == (sedan.coupling("torsional_damper").stiffness, sedan.coupling("drive_shaft").stiffness)
+        chain = build_chain([m.J1, m.J2, m.J3], [m.c1, m.c2], [0.0, 0.0], [1.0, s.total_ratio], em_index=1)
+        w2 = np.sort(np.linalg.eigvals(np.linalg.solve(chain.mass_matrix, chain.stiffness_matrix)).real)[1:]
+        expected = np.sqrt(w2) / (2 * np.pi) / np.array(s.identification.target_frequencies_hz) - 1
+        assert_allclose(s.identification.shortcut_frequency_error, expected, rtol=1e-9, atol=1e-12)
+        assert abs(s.identification.shortcut_frequency_error[0]) > 0.1      # far off the detailed first mode
     assert COUPLING_NAMES[0] == "torsional_damper"
 
 

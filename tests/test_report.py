@@ -321,3 +321,10 @@ def test_sweep_ticks_are_the_given_values_and_the_axes_line_up(sedan):
     clips = [re.search(axes_box, str(svg)).groups() for svg in (section["map"], section["comfort"])]
     assert clips[0] == clips[1]                                      # the same x position and width
     assert [c["text"] for c in section["table"]["rows"][-1][1:]] == ["8.5", "11", "18.5", "28.5"]   # totals
+
+
+def test_a_response_that_did_not_settle_is_shown_so(html, result):
+    """Sedan 1st gear without control: its shuffle (1.42 Hz, 2.8 % damping) outlasts the 2 s run."""
+    m = result.gears[0].scenarios["tip-in"]["none"]
+    assert m.stable and not m.settled and m.settling_time is None
+    assert "not settled (&gt; 1.9 s)" in html

@@ -7,7 +7,8 @@ from scipy.integrate import solve_ivp
 
 from ajcli.ploop import sampled_radius, sampled_verdict
 from ajcli.plant import Plant
-from ajcli.simulation import INITIAL_SPEED, Case, rate_limited, simulate
+from ajcli import strategies
+from ajcli.simulation import INITIAL_SPEED, Case, rate_limited, run_length, simulate, trace_metrics
 from ajcli.structure import gear_structure
 from ajcli.vehicle import Ecu, Road, Scenario
 
@@ -119,3 +120,41 @@ def test_rate_limit():
 def test_unknown_strategy():
     with pytest.raises(ValueError, match="unknown strategy"):
         Case(1, "magic", 0.0, 0.0, 1.0)
+
+
+def test_one_oscillation_window_per_gear_and_scenario(suv):
+    """Every strategy of a gear is judged in one window, from start + the longest planned transition."""
+    scenario = Scenario("tip-out", (250.0, -40.0), 0.1, 0.9)     # the ICE rate limit lengthens the transition
+    models = models_of(suv, (1, 2))
+    k = suv.controller.feedback_gain
+    cases = [Case(g, s, 0.012, 0.010, k) for g in (1, 2) for s in strategies.names()]
+    tr = simulate(suv, cases, scenario, models)
+    alone = simulate(suv, [Case(2, "none", 0.0, 0.0, k)], scenario, models)   # another batch, another dead time
+    judged = 0
+    for g in (1, 2):
+        rows = [i for i, c in enumerate(cases) if c.gear == g]
+        planned = tr.transition_time[rows]
+        assert planned.max() > suv.controller.transition_time + 0.03        # lengthened: 0.421 s and 0.337 s
+        assert np.all(tr.window_start[rows] == scenario.start + planned.max())
+        for i in rows:
+            window = tr.t >= tr.window_start[i]
+            m = trace_metrics(suv, scenario, tr, i)
+            judged += m.stable
+            assert not m.stable or m.oscillation == pytest.approx(np.ptp(tr.y[i, window]), rel=1e-12)
+    assert judged >= 4
+    assert alone.window_start[0] == tr.window_start[-1]
+
+
+def test_scenario_duration_is_honoured_and_the_default_shows_the_slowest_shuffle(vehicle_from):
+    v = vehicle_from(("duration = 2.0\n\n[[scenario]]", "duration = 0.7\n\n[[scenario]]"),
+                     ("start = 0.1\nduration = 2.0\n", "start = 0.1\n"))
+    timed, free = v.scenarios
+    assert (timed.duration, free.duration) == (0.7, None)
+    models = models_of(v, (8,))
+    assert simulate(v, [Case(8, "none", 0.0, 0.0, 30.0)], timed, models).t[-1] == pytest.approx(0.7)
+    # default: start + transition_time + 4 periods of the lowest first mode of all gears (1st: 1.424 Hz)
+    f1 = min(gear_structure(v, g).modal.frequencies_hz[0] for g in v.gears)
+    expected = np.ceil((free.start + v.controller.transition_time + 4 / f1) * 10) / 10
+    assert expected == pytest.approx(3.2)
+    assert run_length(v, free) == pytest.approx(expected)
+    assert simulate(v, [Case(8, "none", 0.0, 0.0, 30.0)], free, models).t[-1] == pytest.approx(expected)

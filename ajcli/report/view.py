@@ -200,9 +200,17 @@ def load_change_window(gear: GearDesign, scenario: str, start: float, transition
 
 
 def _transition(result: DesignResult, scenario: str, gear: int) -> float:
+    """From the load change to the gear's shared oscillation window (s): its longest planned transition."""
     cases, trace = result.traces[scenario]
-    times = [float(trace.transition_time[i]) for i, c in enumerate(cases) if c.gear == gear]
-    return max(times + [result.vehicle.controller.transition_time])
+    start = next(sc.start for sc in result.vehicle.scenarios if sc.name == scenario)
+    return max(float(trace.window_start[i]) for i, c in enumerate(cases) if c.gear == gear) - start
+
+
+def settling_text(m: LoadChangeMetrics, observed: float) -> str:
+    """The settling time (s) as shown, or "not settled (> T s)" with T the time simulated after t0."""
+    if m.stable and not m.settled:
+        return f"not settled (> {observed:.3g} s)"
+    return _num(m.settling_time)
 
 
 _LOAD_HEADERS = ["scenario", "strategy", "rating", "overshoot (%)", "settling time (s)", "response time (s)",
@@ -210,17 +218,21 @@ _LOAD_HEADERS = ["scenario", "strategy", "rating", "overshoot (%)", "settling ti
                  "kick (m/s²)", "delay (s)", "a_w (m/s²)", "MTVV (m/s²)", "VDV (m/s^1.75)", "residual MTVV (m/s²)"]
 
 
-def _load_table(gear: GearDesign) -> dict:
-    """One row per scenario and strategy: the rating, today's metrics and the comfort figures (units in the headers)."""
+def _load_table(gear: GearDesign, observed: dict[str, float]) -> dict:
+    """One row per scenario and strategy: the rating, today's metrics and the comfort figures (units in the headers).
+
+    ``observed`` is the simulated time after the load change (s) per scenario.
+    """
     rows = []
     for name, per in gear.scenarios.items():
         best = _best(gear, name)
         for k, strategy in enumerate(n for n in registry.names() if n in per):
             m, c, r = per[strategy], gear.comfort[name][strategy], gear.ratings[name][strategy]
             rows.append([_cell(name if k == 0 else ""), _cell(("★ " if strategy == best else "") + strategy),
-                         _cell(r.level, _LEVEL_CLASS[r.level])]
+                         _cell(r.level, _LEVEL_CLASS[r.level]), _cell(_num(m.overshoot, scale=100)),
+                         _cell(settling_text(m, observed[name]))]
                         + [_cell(_num(value, scale=scale)) for value, scale in (
-                            (m.overshoot, 100), (m.settling_time, 1), (m.response_time, 1), (m.oscillation, 1),
+                            (m.response_time, 1), (m.oscillation, 1),
                             (m.peak_jerk, 1), (c.peak_jerk_filtered, 1), (c.kick, 1), (c.response_delay, 1),
                             (c.a_w, 1), (c.mtvv, 1), (c.vdv, 1), (c.residual_mtvv, 1))])
     return {"headers": _LOAD_HEADERS, "rows": rows}
@@ -252,8 +264,10 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
         ("three-mass J1, J2, J3", f"{_num(m.J1)}, {_num(m.J2)}, {_num(m.J3)} kg m²"),
         ("three-mass c1, d1", f"{_num(m.c1, 'N m/rad')}, {_num(m.d1, 'N m s/rad')}"),
         ("three-mass c2, d2 (at the wheel)", f"{_num(m.c2, 'N m/rad')}, {_num(m.d2, 'N m s/rad')}"),
-        ("paper's shortcut c1 = c_td, c2 = c_ds: frequency error",
+        ("paper's model J1 = J_ICE, J2 = J_EM, J3 = m r², c1 = c_td, c2 = c_ds: frequency error",
          ", ".join(f"{100 * e:+.2g} %" for e in s.identification.shortcut_frequency_error)),
+        ("c1 = c_td, c2 = c_ds on the lumped J1, J2, J3: frequency error",
+         ", ".join(f"{100 * e:+.2g} %" for e in s.identification.lumped_shortcut_frequency_error)),
         ("frequency-response error of u_EM → y up to 50 Hz", _num(s.identification.frf_error, "%", 100)),
     ]
     p_facts = [
@@ -264,10 +278,11 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
         ("compensated loop on the detailed chain", ("stable" if gear.compensated.stable else "unstable")
          + f" (ρ = {gear.compensated.spectral_radius_detailed:.4f})"),
     ]
-    panels = []
+    panels, observed = [], {}
     for name in gear.scenarios:
         cases, trace = result.traces[name]
         scenario = next(sc for sc in v.scenarios if sc.name == name)
+        observed[name] = float(trace.t[-1]) - scenario.start
         window = load_change_window(gear, name, scenario.start, _transition(result, name, s.gear), float(trace.t[-1]))
         stable = {k: mm.stable for k, mm in gear.scenarios[name].items()}
         panels.append(plots.LoadChangePanel(name, cases, trace, stable, window))
@@ -283,7 +298,7 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
             "p_facts": p_facts,
             "bode": Markup(plots.bode(gear)),
             "margin": Markup(plots.margin_over_gain(gear, total, k_file)),
-            "load_table": _load_table(gear), "notes": notes,
+            "load_table": _load_table(gear, observed), "notes": notes,
             "load_figure": Markup(plots.load_changes(panels, s.gear))}
 
 
