@@ -147,7 +147,8 @@ def test_undamped_chain_is_designed(sedan_text):
 def test_transition_lengthened_past_the_run_is_a_design_error(sedan_text):
     vehicle = parse_vehicle(edited(sedan_text, "ice_torque_rate_limit = 2000.0", "ice_torque_rate_limit = 5.0"),
                             "slow.toml")
-    expected = (r"gear 1, scenario 'tip-in', feedforward: the transition, lengthened to .* by the ICE torque "
+    # every strategy of the gear shares the window after the longest transition: the first one reports it
+    expected = (r"gear 1, scenario 'tip-in', none: the transition, lengthened to .* by the ICE torque "
                 r"rate limit of 5 N m/s.*too late for a run of 2 s")
     with pytest.raises(DesignError, match=expected):
         design(vehicle, gears=[1], jobs=1)
