@@ -327,4 +327,4 @@ def test_a_response_that_did_not_settle_is_shown_so(html, result):
     """Sedan 1st gear without control: its shuffle (1.42 Hz, 2.8 % damping) outlasts the 2 s run."""
     m = result.gears[0].scenarios["tip-in"]["none"]
     assert m.stable and not m.settled and m.settling_time is None
-    assert "not settled (&gt; 1.9 s)" in html
+    assert "not settled (&gt; 1.9 s)" in html.replace("\u00a0", " ")

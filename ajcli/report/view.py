@@ -206,6 +206,12 @@ def _transition(result: DesignResult, scenario: str, gear: int) -> float:
     return max(float(trace.window_start[i]) for i, c in enumerate(cases) if c.gear == gear) - start
 
 
+def _two_lines(text: str) -> str:
+    """``text`` that may break only before its parenthesis (a narrow table column)."""
+    head, sep, tail = text.partition(" (")
+    return head.replace(" ", "\u00a0") + (" (" + tail.replace(" ", "\u00a0") if sep else "")
+
+
 def settling_text(m: LoadChangeMetrics, observed: float) -> str:
     """The settling time (s) as shown, or "not settled (> T s)" with T the time simulated after t0."""
     if m.stable and not m.settled:
@@ -228,9 +234,9 @@ def _load_table(gear: GearDesign, observed: dict[str, float]) -> dict:
         best = _best(gear, name)
         for k, strategy in enumerate(n for n in registry.names() if n in per):
             m, c, r = per[strategy], gear.comfort[name][strategy], gear.ratings[name][strategy]
-            rows.append([_cell(name if k == 0 else ""), _cell(("★ " if strategy == best else "") + strategy),
+            rows.append([_cell(name if k == 0 else ""), _cell(("★\u00a0" if strategy == best else "") + strategy),
                          _cell(r.level, _LEVEL_CLASS[r.level]), _cell(_num(m.overshoot, scale=100)),
-                         _cell(settling_text(m, observed[name]))]
+                         _cell(_two_lines(settling_text(m, observed[name])))]
                         + [_cell(_num(value, scale=scale)) for value, scale in (
                             (m.response_time, 1), (m.oscillation, 1),
                             (m.peak_jerk, 1), (c.peak_jerk_filtered, 1), (c.kick, 1), (c.response_delay, 1),
@@ -264,10 +270,9 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
         ("three-mass J1, J2, J3", f"{_num(m.J1)}, {_num(m.J2)}, {_num(m.J3)} kg m²"),
         ("three-mass c1, d1", f"{_num(m.c1, 'N m/rad')}, {_num(m.d1, 'N m s/rad')}"),
         ("three-mass c2, d2 (at the wheel)", f"{_num(m.c2, 'N m/rad')}, {_num(m.d2, 'N m s/rad')}"),
-        ("paper's model J1 = J_ICE, J2 = J_EM, J3 = m r², c1 = c_td, c2 = c_ds: frequency error",
-         ", ".join(f"{100 * e:+.2g} %" for e in s.identification.shortcut_frequency_error)),
-        ("c1 = c_td, c2 = c_ds on the lumped J1, J2, J3: frequency error",
-         ", ".join(f"{100 * e:+.2g} %" for e in s.identification.lumped_shortcut_frequency_error)),
+        ("shortcut c1 = c_td, c2 = c_ds, frequency errors: paper's J (J2 = J_EM, J3 = m r²); lumped J",
+         "; ".join(", ".join(f"{100 * e:+.2g} %" for e in errors) for errors in (
+             s.identification.shortcut_frequency_error, s.identification.lumped_shortcut_frequency_error))),
         ("frequency-response error of u_EM → y up to 50 Hz", _num(s.identification.frf_error, "%", 100)),
     ]
     p_facts = [
