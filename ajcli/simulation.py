@@ -447,7 +447,7 @@ def _run_compiled(plant: Plant, commands: _Commands, forms, prop: _Propagators, 
     if track_energy:
         energy["stored_change"] = plant.stored_energy(x_end, friction_end) - plant.stored_energy(x0, np.zeros((n, N_TWIST)))
     return Trace(t, out["acceleration"], out["y"], commands.u_ice.copy(), out["u_em"], commands.transition_time,
-                 final, out["y_measured"], out["em_command"], energy)
+                 commands.window_start, final, out["y_measured"], out["em_command"], energy)
 
 
 def _chain_laws(plant: Plant):
