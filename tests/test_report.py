@@ -248,7 +248,7 @@ def test_load_change_window_covers_transition_and_slowest_settling(result):
     end = float(trace.t[-1])
     lo, hi = view.load_change_window(gear, "tip-in", 0.1, 0.25, end)
     settled = [m.settling_time for m in gear.scenarios["tip-in"].values()
-               if m.stable and 0.1 + m.settling_time < end - 1e-9]
+               if m.settled and 0.1 + m.settling_time < end - 1e-9]
     assert lo < 0.1 and hi >= 0.1 + max(settled + [0.25])
     assert hi - lo < 0.5 * (end - 0.0)                          # the window zooms in; the whole run is below it
 
