@@ -28,6 +28,8 @@ from .vehicle import Vehicle, default_vehicle_path, load_vehicle
 if TYPE_CHECKING:
     from .pipeline import GearControl, GearStructure
 
+__all__ = ["main"]
+
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
 
@@ -344,10 +346,10 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 
 @main.command("sweep", cls=_StrategiesHelp, context_settings=CONTEXT)
 @click.argument("file", type=click.Path(dir_okay=False))
-@click.option("--tau-ms", "tau_ms", metavar="SPEC", callback=_spec_option("ms", positive=False),
+@click.option("--tau-ms", "measurement_dead_times", metavar="SPEC", callback=_spec_option("ms", positive=False),
               help="Measurement dead times in ms: start:stop:step (stop included) or a,b,c; "
                    "'ms'/'s' suffixes read. Default: the file's.")
-@click.option("--tau-act", "tau_act", metavar="SPEC", callback=_spec_option("ms", positive=False),
+@click.option("--tau-act", "actuator_dead_times", metavar="SPEC", callback=_spec_option("ms", positive=False),
               help="Actuator dead times, as --tau-ms. Default: the file's.")
 @click.option("--gain", "gains", metavar="SPEC", callback=_spec_option(None, positive=True),
               help="Feedback gains (N m s/rad). Default: the file's.")
@@ -362,7 +364,8 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @scheduler_option
 @_domain_errors
-def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario: str | None, fmt: str,
+def sweep_command(file: str, measurement_dead_times: list[float] | None, actuator_dead_times: list[float] | None,
+                  gains: list[float] | None, gears: tuple[int, ...], mode: str, scenario: str | None, fmt: str,
                   out_dir: str | None, jobs: int | None, scheduler: str | None) -> None:
     """How stability and comfort change with the dead times and the gain.
 
@@ -382,10 +385,12 @@ def sweep_command(file: str, tau_ms, tau_act, gains, gears, mode: str, scenario:
 
     vehicle = load_vehicle(file)
     chosen = select_gears(vehicle, gears)
-    total = len(sweep_cases(vehicle, tau_ms, tau_act, gains, chosen, mode)) * \
+    # the options are given in ms; from here on the dead times are in s
+    total = len(sweep_cases(vehicle, measurement_dead_times, actuator_dead_times, gains, chosen, mode)) * \
         len(scenarios_to_sweep(vehicle, scenario))
     with _progress(total, Path(file).name) as bar:
-        result = run_sweep(vehicle, measurement_dead_times=tau_ms, actuator_dead_times=tau_act, gains=gains,
+        result = run_sweep(vehicle, measurement_dead_times=measurement_dead_times,
+                           actuator_dead_times=actuator_dead_times, gains=gains,
                            gears=chosen, mode=mode, scenario=scenario, jobs=jobs or _jobs(),
                            progress=bar.update, scheduler=scheduler)
     if out_dir:

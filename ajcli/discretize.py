@@ -13,6 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+__all__ = ["propagate", "zoh", "split_input", "DelayedInput", "whole_and_fraction", "delayed_input",
+           "p_loop_closed", "spectral_radius"]
+
 
 def propagate(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
     """``e^{A t}`` and ``int_0^t e^{A v} dv B`` from one matrix exponential."""

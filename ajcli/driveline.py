@@ -15,6 +15,8 @@ import numpy as np
 
 from .vehicle import EM_INDEX, GRAVITY, Road, Vehicle
 
+__all__ = ["LinearDriveline", "coupling_ratios", "linear_driveline", "build_chain", "road_load_force"]
+
 
 @dataclass(frozen=True)
 class LinearDriveline:

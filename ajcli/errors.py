@@ -10,6 +10,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+__all__ = ["MAX_PROBLEMS_SHOWN", "AjcliError", "VehicleFileError", "DesignError", "NUMERICAL_FAILURES",
+           "design_step"]
+
 #: At most this many problems of one file are listed; the rest are counted.
 MAX_PROBLEMS_SHOWN = 50
 

@@ -221,8 +221,20 @@ def open_executor(jobs: int | None = None, scheduler: str | None = None) -> Iter
         return
     methods = multiprocessing.get_all_start_methods()
     context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_worker_start) as pool:
         yield _LocalProcesses(pool, jobs)
+
+
+def _worker_start() -> None:
+    """One BLAS thread in each worker process, whatever the parent had when numpy loaded.
+
+    The matrices are small and the processes already use every core: measured on the 2-core
+    machine, two BLAS threads in each of 2 processes made the reference sweep take 6-10 s
+    instead of 1.5-2.2 s. (Dask's workers start with one BLAS thread by their own default.)
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
 
 
 def parallel_map(func: Callable[[T], R], items: Iterable[T], jobs: int | None = None) -> Iterator[R]:

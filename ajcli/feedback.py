@@ -30,6 +30,9 @@ from .discretize import DelayedInput, delayed_input, propagate, whole_and_fracti
 from .reduction import ThreeMassModel
 from .vehicle import Ecu
 
+__all__ = ["OBSERVER_DAMPING", "observer_poles", "observer_gain", "MeasuredTimeModel", "CompensatorDesign",
+           "CompensatedFeedback"]
+
 #: The observer damps each mode to at least this ratio.
 OBSERVER_DAMPING = 0.7
 #: ... and at most this one, so that an oscillatory pair stays two distinct poles.

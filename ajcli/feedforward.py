@@ -21,6 +21,9 @@ import scipy.linalg
 from .errors import DesignError
 from .reduction import ThreeMassModel
 
+__all__ = ["FlatOutput", "flat_output", "paper_flat_output", "transition", "Feedforward", "fit_transition",
+           "FeedforwardSignals"]
+
 
 @dataclass(frozen=True)
 class FlatOutput:

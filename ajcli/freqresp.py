@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["MODAL_CONDITION_LIMIT", "TransferFunction", "siso_response"]
+
 #: Above this condition number of the eigenvector matrix the modal form is not trusted
 #: (e.g. the Jordan blocks of delay chains) and every frequency is solved directly.
 MODAL_CONDITION_LIMIT = 1e6

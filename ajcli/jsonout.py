@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+__all__ = ["plain", "dumps"]
+
 
 def plain(value: Any) -> Any:
     """Turn numpy scalars and arrays, tuples and non-finite floats into JSON types.

@@ -24,6 +24,9 @@ from scipy.optimize import brentq
 
 from .freqresp import TransferFunction
 
+__all__ = ["Crossover", "PhaseCrossover", "DelayMargin", "GainFamily", "gain_crossover_frequencies",
+           "phase_crossover_frequencies", "state_space_delay_margin", "delay_margin"]
+
 TWO_PI = 2.0 * np.pi
 
 
@@ -35,18 +38,18 @@ class Crossover:
     ----------
     frequency : float
         rad/s.
-    phase_margin : float
-        Degrees, in (-180, 180].
+    phase_margin_deg : float
+        Phase margin in degrees, in (-180, 180].
     delay : float
         The smallest extra delay (s) that puts this crossover on -1.
     """
 
     frequency: float
-    phase_margin: float
+    phase_margin_deg: float
     delay: float
 
     def to_dict(self) -> dict:
-        return {"frequency": self.frequency, "phase_margin_deg": self.phase_margin, "delay": self.delay}
+        return {"frequency": self.frequency, "phase_margin_deg": self.phase_margin_deg, "delay": self.delay}
 
 
 @dataclass(frozen=True)

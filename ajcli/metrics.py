@@ -35,6 +35,10 @@ import numpy as np
 
 from .errors import DesignError
 
+__all__ = ["FINAL_WINDOW", "SETTLING_BAND", "RESPONSE_LEVEL", "NEGLIGIBLE", "MIN_DECAY_RATE", "HALF_DECAY",
+           "METRIC_NAMES", "METRIC_DEFINITIONS", "LoadChangeMetrics", "TURN_FRACTION", "turning_points",
+           "decay_rate", "is_settling", "DIVERGED", "load_change_metrics"]
+
 FINAL_WINDOW = 0.1        # s
 SETTLING_BAND = 0.05
 #: A response is settled when it is inside the band for at least this long before the run ends (s).

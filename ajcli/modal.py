@@ -12,6 +12,8 @@ from .driveline import LinearDriveline
 from .errors import DesignError
 from .vehicle import COUPLING_NAMES, INERTIA_NAMES
 
+__all__ = ["Mode", "ModalAnalysis", "undamped_modes", "damped_eigenvalues", "modal_analysis"]
+
 TWO_PI = 2.0 * np.pi
 
 

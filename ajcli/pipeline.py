@@ -24,8 +24,8 @@ from .simulation import Case, Trace, run_length, simulate, trace_metrics
 from .structure import GearStructure, gear_structure
 from .vehicle import Scenario, Vehicle
 
-__all__ = ["GearStructure", "GearControl", "GearDesign", "DesignResult", "design", "gear_structure",
-           "gear_control", "select_gears", "vehicle_header", "ecu_header"]
+__all__ = ["GearStructure", "GearControl", "GearDesign", "DesignResult", "CompensatedSummary", "design",
+           "gear_structure", "gear_control", "compensated_summary", "select_gears", "vehicle_header", "ecu_header"]
 
 
 def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ...]:

@@ -19,6 +19,11 @@ from .discretize import p_loop_closed, spectral_radius
 from .margins import DelayMargin, GainFamily, state_space_delay_margin
 from .vehicle import Ecu
 
+__all__ = ["SCAN_FACTOR", "SCAN_MIN", "SCAN_POINTS", "BOUNDARY_TOLERANCE", "em_loop", "three_mass_margin",
+           "detailed_margin", "SampledVerdict", "PLoopAnalysis", "sampled_radius", "sampled_verdict",
+           "analyse_p_loop", "MarginCurve", "margin_curve", "default_gain_grid", "affordable_gain",
+           "LoopResponse", "loop_response"]
+
 #: Delays are scanned up to this multiple of the file's dead time (and at least SCAN_MIN).
 SCAN_FACTOR = 2.0
 SCAN_MIN = 0.05

@@ -18,6 +18,9 @@ from .freqresp import siso_response
 from .errors import DesignError
 from .modal import TWO_PI, ModalAnalysis
 
+__all__ = ["FRF_BAND_HZ", "ThreeMassModel", "Identification", "lumped_inertias", "behind_em_stiffness",
+           "frequency_response_error", "identify"]
+
 #: Frequency band of the reported frequency-response comparison (Hz).
 FRF_BAND_HZ = (0.1, 50.0)
 #: Below this damping ratio a mode counts as undamped: its match is absolute, not relative.

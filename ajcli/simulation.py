@@ -33,6 +33,8 @@ from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
+__all__ = ["INITIAL_SPEED", "MAX_STEP", "Case", "Trace", "trace_metrics", "rate_limited", "simulate"]
+
 #: Vehicle speed when the load change starts (m/s).
 INITIAL_SPEED = 10.0
 #: Largest integration step (s); each sample is cut into at least this fine steps.

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+__all__ = ["SpecError", "parse_spec"]
+
 _UNITS = {"ms": 1e-3, "s": 1.0}
 
 

@@ -30,8 +30,8 @@ state of its own and reads the vehicle (lash, gear ratios) from the context.
 
 >>> [s.name for s in strategies()]
 ['none', 'feedforward', 'p_feedback', 'compensated']
->>> get("p_feedback").swept
-frozenset({'dead_time', 'gain'})
+>>> sorted(get("p_feedback").swept), get("compensated").designed_for_dead_time
+(['dead_time', 'gain'], True)
 """
 
 from __future__ import annotations
@@ -51,9 +51,9 @@ from .vehicle import Scenario, Vehicle
 if TYPE_CHECKING:                    # simulation.py imports this module
     from .simulation import Case
 
-__all__ = ["SWEPT_VALUES", "Strategy", "Plan", "EmController", "KernelController", "StrategyContext", "PFeedbackBatch",
-           "CompensatedBatch", "REGISTRY", "strategies", "names", "get", "baseline", "p_loop_strategy",
-           "step_plan", "feedforward_plan"]
+__all__ = ["SWEPT_VALUES", "Strategy", "Plan", "EmController", "KernelController", "StrategyContext",
+           "PFeedbackBatch", "p_feedback_controller", "CompensatedBatch", "REGISTRY", "strategies", "names", "get",
+           "baseline", "p_loop_strategy", "step_plan", "feedforward_plan"]
 
 #: The swept values a strategy's result may depend on (``ajcli sweep``).
 SWEPT_VALUES = frozenset({"dead_time", "gain"})

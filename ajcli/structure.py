@@ -10,6 +10,8 @@ from .modal import ModalAnalysis, modal_analysis
 from .reduction import Identification, ThreeMassModel, identify
 from .vehicle import Vehicle
 
+__all__ = ["GearStructure", "gear_structure"]
+
 
 @dataclass(frozen=True)
 class GearStructure:

@@ -8,6 +8,8 @@ import math
 
 from .sweeps import COLUMNS, SweepResult
 
+__all__ = ["stability_map", "to_csv"]
+
 STABLE, UNSTABLE = "o", "X"
 
 

@@ -24,6 +24,8 @@ from .simulation import Case, simulate, trace_metrics
 from .structure import gear_structure
 from .vehicle import Scenario, Vehicle
 
+__all__ = ["MODES", "COLUMNS", "SweepRow", "SweepResult", "sweep_cases", "sweep"]
+
 MODES = ("matched", "fixed")
 COLUMNS = ("gear", "scenario", "measurement_dead_time", "actuator_dead_time", "total_dead_time", "gain",
            "strategy") + METRIC_NAMES + ("analysis_stable", "spectral_radius", "delay_margin_detailed")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+__all__ = ["render_table"]
+
 
 def render_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     """Right-aligned columns under a header line and a rule."""

@@ -12,6 +12,8 @@ import unicodedata
 from collections.abc import Callable, Iterable
 from typing import Any, Protocol
 
+__all__ = ["unknown_key_message", "TableReader"]
+
 _REQUIRED = object()
 
 Problems = list[tuple[str, str]]

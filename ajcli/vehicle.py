@@ -18,6 +18,10 @@ from . import bounds
 from .errors import VehicleFileError
 from .validation import Problems, TableReader
 
+__all__ = ["FORMAT", "INERTIA_KEYS", "INERTIA_NAMES", "COUPLING_NAMES", "EM_INDEX", "DEFAULT_VEHICLE",
+           "GRAVITY", "DamperCharacteristic", "Coupling", "Road", "Ecu", "Controller", "Scenario",
+           "DEFAULT_SCENARIOS", "Vehicle", "load_vehicle", "default_vehicle_path", "parse_vehicle"]
+
 FORMAT = 1
 
 #: The seven inertias given in ``[inertias]``, ICE to final drive.

@@ -13,15 +13,14 @@ from __future__ import annotations
 import argparse
 import time
 
-from ajcli import default_vehicle_path, load_vehicle  # first: it sets BLAS to one thread before numpy loads
+import numpy as np
+from scipy.integrate import solve_ivp
 
-import numpy as np  # noqa: E402
-from scipy.integrate import solve_ivp  # noqa: E402
-
-from ajcli.executor import default_jobs  # noqa: E402
-from ajcli.plant import Plant  # noqa: E402
-from ajcli.simulation import INITIAL_SPEED  # noqa: E402
-from ajcli.sweeps import sweep  # noqa: E402
+from ajcli import default_vehicle_path, load_vehicle
+from ajcli.executor import default_jobs
+from ajcli.plant import Plant
+from ajcli.simulation import INITIAL_SPEED
+from ajcli.sweeps import sweep, sweep_cases
 
 
 def per_case_loop(vehicle, gear: int, tau_ms: float, tau_act: float, gain: float) -> float:
@@ -55,7 +54,7 @@ def main() -> None:
     start = time.perf_counter()
     result = sweep(vehicle, measurement_dead_times=taus, jobs=args.jobs)
     wall = time.perf_counter() - start
-    simulated = len(vehicle.gears) * (2 + 2 * len(taus))           # none + ff once per gear, p + comp per row
+    simulated = len(sweep_cases(vehicle, measurement_dead_times=taus))
     per_case = wall / simulated
     print(f"reference sweep: {len(vehicle.gears)} gears x {len(taus)} dead times = {len(result.rows)} rows, "
           f"{simulated} simulated cases, {wall:.2f} s wall with --jobs {args.jobs} "

@@ -30,7 +30,7 @@ def test_first_order_closed_form(k):
     dm = delay_margin(control.tf([k], [1, 1]))
     assert dm.frequency == pytest.approx(w, rel=1e-10)
     assert dm.delay_margin == pytest.approx((np.pi - np.arctan(w)) / w, rel=1e-10)
-    assert dm.crossovers[0].phase_margin == pytest.approx(180 - np.degrees(np.arctan(w)), rel=1e-10)
+    assert dm.crossovers[0].phase_margin_deg == pytest.approx(180 - np.degrees(np.arctan(w)), rel=1e-10)
 
 
 def test_textbook_integrator_loop():
@@ -46,7 +46,7 @@ def test_agrees_with_python_control_on_a_single_crossover():
     dm = delay_margin(loop)
     gm, pm, wcg, wcp = control.margin(loop)
     assert dm.frequency == pytest.approx(wcp, rel=1e-6)
-    assert dm.crossovers[0].phase_margin == pytest.approx(pm, rel=1e-6)
+    assert dm.crossovers[0].phase_margin_deg == pytest.approx(pm, rel=1e-6)
     assert dm.gain_margin == pytest.approx(gm, rel=1e-6)
 
 
@@ -77,7 +77,7 @@ def test_every_crossover_of_a_resonant_loop():
     w = np.geomspace(1, 5000, 2_000_000)
     ref = brute_force_crossings(loop, w)
     assert len(ref) == 4
-    assert min(c.phase_margin for c in dm.crossovers) < 0 and dm.closed_loop_stable
+    assert min(c.phase_margin_deg for c in dm.crossovers) < 0 and dm.closed_loop_stable
     assert_allclose([c.frequency for c in dm.crossovers], ref, rtol=1e-5)
     taus = [c.delay for c in dm.crossovers]
     assert dm.delay_margin == pytest.approx(min(taus))

@@ -9,6 +9,8 @@ from ..sweeps import SweepResult
 from .render import render_html
 from .view import design_view, sweep_view
 
+__all__ = ["design_report_html", "sweep_report_html"]
+
 
 def design_report_html(result: DesignResult, template_dir: str | Path | None = None,
                        jobs: int | None = None) -> str:

@@ -15,17 +15,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import matplotlib
+import matplotlib.colors
+import matplotlib.ticker as mticker
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker as mticker  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .. import strategies as registry  # noqa: E402
-from ..pipeline import GearDesign  # noqa: E402
-from ..simulation import Case, Trace  # noqa: E402
-from ..vehicle import INERTIA_NAMES  # noqa: E402
+from .. import strategies as registry
+from ..pipeline import GearDesign
+from ..simulation import Case, Trace
+from ..vehicle import INERTIA_NAMES
 
 __all__ = ["LoadChangePanel", "mode_shapes", "bode", "bode_range_hz", "margin_over_gain", "load_changes",
            "overview_margins", "overview_ratings", "sweep_map", "sweep_comfort", "sweep_overview", "log_ticks"]
@@ -97,13 +95,19 @@ def _flatten(element: ET.Element) -> None:
     element[:] = children
 
 
+def _subplots(*grid: int, figsize: tuple[float, float], **kwargs):
+    """``pyplot.subplots`` without pyplot: no backend chosen (no ``matplotlib.use``), no global
+    figure list, so importing and plotting leave a user's matplotlib as it was."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*grid, **kwargs)
+
+
 def _svg(fig, left: float = 0.11, right: float = 0.98, bottom: float = 0.14, top: float = 0.9,
          hspace: float | None = None, wspace: float | None = None) -> str:
     # fixed margins: a "tight" bounding box would draw every figure twice
     fig.subplots_adjust(left=left, right=right, bottom=bottom, top=top, hspace=hspace, wspace=wspace)
     buffer = io.StringIO()
     fig.savefig(buffer, format="svg", metadata={"Date": None, "Creator": None})
-    plt.close(fig)
     root = ET.fromstring(buffer.getvalue())
     for meta in root.findall(f"{{{_SVG_NS}}}metadata"):
         root.remove(meta)
@@ -122,8 +126,8 @@ def _style(name: str) -> dict:
 
 def mode_shapes(gear: GearDesign) -> str:
     """The first two mode shapes, each inertia's angle reflected to the ICE shaft (paper Fig. 3/4)."""
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 2.2))
+    with matplotlib.rc_context(_RC):
+        fig, ax = _subplots(figsize=(6.4, 2.2))
         x = np.arange(len(INERTIA_NAMES))
         for mode, marker in zip(gear.structure.modal.modes[:2], ("o", "s")):
             ax.plot(x, [mode.shape[n] for n in INERTIA_NAMES], marker=marker,
@@ -163,8 +167,8 @@ def bode(gear: GearDesign) -> str:
     step = max(1, r.frequency_hz.size // 400)
     f = r.frequency_hz[::step]
     crossings = _crossovers_hz(gear)
-    with plt.rc_context(_RC):
-        fig, (mag, phase) = plt.subplots(2, 1, figsize=(6.4, 3.9), sharex=True)
+    with matplotlib.rc_context(_RC):
+        fig, (mag, phase) = _subplots(2, 1, figsize=(6.4, 3.9), sharex=True)
         for i, k in enumerate(r.gains):
             colour = f"C{i}"
             mag.semilogx(f, 20 * np.log10(np.abs(r.three_mass[i, ::step])), color=colour,
@@ -201,8 +205,8 @@ def margin_over_gain(gear: GearDesign, total_dead_time: float, file_gain: float)
     c = gear.control.curve
     safety = gear.control.safety_factor
     affordable = gear.control.affordable_gain
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 2.7))
+    with matplotlib.rc_context(_RC):
+        fig, ax = _subplots(figsize=(6.4, 2.7))
         ax.loglog(c.gains, 1e3 * c.three_mass, label="three-mass model")
         ax.loglog(c.gains, 1e3 * c.detailed, linestyle="--", label="detailed chain")
         ax.axhline(1e3 * total_dead_time, color="#d62728", linewidth=0.9,
@@ -253,8 +257,8 @@ def load_changes(panels: Sequence[LoadChangePanel], gear: int) -> str:
     its largest magnitude is written in the panel.
     """
     columns = len(panels)
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(len(_SIGNALS) + 1, columns, figsize=(6.9, 6.6), squeeze=False,
+    with matplotlib.rc_context(_RC):
+        fig, axes = _subplots(len(_SIGNALS) + 1, columns, figsize=(6.9, 6.6), squeeze=False,
                                  gridspec_kw={"height_ratios": [1] * len(_SIGNALS) + [0.7]})
         handles = {}
         for col, panel in enumerate(panels):
@@ -322,8 +326,8 @@ def overview_margins(gears: Sequence[int], dm_three_mass_ms: Sequence[float], dm
                      total_dead_time_ms: float, safety: float, affordable: Sequence[float], file_gain: float) -> str:
     """Across gears: the delay margins of P at the file's K against the dead time; K affordable against the file's K."""
     x = np.arange(len(gears))
-    with plt.rc_context(_RC):
-        fig, (dm, k) = plt.subplots(1, 2, figsize=(6.9, 2.5))
+    with matplotlib.rc_context(_RC):
+        fig, (dm, k) = _subplots(1, 2, figsize=(6.9, 2.5))
         dm.semilogy(x, dm_three_mass_ms, marker="o", linestyle="none", label="three-mass")
         dm.semilogy(x, dm_detailed_ms, marker="s", linestyle="none", markerfacecolor="none", label="detailed")
         dm.axhline(total_dead_time_ms, color="#d62728", linewidth=0.9, label="total dead time")
@@ -357,8 +361,8 @@ def overview_ratings(gears: Sequence[int], ratings: dict[str, dict[str, list[str
     cmap = matplotlib.colors.ListedColormap([RATING_COLOURS[lv] for lv in levels])
     scenarios = list(ratings)
     strategies_shown = max((len(v) for v in ratings.values()), default=1)
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(1, len(scenarios), figsize=(6.9, 0.28 * strategies_shown + 1.1), squeeze=False)
+    with matplotlib.rc_context(_RC):
+        fig, axes = _subplots(1, len(scenarios), figsize=(6.9, 0.28 * strategies_shown + 1.1), squeeze=False)
         for ax, scenario in zip(axes[0], scenarios):
             names = list(ratings[scenario])
             codes = np.array([[levels.index(v) for v in ratings[scenario][n]] for n in names], dtype=float)
@@ -394,8 +398,8 @@ def sweep_map(values: Sequence[str], totals_ms: np.ndarray, labels: list[str], s
     Columns are labelled with the values as given (``values``) and, on top, the total
     dead time; the file's dead time and the delay margin are marked where they fall.
     """
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 0.42 * len(labels) + 1.3))
+    with matplotlib.rc_context(_RC):
+        fig, ax = _subplots(figsize=(6.4, 0.42 * len(labels) + 1.3))
         colours = matplotlib.colors.ListedColormap(["#e15759", "#59a14f"])
         ax.pcolormesh(np.arange(len(values) + 1), np.arange(len(labels) + 1), stable.astype(float),
                       cmap=colours, vmin=0, vmax=1, edgecolors="white", linewidth=0.5)
@@ -427,8 +431,8 @@ def _sweep_axes(ax, values: Sequence[str], totals_ms: np.ndarray, file_index: fl
 def sweep_comfort(values: Sequence[str], totals_ms: np.ndarray, series: dict[str, np.ndarray],
                   file_index: float | None, margin_index: float | None, axis_title: str) -> str:
     """Oscillation over the swept values per strategy (gaps where unstable), columns as in sweep_map."""
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 2.6))
+    with matplotlib.rc_context(_RC):
+        fig, ax = _subplots(figsize=(6.4, 2.6))
         centres = np.arange(len(values)) + 0.5
         for name, data in series.items():
             ax.plot(centres, data, marker=".", label=name, **_style(name))
@@ -445,8 +449,8 @@ def sweep_comfort(values: Sequence[str], totals_ms: np.ndarray, series: dict[str
 def sweep_overview(gears: Sequence[int], values: Sequence[str], share: np.ndarray, title: str,
                    axis_title: str, file_index: float | None) -> str:
     """Gear × dead time map: the share of strategies (or the P loop) that is stable in each cell."""
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 0.35 * len(gears) + 1.4))
+    with matplotlib.rc_context(_RC):
+        fig, ax = _subplots(figsize=(6.4, 0.35 * len(gears) + 1.4))
         mesh = ax.pcolormesh(np.arange(len(values) + 1), np.arange(len(gears) + 1), share, cmap="RdYlGn",
                              vmin=0, vmax=1, edgecolors="white", linewidth=0.5)
         centres = np.arange(len(values)) + 0.5

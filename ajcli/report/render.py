@@ -11,6 +11,8 @@ import jinja2
 
 from ..errors import AjcliError
 
+__all__ = ["ReportError", "render_html", "html_to_pdf"]
+
 
 class ReportError(AjcliError, RuntimeError):
     """A report could not be built (a template is missing or broken, the PDF failed)."""

@@ -1,0 +1,69 @@
+"""The public API: one meaning per name, __all__ everywhere, no global side effects of importing ajcli."""
+
+import ast
+import importlib
+import inspect
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import ajcli
+
+PACKAGE = Path(ajcli.__file__).parent
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE).with_suffix("").parts
+    return ".".join(("ajcli",) + (parts[:-1] if parts[-1] == "__init__" else parts))
+
+
+MODULES = sorted(_module_name(p) for p in PACKAGE.rglob("*.py"))
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_every_module_declares_all_and_lists_what_it_defines(name):
+    module = importlib.import_module(name)
+    assert hasattr(module, "__all__"), f"{name} has no __all__"
+    for public in module.__all__:
+        assert hasattr(module, public), f"{name}.__all__ lists {public!r}, which does not exist"
+    source = Path(module.__file__).read_text()
+    defined = [n.name for n in ast.parse(source).body
+               if isinstance(n, (ast.FunctionDef, ast.ClassDef)) and not n.name.startswith("_")]
+    if name != "ajcli.cli":                                     # click commands are reached through main
+        missing = [d for d in defined if d not in module.__all__]
+        assert not missing, f"{name} defines {missing} but leaves them out of __all__"
+
+
+def test_each_name_means_one_thing():
+    assert inspect.isfunction(ajcli.design) and inspect.isfunction(ajcli.sweep)
+    from ajcli import pipeline, sweeps
+    assert ajcli.design is pipeline.design and ajcli.sweep is sweeps.sweep
+    assert ajcli.DesignResult is pipeline.DesignResult and ajcli.SweepResult is sweeps.SweepResult
+    for name in ajcli.__all__:
+        assert getattr(ajcli, name) is not None
+    assert issubclass(ajcli.VehicleFileError, ajcli.AjcliError) and issubclass(ajcli.ReportError, ajcli.AjcliError)
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        ajcli.nothing
+
+
+def test_python_dead_times_are_seconds_and_the_phase_margin_says_degrees(sedan):
+    params = inspect.signature(ajcli.sweep).parameters
+    assert "measurement_dead_times" in params and "actuator_dead_times" in params
+    assert not [p for p in params if p.endswith("_ms") or p.startswith("tau")]
+    dm = ajcli.delay_margin(__import__("control").tf([2.0], [1.0, 1.0]))
+    assert set(dm.crossovers[0].to_dict()) == {"frequency", "phase_margin_deg", "delay"}
+
+
+def test_importing_ajcli_changes_nothing_global():
+    code = ("import os, sys; before = dict(os.environ); import ajcli, ajcli.report.plots; "
+            "import json; print(json.dumps({'env': sorted(set(os.environ) - set(before)), "
+            "'pyplot': 'matplotlib.pyplot' in sys.modules}))")
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert json.loads(out.stdout) == {"env": [], "pyplot": False}
+    lazy = subprocess.run([sys.executable, "-c", "import ajcli, sys; print('numpy' in sys.modules)"],
+                          capture_output=True, text=True, check=True, env=env)
+    assert lazy.stdout.strip() == "False"            # ajcli --version needs no numerics
