@@ -7,7 +7,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["write_atomic"]
+__all__ = ["write_atomic", "write_folder_atomic"]
 
 
 def write_atomic(path: Path, data: str | bytes) -> None:

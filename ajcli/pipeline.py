@@ -25,7 +25,8 @@ from .structure import GearStructure, gear_structure
 from .vehicle import Scenario, Vehicle
 
 __all__ = ["GearStructure", "GearControl", "GearDesign", "DesignResult", "CompensatedSummary", "design",
-           "gear_structure", "gear_control", "compensated_summary", "select_gears", "vehicle_header", "ecu_header"]
+           "gear_structure", "gear_control", "compensated_summary", "select_gears", "vehicle_header",
+           "ecu_header", "linear_verdicts"]
 
 
 def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ...]:

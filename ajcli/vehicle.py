@@ -20,7 +20,8 @@ from .validation import Problems, TableReader
 
 __all__ = ["FORMAT", "INERTIA_KEYS", "INERTIA_NAMES", "COUPLING_NAMES", "EM_INDEX", "DEFAULT_VEHICLE",
            "GRAVITY", "DamperCharacteristic", "Coupling", "Road", "Ecu", "Controller", "Scenario",
-           "DEFAULT_SCENARIOS", "Vehicle", "load_vehicle", "default_vehicle_path", "parse_vehicle"]
+           "DEFAULT_SCENARIOS", "Vehicle", "load_vehicle", "default_vehicle_path", "parse_vehicle",
+           "ReportThresholds"]
 
 FORMAT = 1
 

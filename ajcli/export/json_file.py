@@ -29,7 +29,7 @@ from ..feedback import CompensatorDesign
 from ..vehicle import Controller, Ecu
 from .model import FORMAT, GEAR_FIELDS, ControllerExport, GearExport, ScenarioTable
 
-__all__ = ["KIND", "to_json", "from_json", "ExportFileError"]
+__all__ = ["KIND", "to_json", "from_json", "ExportFileError", "to_dict", "from_dict"]
 
 KIND = "ajcli-controller"
 _INTEGER_FIELDS = ("ice_n", "em_n")
