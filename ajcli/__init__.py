@@ -16,11 +16,13 @@ The modules by layer, each using only those above it:
   transition), ``feedback`` (dead-time compensated feedback), ``strategies`` (the registry
   of strategies).
 - *Simulation*: ``plant`` (the nonlinear plant), ``simulation`` (closed-loop load changes),
-  ``metrics`` (the quality of a load change).
+  ``metrics`` (the quality of a load change), ``comfort`` (ISO 2631-1 weighting),
+  ``rating`` (ratings against thresholds, the recommendation per gear).
 - *Pipelines*: ``executor`` (batches over processes or Dask), ``pipeline`` (``design``:
   vehicle to per-gear results), ``sweeps`` (``sweep``: dead times and gains).
 - *Output*: ``jsonout`` (results.json), ``output`` (atomic files), ``tables`` and
-  ``sweep_table`` (terminal text), ``report`` (HTML and PDF), ``cli`` (the command line).
+  ``sweep_table`` (terminal text), ``report`` (HTML and PDF), ``export`` (the controller as
+  C99, JSON and MAT), ``cli`` (the command line).
 
 The names below are importable from the package itself; each is imported when first used.
 
