@@ -12,7 +12,7 @@ import unicodedata
 from collections.abc import Callable, Iterable
 from typing import Any, Protocol
 
-__all__ = ["unknown_key_message", "TableReader"]
+__all__ = ["unknown_key_message", "TableReader", "Range"]
 
 _REQUIRED = object()
 
