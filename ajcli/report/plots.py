@@ -146,7 +146,7 @@ def _crossovers_hz(gear: GearDesign) -> list[tuple[int, str, float, float, bool]
         for model, margin in (("three-mass", q.three_mass), ("detailed", q.detailed)):
             for c in margin.crossovers:
                 sets = math.isfinite(margin.frequency) and math.isclose(c.frequency, margin.frequency, rel_tol=1e-9)
-                out.append((i, model, c.frequency / (2 * math.pi), c.phase_margin, sets))
+                out.append((i, model, c.frequency / (2 * math.pi), c.phase_margin_deg, sets))
     return out
 
 
