@@ -24,7 +24,7 @@ from .simulation import Case, simulate, trace_metrics
 from .structure import gear_structure
 from .vehicle import Scenario, Vehicle
 
-__all__ = ["MODES", "COLUMNS", "SweepRow", "SweepResult", "sweep_cases", "sweep"]
+__all__ = ["MODES", "COLUMNS", "SweepRow", "SweepResult", "sweep_cases", "sweep", "scenarios_to_sweep"]
 
 MODES = ("matched", "fixed")
 COLUMNS = ("gear", "scenario", "measurement_dead_time", "actuator_dead_time", "total_dead_time", "gain",
