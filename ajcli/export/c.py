@@ -19,8 +19,9 @@ from ..errors import DesignError
 from ..feedback import CompensatorDesign
 from .model import GEAR_FIELDS, ControllerExport, GearExport, design_dimensions
 
-__all__ = ["C_KEYWORDS", "check_prefix", "c_files", "c_layout", "state_members", "gear_members", "table_members",
-           "ctypes_struct"]
+__all__ = ["C_KEYWORDS", "check_prefix", "c_files", "c_layout", "state_members", "gear_members",
+           "table_members", "ctypes_struct", "gear_constants", "gear_layout", "comment_text",
+           "string_literal"]
 
 C_KEYWORDS = frozenset(
     "auto break case char const continue default do double else enum extern float for goto if inline int long "
