@@ -37,7 +37,7 @@ from .errors import DesignError
 
 __all__ = ["FINAL_WINDOW", "SETTLING_BAND", "RESPONSE_LEVEL", "NEGLIGIBLE", "MIN_DECAY_RATE", "HALF_DECAY",
            "METRIC_NAMES", "METRIC_DEFINITIONS", "LoadChangeMetrics", "TURN_FRACTION", "turning_points",
-           "decay_rate", "is_settling", "DIVERGED", "load_change_metrics"]
+           "decay_rate", "is_settling", "DIVERGED", "load_change_metrics", "settling_time"]
 
 FINAL_WINDOW = 0.1        # s
 SETTLING_BAND = 0.05

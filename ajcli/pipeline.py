@@ -26,7 +26,7 @@ from .vehicle import Scenario, Vehicle
 
 __all__ = ["GearStructure", "GearControl", "GearDesign", "DesignResult", "CompensatedSummary", "design",
            "gear_structure", "gear_control", "compensated_summary", "select_gears", "vehicle_header",
-           "ecu_header", "linear_verdicts", "bode_frequencies"]
+           "ecu_header", "linear_verdicts", "bode_frequencies", "scenario_header"]
 
 
 def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ...]:

@@ -33,7 +33,8 @@ from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
-__all__ = ["INITIAL_SPEED", "MAX_STEP", "Case", "Trace", "trace_metrics", "rate_limited", "simulate"]
+__all__ = ["INITIAL_SPEED", "MAX_STEP", "Case", "Trace", "trace_metrics", "rate_limited", "simulate",
+           "slowest_shuffle_period", "run_length", "window_start"]
 
 #: Vehicle speed when the load change starts (m/s).
 INITIAL_SPEED = 10.0

@@ -25,7 +25,8 @@ from ..sweeps import SweepResult
 from ..vehicle import Vehicle
 from . import plots
 
-__all__ = ["design_view", "sweep_view", "load_change_window", "stable_intervals_text", "unicode_notation", "METHOD"]
+__all__ = ["design_view", "sweep_view", "load_change_window", "stable_intervals_text", "unicode_notation",
+           "METHOD", "settling_text"]
 
 METHOD = (
     "The detailed driveline has eight inertias (ICE, separation clutch, EM, gear clutch, input "
