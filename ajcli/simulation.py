@@ -40,6 +40,11 @@ __all__ = ["INITIAL_SPEED", "MAX_STEP", "Case", "Trace", "trace_metrics", "rate_
 INITIAL_SPEED = 10.0
 #: Largest integration step (s); each sample is cut into at least this fine steps.
 MAX_STEP = 0.5e-3
+#: The step is also at most this over the highest stick frequency of a friction element
+#: (Plant.stick_frequency), which the scheme treats explicitly. Friction of 2 N m on the SUV's
+#: gearbox (stick 3060 rad/s in 7th) rang in a numerical limit cycle at 0.5 ms (omega h = 1.5)
+#: and not at 0.25 ms; the bundled SUV's damper (207 rad/s) keeps the 0.5 ms step.
+STICK_STEP = 0.5
 #: A scenario without ``duration`` runs this many periods of the slowest gear's first mode
 #: after the nominal transition (at least MIN_RUN_LENGTH): enough turning points for the decay
 #: fit of the stability verdict (metrics.py needs 5) in every gear. On the bundled sedan (slowest
@@ -272,7 +277,8 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
         The identified three-mass model of every gear in ``cases`` (the
         controllers' design model).
     max_step : float
-        Largest integration step (s); halve it to check convergence.
+        Largest integration step (s); halve it to check convergence. With friction
+        on a stiff coupling the step is also at most STICK_STEP over its stick frequency.
     track_energy : bool
         Also integrate the energy balance: ``work_ice + work_em = stored change +
         damping + road + friction`` (J) per case.
@@ -299,6 +305,9 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     commands = _Commands(vehicle, cases, scenario, models, t)
     cuts = max(int(whole_and_fraction(m, t0)[1] > 0) + int(whole_and_fraction(a, t0)[1] > 0)
                for m, a in zip(tau_ms, tau_act))
+    stick = plant.stick_frequency()
+    if stick > 0:                    # resolve the explicitly treated stick spring of any friction element
+        max_step = min(max_step, STICK_STEP / stick)
     steps = int(np.ceil(t0 / max_step - 1e-9)) + cuts      # at least one step per piece of the cut interval
     h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
     prop = _Propagators(plant, h)

@@ -10,7 +10,7 @@ from scipy.integrate import quad
 
 from ajcli.couplings import CONTACT_COAST, CONTACT_DRIVE, IN_GAP, CouplingLaw
 from ajcli.plant import Plant
-from ajcli.simulation import Case, simulate
+from ajcli.simulation import Case, simulate, trace_metrics
 from ajcli.structure import gear_structure
 from ajcli.vehicle import Scenario, load_vehicle
 
@@ -153,3 +153,20 @@ def test_a_vanishing_lash_gives_the_lash_free_results(sedan, with_couplings, cou
         a, b = getattr(free, signal), getattr(tiny, signal)
         assert_allclose(b, a, rtol=0, atol=1e-7 * np.max(np.abs(a)), err_msg=signal)
     assert_allclose(tiny.u_em, free.u_em, rtol=0, atol=1e-5)          # N m; measured 3e-7
+
+
+def test_friction_on_a_stiff_coupling_does_not_ring(suv, with_couplings):
+    """Friction behind the gearbox's lash: its stick spring (3070 rad/s in 7th) is resolved by the step.
+
+    At the plain 0.5 ms step the explicitly treated stick spring rang in a numerical limit
+    cycle (late swings of y 0.6 % of the transient; none at 0.25 ms); the step follows it now.
+    """
+    v = with_couplings(suv, gearbox={"backlash": 0.003, "hysteresis": 2.0})
+    assert Plant.build(v, [7]).stick_frequency() == pytest.approx(3067, rel=1e-3)
+    scenario = Scenario("tip-in", (20.0, 250.0), 0.1, 2.2)
+    models = {7: gear_structure(v, 7).three_mass}
+    cases = [Case(7, "none", 0.012, 0.010, 60.0)]
+    default, fine = (simulate(v, cases, scenario, models, max_step=h) for h in (0.5e-3, 0.04e-3))
+    assert trace_metrics(v, scenario, default, 0).stable                  # no limit cycle
+    y = default.y[0]
+    assert np.max(np.abs(y - fine.y[0])) < 1e-3 * np.ptp(y)              # and converged
