@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import DesignError
 from ..feedback import CompensatorDesign
+from .schedule import STRATEGY
 from .model import GEAR_FIELDS, ControllerExport, GearExport, design_dimensions
 
 __all__ = ["C_KEYWORDS", "check_prefix", "c_files", "c_layout", "state_members", "gear_members",
@@ -200,6 +201,7 @@ def _header_comment(exp: ControllerExport, precision: str, file_role: str) -> st
              f"vehicle file SHA-256: {exp.vehicle_sha256}",
              f"gears: {gears}",
              f"scenarios: {', '.join(exp.scenario_names)}",
+             f"strategy: {STRATEGY} (the registry entry whose EM controller this is)",
              f"precision: {precision}",
              "design parameters:"]
     lines += [f"  {name} = {value}" for name, value in exp.parameters()]

@@ -27,6 +27,7 @@ import numpy as np
 from ..errors import AjcliError
 from ..feedback import CompensatorDesign
 from ..vehicle import Controller, Ecu
+from .schedule import STRATEGY
 from .model import FORMAT, GEAR_FIELDS, ControllerExport, GearExport, ScenarioTable
 
 __all__ = ["KIND", "to_json", "from_json", "ExportFileError", "to_dict", "from_dict"]
@@ -60,7 +61,7 @@ def to_dict(exp: ControllerExport) -> dict:
                                "ice_torque": s.ice_torque.tolist(), "reference": s.reference.tolist()}
                               for s in g.scenarios]
         gears.append(entry)
-    return {"format": FORMAT, "kind": KIND, "ajcli_version": exp.ajcli_version,
+    return {"format": FORMAT, "kind": KIND, "strategy": STRATEGY, "ajcli_version": exp.ajcli_version,
             "vehicle": {"name": exp.vehicle_name, "file": exp.vehicle_file, "sha256": exp.vehicle_sha256},
             "ecu": dataclasses.asdict(exp.ecu), "controller": dataclasses.asdict(exp.controller),
             "dimensions": exp.dimensions(),

@@ -20,6 +20,7 @@ import scipy.io
 from ..feedback import CompensatorDesign
 from ..vehicle import Controller, Ecu
 from .json_file import KIND, ExportFileError
+from .schedule import STRATEGY
 from .model import FORMAT, GEAR_FIELDS, ControllerExport, GearExport, ScenarioTable
 
 __all__ = ["to_mat", "from_mat"]
@@ -51,7 +52,7 @@ def to_mat(exp: ControllerExport) -> bytes:
              "ice_torque_before": s.ice_torque_before, "reference_before": s.reference_before,
              "ice_torque": s.ice_torque, "reference": s.reference} for s in g.scenarios])
         gears.append(row)
-    variables = {"format": FORMAT, "kind": KIND, "ajcli_version": exp.ajcli_version,
+    variables = {"format": FORMAT, "kind": KIND, "strategy": STRATEGY, "ajcli_version": exp.ajcli_version,
                  "vehicle": {"name": exp.vehicle_name, "file": exp.vehicle_file, "sha256": exp.vehicle_sha256},
                  "ecu": dataclasses.asdict(exp.ecu), "controller": _no_none(dataclasses.asdict(exp.controller)),
                  "dimensions": exp.dimensions(), "gears": _struct_array(gears)}
