@@ -10,7 +10,9 @@ that ``ajcli --help`` and ``ajcli check`` start in a fraction of a second
 from __future__ import annotations
 
 import contextlib
+import math
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from functools import wraps
@@ -20,8 +22,10 @@ from typing import TYPE_CHECKING
 
 import click
 
-from .errors import AjcliError
-from .output import write_atomic
+from . import interrupts
+from .bounds import MAX_DELAY_SAMPLES, bound_for
+from .errors import AjcliError, DesignError
+from .output import output_folders, write_folder_atomic
 from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
 
@@ -31,17 +35,61 @@ if TYPE_CHECKING:
 __all__ = ["main"]
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+#: Default of ``sweep --max-cases``: about two minutes of a 2-core machine (160-230 rows/s).
+MAX_SWEEP_ROWS = 20_000
+
+
+def _interrupted(err: KeyboardInterrupt) -> None:
+    """One line and exit 128 + the signal (130 for Ctrl-C, 143 for SIGTERM)."""
+    click.echo(f"Error: {err if isinstance(err, interrupts.Interrupted) else 'interrupted'}", err=True)
+    sys.exit(getattr(err, "exit_code", interrupts.EXIT_CODES[signal.SIGINT]))
 
 
 def _domain_errors(func: Callable) -> Callable:
-    """Turn ajcli's errors into ``Error: ...`` and exit 1, never a traceback."""
+    """Turn ajcli's errors into ``Error: ...`` and exit 1, never a traceback.
+
+    An OSError (a file that cannot be read or written) names its path; an
+    interrupt (Ctrl-C, SIGTERM) prints one line and exits 128 + the signal.
+    """
     @wraps(func)
     def wrapper(*args, **kwargs):
         try:
             return func(*args, **kwargs)
         except AjcliError as err:
             raise click.ClickException(str(err)) from err
+        except OSError as err:
+            where = f"{err.filename}: " if err.filename else ""
+            raise click.ClickException(f"{where}{err.strerror or err}") from err
+        except KeyboardInterrupt as err:
+            _interrupted(err)
     return wrapper
+
+
+def _write_folder(folder: Path, outputs: dict[str, str | bytes]) -> list[Path]:
+    """All files of a run into ``folder`` or none (the previous ones kept); an OSError names ``folder``."""
+    interrupts.check()                             # an interrupt a library swallowed writes nothing
+    try:
+        return write_folder_atomic(folder, outputs)
+    except OSError as err:
+        raise click.ClickException(f"cannot write {folder}: {err.strerror or err}") from err
+
+
+def run() -> None:
+    """The ``ajcli`` command: Ctrl-C and SIGTERM end any phase with one line, never a traceback."""
+    interrupts.install()
+    try:                                          # not standalone: click would turn Ctrl-C into "Aborted!", exit 1
+        code = main.main(standalone_mode=False)
+    except click.Abort as err:
+        if isinstance(err.__cause__, KeyboardInterrupt):
+            _interrupted(err.__cause__)
+        click.echo("Aborted!", err=True)
+        sys.exit(1)
+    except click.ClickException as err:
+        err.show()
+        sys.exit(err.exit_code)
+    except KeyboardInterrupt as err:
+        _interrupted(err)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 class _StrategiesHelp(click.Command):
@@ -227,6 +275,7 @@ def margin(file: str | None, gains: list[float] | None, safety: float, fmt: str,
     from .pipeline import ecu_header, gear_control, gear_structure, select_gears, vehicle_header
 
     vehicle = _vehicle(file)
+    _check_swept(vehicle, None, None, gains)
     results = [gear_control(vehicle, gear_structure(vehicle, g), gains or (), safety)
                for g in select_gears(vehicle, gears)]
     if fmt == "json":
@@ -319,14 +368,18 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
     from .pipeline import design as run_design, select_gears
 
     paths = list(files) or [str(default_vehicle_path())]
+    targets = output_folders(out_dir, paths)              # no stem that leaves OUT, no two files in one folder
     vehicles = [load_vehicle(p) for p in paths]          # every file is checked before any work
     for vehicle in vehicles:
         select_gears(vehicle, gears)
     jobs = jobs or _jobs()
-    for path, vehicle in zip(paths, vehicles):
+    for path, vehicle, target in zip(paths, vehicles, targets):
         chosen = select_gears(vehicle, gears)
         with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
-            result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), jobs=jobs)
+            try:
+                result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), jobs=jobs)
+            except DesignError as err:
+                raise DesignError(f"{path}: {err}") from err
         outputs = {}                                   # everything is built before anything is written
         if "json" in formats:
             outputs["results.json"] = dumps(result.to_dict()) + "\n"
@@ -338,10 +391,26 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
             if "pdf" in formats:
                 from .report.render import html_to_pdf
                 outputs["report.pdf"] = html_to_pdf(html)
-        target = Path(out_dir) / Path(path).stem
-        for name, data in outputs.items():
-            write_atomic(target / name, data)
-        click.echo(f"{path}: wrote {', '.join(str(target / n) for n in outputs)}")
+        written = _write_folder(target, outputs)
+        click.echo(f"{path}: wrote {', '.join(str(p) for p in written)}")
+
+
+def _check_swept(vehicle: Vehicle, tau_ms: list[float] | None, tau_act: list[float] | None,
+                 gains: list[float] | None) -> None:
+    """Swept values bypass ``check``: hold them to the vehicle file's bounds (usage errors)."""
+    for option, values, key in (("--tau-ms", tau_ms, "ecu.measurement_dead_time"),
+                                ("--tau-act", tau_act, "ecu.actuator_dead_time"),
+                                ("--gain", gains, "controller.feedback_gain")):
+        bound = bound_for(key)
+        bad = [v for v in values or () if not bound.admits(v)]
+        if bad:
+            raise click.BadParameter(f"{bad[0]:g} is implausible: must lie between {bound.describe()}",
+                                     param_hint=option)
+    ecu = vehicle.ecu
+    worst = (max(tau_ms or [ecu.measurement_dead_time]) + max(tau_act or [ecu.actuator_dead_time])) / ecu.sample_time
+    if worst > MAX_DELAY_SAMPLES:
+        raise click.UsageError(f"a dead time of {worst:.4g} samples of {ecu.sample_time:g} s; at most "
+                               f"{MAX_DELAY_SAMPLES} (each sample of dead time is a state of the sampled loop)")
 
 
 @main.command("sweep", cls=_StrategiesHelp, context_settings=CONTEXT)
@@ -362,11 +431,13 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Also write sweep.json, sweep.csv and sweep.html into this folder.")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
+@click.option("--max-cases", type=click.IntRange(min=1), default=MAX_SWEEP_ROWS, show_default=True,
+              help="Refuse a sweep of more rows (gear x scenario x dead times x gain x strategy) than this.")
 @scheduler_option
 @_domain_errors
 def sweep_command(file: str, measurement_dead_times: list[float] | None, actuator_dead_times: list[float] | None,
                   gains: list[float] | None, gears: tuple[int, ...], mode: str, scenario: str | None, fmt: str,
-                  out_dir: str | None, jobs: int | None, scheduler: str | None) -> None:
+                  out_dir: str | None, jobs: int | None, max_cases: int, scheduler: str | None) -> None:
     """How stability and comfort change with the dead times and the gain.
 
     Every gear, every combination of the swept values, every strategy
@@ -381,13 +452,22 @@ def sweep_command(file: str, measurement_dead_times: list[float] | None, actuato
     from .jsonout import dumps
     from .pipeline import select_gears
     from .sweep_table import stability_map, to_csv
+    from . import strategies
     from .sweeps import scenarios_to_sweep, sweep as run_sweep, sweep_cases
 
     vehicle = load_vehicle(file)
     chosen = select_gears(vehicle, gears)
     # the options are given in ms; from here on the dead times are in s
+    swept_scenarios = len(scenarios_to_sweep(vehicle, scenario))
+    rows = (len(chosen) * len(strategies.names()) * swept_scenarios
+            * math.prod(len(v or [0]) for v in (measurement_dead_times, actuator_dead_times, gains)))
+    if rows > max_cases:                               # bounded before anything is built
+        raise click.UsageError(f"the sweep has {rows:,} rows (gear x scenario x dead times x gain x strategy), "
+                               f"more than --max-cases {max_cases:,}; a row takes a few ms: raise --max-cases or "
+                               "sweep fewer values")
+    _check_swept(vehicle, measurement_dead_times, actuator_dead_times, gains)
     total = len(sweep_cases(vehicle, measurement_dead_times, actuator_dead_times, gains, chosen, mode)) * \
-        len(scenarios_to_sweep(vehicle, scenario))
+        swept_scenarios
     with _progress(total, Path(file).name) as bar:
         result = run_sweep(vehicle, measurement_dead_times=measurement_dead_times,
                            actuator_dead_times=actuator_dead_times, gains=gains,
@@ -397,8 +477,7 @@ def sweep_command(file: str, measurement_dead_times: list[float] | None, actuato
         from .report.build import sweep_report_html
         outputs = {"sweep.json": dumps(result.to_dict()) + "\n", "sweep.csv": to_csv(result),
                    "sweep.html": sweep_report_html(result)}
-        for name, data in outputs.items():
-            write_atomic(Path(out_dir) / name, data)
+        _write_folder(Path(out_dir), outputs)
     if fmt == "json":
         click.echo(dumps(result.to_dict()))
     elif fmt == "csv":

@@ -33,6 +33,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
 
 from .errors import AjcliError
+from .interrupts import deferred, worker_init
 
 __all__ = ["Executor", "SchedulerError", "default_jobs", "open_executor", "parallel_map", "parse_scheduler",
            "split", "CONNECT_TIMEOUT", "DASK_EXTRA"]
@@ -221,17 +222,37 @@ def open_executor(jobs: int | None = None, scheduler: str | None = None) -> Iter
         return
     methods = multiprocessing.get_all_start_methods()
     context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_worker_start) as pool:
-        yield _LocalProcesses(pool, jobs)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_worker_start,
+                             initargs=(os.getpid(),)) as pool:
+        try:
+            with deferred():                # start the workers now, with Ctrl-C and SIGTERM held back
+                pool.submit(int).result()
+            yield _LocalProcesses(pool, jobs)
+        except BaseException:              # an error or an interrupt: stop the workers now, not after their task
+            _terminate(pool)
+            raise
 
 
-def _worker_start() -> None:
-    """One BLAS thread in each worker process, whatever the parent had when numpy loaded.
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """End every worker of ``pool`` at once (shutdown alone would wait for the running tasks)."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            process.terminate()
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            process.join(5.0)
+
+
+def _worker_start(parent: int | None = None) -> None:
+    """Ctrl-C ignored and death with ``parent`` (:func:`ajcli.interrupts.worker_init`), and one BLAS
+    thread in each worker process, whatever the parent had when numpy loaded.
 
     The matrices are small and the processes already use every core: measured on the 2-core
     machine, two BLAS threads in each of 2 processes made the reference sweep take 6-10 s
     instead of 1.5-2.2 s. (Dask's workers start with one BLAS thread by their own default.)
     """
+    worker_init(parent)
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1)

@@ -1,13 +1,19 @@
-"""Writing result files atomically: a temporary file beside the target, then a rename."""
+"""Writing result files atomically: a temporary file beside the target, then a rename.
+
+:func:`write_folder_atomic` does that for all files of a run together: all or none.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["write_atomic", "write_folder_atomic"]
+from .errors import AjcliError
+
+__all__ = ["write_atomic", "write_folder_atomic", "OutputError", "output_folder", "output_folders"]
 
 
 def write_atomic(path: Path, data: str | bytes) -> None:
@@ -28,11 +34,14 @@ def write_atomic(path: Path, data: str | bytes) -> None:
 
 
 def write_folder_atomic(folder: Path, files: dict[str, str | bytes]) -> list[Path]:
-    """Write several files into ``folder`` so that nothing half-written is ever left behind.
+    """Write several files into ``folder`` so that a run leaves all of them or none.
 
     Everything is written into a temporary folder beside ``folder`` first. A new
     ``folder`` is that temporary folder renamed; into an existing one each file
-    is renamed in place (each rename atomic). Returns the written paths.
+    is renamed in place, the file it replaces kept aside until the last rename
+    succeeded. Any failure or interrupt (a full disk, Ctrl-C, SIGTERM) puts the
+    previous files back and removes the folders this call created, so that the
+    previous complete outputs stay. Returns the written paths.
 
     Raises
     ------
@@ -40,8 +49,13 @@ def write_folder_atomic(folder: Path, files: dict[str, str | bytes]) -> list[Pat
         If the folder cannot be created or written; then nothing was written.
     """
     folder = Path(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.", suffix=".tmp"))
+    created = [p for p in folder.parents if not p.exists() and not p.is_symlink()][::-1]
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.", suffix=".tmp"))
+    except BaseException:
+        _remove_empty(created)
+        raise
     try:
         for name, data in files.items():
             if isinstance(data, bytes):
@@ -49,15 +63,69 @@ def write_folder_atomic(folder: Path, files: dict[str, str | bytes]) -> list[Pat
             else:
                 (staging / name).write_text(data, encoding="utf-8")
             os.chmod(staging / name, 0o666 & ~_umask())
-        if folder.exists():
-            for name in files:
-                os.replace(staging / name, folder / name)
+        if folder.exists() or folder.is_symlink():
+            _replace_in_place(staging, folder, list(files))
         else:
             os.chmod(staging, 0o777 & ~_umask())
             os.rename(staging, folder)
-    finally:
+    except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
+        _remove_empty(created)
+        raise
+    shutil.rmtree(staging, ignore_errors=True)
     return [folder / name for name in files]
+
+
+def _replace_in_place(staging: Path, folder: Path, names: list[str]) -> None:
+    """Rename each staged file into ``folder``; on any failure undo the renames already done."""
+    backup = staging / ".previous"
+    backup.mkdir()
+    placed: list[str] = []
+    try:
+        for name in names:
+            if (folder / name).exists() or (folder / name).is_symlink():
+                os.replace(folder / name, backup / name)
+            placed.append(name)
+            os.replace(staging / name, folder / name)
+    except BaseException:
+        for name in reversed(placed):
+            with contextlib.suppress(OSError):
+                if (backup / name).exists() or (backup / name).is_symlink():
+                    os.replace(backup / name, folder / name)
+                elif not (staging / name).exists():     # ours was placed: take it away again
+                    (folder / name).unlink(missing_ok=True)
+        raise
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for path in reversed(folders):
+        with contextlib.suppress(OSError):
+            path.rmdir()                        # only if still empty
+
+
+class OutputError(AjcliError, ValueError):
+    """An input file whose outputs have no folder of their own under OUT."""
+
+
+def output_folder(out_dir: str | Path, path: str | Path) -> Path:
+    """``OUT/<stem>`` of one input file, refusing a stem that would leave OUT (``..``, ``.``)."""
+    stem = Path(path).stem
+    if stem in ("", ".", "..") or "/" in stem or "\\" in stem or "\0" in stem:
+        raise OutputError(f"{path}: its name gives no usable folder under {out_dir} (stem {stem!r}); "
+                          "rename the file")
+    return Path(out_dir) / stem
+
+
+def output_folders(out_dir: str | Path, paths: list[str]) -> list[Path]:
+    """The output folder of every input; two inputs may not share one (they would overwrite each other)."""
+    folders = [output_folder(out_dir, p) for p in paths]
+    seen: dict[Path, str] = {}
+    for path, folder in zip(paths, folders):
+        if folder in seen:
+            raise OutputError(f"{seen[folder]} and {path} would both write {folder}: give the files "
+                              "different names")
+        seen[folder] = path
+    return folders
 
 
 def _umask() -> int:

@@ -9,6 +9,8 @@ import numpy as np
 __all__ = ["SpecError", "parse_spec"]
 
 _UNITS = {"ms": 1e-3, "s": 1.0}
+#: A SPEC of more values is a typo (a step in s read as ms), not a plan: each value costs a design.
+MAX_SPEC_VALUES = 10_000
 
 
 class SpecError(ValueError):
@@ -65,6 +67,8 @@ def parse_spec(text: str, unit: str | None = None, *, positive: bool = False) ->
         if stop < start:
             raise SpecError(f"{text!r}: stop is below start")
         count = int(math.floor((stop - start) / step + 1e-9)) + 1
+        if count > MAX_SPEC_VALUES:                  # refused before a single value is made
+            raise SpecError(f"{text!r}: {count:,} values; at most {MAX_SPEC_VALUES:,}")
         values = list(start + step * np.arange(count))
     else:
         values = [_number(p, unit) for p in text.split(",") if p.strip()]

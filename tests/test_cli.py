@@ -198,3 +198,96 @@ def test_sweep_malformed_scheduler_is_a_usage_error(run, spec):
     result = run("sweep", SEDAN, "--scheduler", spec)
     assert result.exit_code == 2
     assert "--scheduler" in result.output and ("tcp://HOST:PORT" in result.output or "local:N" in result.output)
+
+
+# --------------------------------------------------------------- hostile paths and options (issue 10)
+@pytest.fixture(scope="module")
+def short_sedan(tmp_path_factory):
+    """The sedan with one gear and one short scenario: a design in a second or two."""
+    text = SEDAN.read_text()
+    text = edited(text, "gear_ratios = [5.000, 3.200, 2.143, 1.720, 1.313, 1.000, 0.823, 0.640]",
+                  "gear_ratios = [5.0]")
+    text = text[: text.index("[[scenario]]")] + (
+        '[[scenario]]\nname = "$\\\\foo$ tip-in"\nice_torque = [0.0, 150.0]\nstart = 0.05\nduration = 0.6\n')
+    path = tmp_path_factory.mktemp("short") / "short.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("out", ["/dev/null", "/proc/ajcli", "x" * 300])
+def test_design_into_an_unusable_folder(run, short_sedan, tmp_path, out):
+    result = run("design", short_sedan, "--format", "json", "--out", tmp_path / out if out[0] == "x" else out)
+    assert_clean_error(result)
+
+
+def test_design_where_the_stem_folder_is_a_file(run, short_sedan, tmp_path):
+    (tmp_path / "short").write_text("in the way")
+    assert_clean_error(run("design", short_sedan, "--format", "json", "--out", tmp_path), "cannot write",
+                       str(tmp_path / "short"))
+
+
+def test_design_into_a_dangling_symlink(run, short_sedan, tmp_path):
+    (tmp_path / "out").symlink_to(tmp_path / "nowhere" / "deeper")
+    result = run("design", short_sedan, "--format", "json", "--out", tmp_path / "out")
+    assert_clean_error(result)
+
+
+def test_stem_dot_dot_does_not_write_outside_out(run, short_sedan, tmp_path):
+    weird = tmp_path / "in" / "...toml"
+    weird.parent.mkdir()
+    weird.write_text(short_sedan.read_text())
+    assert_clean_error(run("design", weird, "--format", "json", "--out", tmp_path / "out"), "no usable folder")
+    assert not (tmp_path / "out").exists() and sorted(p.name for p in tmp_path.iterdir()) == ["in"]
+
+
+def test_two_inputs_with_the_same_stem_are_refused_before_any_work(run, short_sedan, tmp_path):
+    other = tmp_path / "b" / "short.toml"
+    other.parent.mkdir()
+    other.write_text(short_sedan.read_text())
+    assert_clean_error(run("design", short_sedan, other, "--format", "json", "--out", tmp_path / "out"),
+                       "would both write")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_design_error_names_the_file(run, short_sedan, tmp_path):
+    slow = tmp_path / "slow.toml"
+    slow.write_text(edited(short_sedan.read_text(), "ice_torque_rate_limit = 2000.0", "ice_torque_rate_limit = 5.0"))
+    assert_clean_error(run("design", slow, "--format", "json", "--out", tmp_path), f"{slow}: gear 1, scenario")
+
+
+@pytest.mark.parametrize("body, words", [
+    ("{{ 1 / 0 }}", ["template report.html.j2 failed", "line 1", "ZeroDivisionError"]),
+    ("{% macro f(n) %}{{ f(n + 1) }}{% endmacro %}{{ f(0) }}", ["RecursionError"]),
+    ("{{ gears + 1 }}", ["TypeError"]),
+])
+def test_runtime_errors_in_a_users_template(run, short_sedan, tmp_path, body, words):
+    (tmp_path / "t").mkdir()
+    (tmp_path / "t" / "report.html.j2").write_text(body + "\n")
+    result = run("design", short_sedan, "--format", "html", "--out", tmp_path / "out", "--template-dir",
+                 tmp_path / "t")
+    assert_clean_error(result, *words)
+    assert not (tmp_path / "out").exists()
+
+
+def test_mathtext_in_a_scenario_name_is_plain_text_in_the_plots(run, short_sedan, tmp_path):
+    result = run("design", short_sedan, "--format", "html", "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    html = (tmp_path / "short" / "report.html").read_text()
+    assert "$\\foo$ tip-in" in html
+
+
+@pytest.mark.parametrize("spec", ["0:1e9:1e-9", "0:1000:0.01"])
+def test_a_sweep_too_large_is_refused_before_it_starts(run, short_sedan, spec):
+    result = run("sweep", short_sedan, "--tau-ms", spec)
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "--max-cases" in result.output or "values" in result.output
+
+
+def test_max_cases_can_be_raised(run, short_sedan):
+    small = run("sweep", short_sedan, "--tau-ms", "0,5,10", "--max-cases", "5")
+    assert small.exit_code == 2 and "more than --max-cases 5" in small.output
+    assert run("sweep", short_sedan, "--tau-ms", "0,5,10", "--max-cases", "12", "--jobs", "1").exit_code == 0
+
+
+def test_check_dev_zero(run):
+    assert_clean_error(run("check", "/dev/zero"), "larger than")

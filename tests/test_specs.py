@@ -30,3 +30,13 @@ def test_bad_specs(text, words):
 def test_positive_only():
     with pytest.raises(SpecError, match="positive"):
         parse_spec("0,10", None, positive=True)
+
+
+@pytest.mark.parametrize("text", ["0:1e9:1e-9", "0:100:0.001"])
+def test_a_range_of_too_many_values_is_refused_before_it_is_made(text):
+    with pytest.raises(SpecError, match="values; at most 10,000"):
+        parse_spec(text, "ms")
+
+
+def test_the_largest_range_accepted():
+    assert len(parse_spec("1:10000:1")) == 10_000

@@ -28,7 +28,8 @@ from ..vehicle import INERTIA_NAMES
 __all__ = ["LoadChangePanel", "mode_shapes", "bode", "bode_range_hz", "margin_over_gain", "load_changes",
            "overview_margins", "overview_ratings", "sweep_map", "sweep_comfort", "sweep_overview", "log_ticks"]
 
-_RC = {"svg.hashsalt": "ajcli", "svg.fonttype": "none", "font.size": 8, "axes.grid": True,
+# text.parse_math off: a scenario named "$\\foo$" is a label, not a formula matplotlib must parse
+_RC = {"svg.hashsalt": "ajcli", "svg.fonttype": "none", "text.parse_math": False, "font.size": 8, "axes.grid": True,
        "grid.alpha": 0.3, "axes.titlesize": 9, "legend.fontsize": 7, "figure.dpi": 100,
        "lines.linewidth": 1.2, "axes.formatter.use_mathtext": False, "axes.unicode_minus": True}
 #: Colours of the ratings (the report's table colours, darker).

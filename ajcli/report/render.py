@@ -36,6 +36,26 @@ def render_html(template: str, view: dict, template_dir: str | Path | None = Non
         raise ReportError(f"template {err.name!r} not found in {where}") from err
     except jinja2.TemplateError as err:
         raise ReportError(f"template {template}: {err}") from err
+    except Exception as err:      # a template's own code failed (ZeroDivisionError, recursion, TypeError)
+        raise ReportError(f"template {template} failed{_template_line(err)}: {type(err).__name__}: "
+                          f"{_first_line(err)}") from err
+
+
+def _template_line(err: BaseException) -> str:
+    """`` at NAME line N``: the innermost template frame of the traceback (jinja2 maps them to template lines)."""
+    found = ""
+    tb = err.__traceback__
+    while tb is not None:
+        name = tb.tb_frame.f_code.co_filename
+        if name.endswith((".j2", ".html", ".jinja")):
+            found = f" at {Path(name).name} line {tb.tb_lineno}"
+        tb = tb.tb_next
+    return found
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).splitlines()[0] if str(err) else ""
+    return text[:200]
 
 
 _INLINE_SVG = re.compile(r"<svg\b.*?</svg>", re.S)
