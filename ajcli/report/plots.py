@@ -28,7 +28,8 @@ from ..vehicle import INERTIA_NAMES
 __all__ = ["LoadChangePanel", "mode_shapes", "bode", "bode_range_hz", "margin_over_gain", "load_changes",
            "overview_margins", "overview_ratings", "sweep_map", "sweep_comfort", "sweep_overview", "log_ticks"]
 
-# text.parse_math off: a scenario named "$\\foo$" is a label, not a formula matplotlib must parse
+# text.parse_math off: a scenario named "$\\foo$" is a label, not a formula matplotlib must parse (no
+# plot uses mathtext on purpose; the legend's star is the plain "*" marker)
 _RC = {"svg.hashsalt": "ajcli", "svg.fonttype": "none", "text.parse_math": False, "font.size": 8, "axes.grid": True,
        "grid.alpha": 0.3, "axes.titlesize": 9, "legend.fontsize": 7, "figure.dpi": 100,
        "lines.linewidth": 1.2, "axes.formatter.use_mathtext": False, "axes.unicode_minus": True}
@@ -379,7 +380,7 @@ def overview_ratings(gears: Sequence[int], ratings: dict[str, dict[str, list[str
             ax.grid(False)
             ax.set_title(f'"{scenario}"')
         handles = [matplotlib.patches.Patch(color=RATING_COLOURS[lv], label=lv) for lv in levels]
-        fig.legend(handles=handles + [matplotlib.lines.Line2D([], [], linestyle="none", marker="$★$", color="black",
+        fig.legend(handles=handles + [matplotlib.lines.Line2D([], [], linestyle="none", marker="*", color="black",
                                                               label="best")],
                    loc="upper center", ncol=len(levels) + 1, frameon=False)
         return _svg(fig, left=0.14, right=0.99, bottom=0.3, top=0.7, wspace=0.08)
