@@ -32,7 +32,7 @@ from .vehicle import Vehicle, default_vehicle_path, load_vehicle
 if TYPE_CHECKING:
     from .pipeline import GearControl, GearStructure
 
-__all__ = ["main"]
+__all__ = ["main", "run"]
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 #: Default of ``sweep --max-cases``: about two minutes of a 2-core machine (160-230 rows/s).
