@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import scipy.signal
+from numba import njit
 
 __all__ = ["WD_PARAMETERS", "MTVV_WINDOW", "JERK_LOWPASS_HZ", "DELAY_LEVEL", "COMFORT_DEFINITIONS",
            "ComfortMetrics", "residual_mtvv", "wd_transfer_function", "wd_weighting", "frequency_weighted",
@@ -127,12 +128,27 @@ def _filtered(sections: list[tuple[list[float], list[float]]], t: np.ndarray, u:
     """
     dt = float(t[1] - t[0])
     ad, bd, cd, dd, _ = scipy.signal.cont2discrete(_series(sections), dt, method="foh")
-    x = np.zeros(ad.shape[0])
-    bd, cd, dd = bd[:, 0], cd[0], float(dd[0, 0])
+    return _state_space_response(np.ascontiguousarray(ad), np.ascontiguousarray(bd[:, 0]),
+                                 np.ascontiguousarray(cd[0]), float(dd[0, 0]), np.ascontiguousarray(u, dtype=float))
+
+
+@njit(cache=True)
+def _state_space_response(ad: np.ndarray, bd: np.ndarray, cd: np.ndarray, dd: float, u: np.ndarray) -> np.ndarray:
+    """y[k] = cd x[k] + dd u[k], x[k+1] = ad x[k] + bd u[k] from rest (compiled: a loop over samples)."""
+    n = ad.shape[0]
+    x, new = np.zeros(n), np.empty(n)
     out = np.empty(u.size)
-    for k, uk in enumerate(u.tolist()):
-        out[k] = cd @ x + dd * uk
-        x = ad @ x + bd * uk
+    for k in range(u.size):
+        y = dd * u[k]
+        for i in range(n):
+            y += cd[i] * x[i]
+        out[k] = y
+        for i in range(n):
+            v = bd[i] * u[k]
+            for j in range(n):
+                v += ad[i, j] * x[j]
+            new[i] = v
+        x[:] = new
     return out
 
 

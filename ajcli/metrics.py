@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from numba import njit
 
 from .errors import DesignError
 
@@ -106,21 +107,29 @@ TURN_FRACTION = 0.05
 
 def turning_points(y: np.ndarray, threshold: float) -> np.ndarray:
     """Indices of the alternating extrema of ``y`` that retrace by more than ``threshold``."""
-    points: list[int] = []
-    extreme, rising = 0, None
+    return _turning_points(np.ascontiguousarray(y, dtype=float), float(threshold))
+
+
+@njit(cache=True)
+def _turning_points(y: np.ndarray, threshold: float) -> np.ndarray:
+    """:func:`turning_points`, compiled: a sample-by-sample scan (the metrics' inner loop)."""
+    points = np.empty(y.size, dtype=np.int64)
+    count, extreme, rising = 0, 0, -1          # rising: -1 not yet known, 0 falling, 1 rising
     for i in range(1, y.size):
-        if rising is None:
+        if rising == -1:
             if abs(y[i] - y[0]) > threshold:
-                rising = y[i] > y[0]
-                points.append(0)
+                rising = 1 if y[i] > y[0] else 0
+                points[count] = 0
+                count += 1
                 extreme = i
             continue
-        if (y[i] > y[extreme]) == rising and y[i] != y[extreme]:
+        if (y[i] > y[extreme]) == (rising == 1) and y[i] != y[extreme]:
             extreme = i
         elif abs(y[i] - y[extreme]) > threshold:
-            points.append(extreme)
-            rising, extreme = not rising, i
-    return np.array(points[1:], dtype=int)      # the start and the unfinished last swing are no turns
+            points[count] = extreme
+            count += 1
+            rising, extreme = 1 - rising, i
+    return points[1:max(count, 1)].copy()      # the start and the unfinished last swing are no turns
 
 
 def decay_rate(t: np.ndarray, y: np.ndarray, floor: float = 0.0) -> float | None:

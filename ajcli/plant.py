@@ -54,9 +54,11 @@ class Plant:
     @classmethod
     def build(cls, vehicle: Vehicle, gears) -> Plant:
         """The plant of ``vehicle`` in each of ``gears`` (one case per entry)."""
-        lines = [linear_driveline(vehicle, int(g)) for g in gears]
-        a = np.stack([_linear_matrices(dl)[0] for dl in lines])
-        b = np.stack([_linear_matrices(dl)[1] for dl in lines])
+        per_gear = {g: linear_driveline(vehicle, g) for g in dict.fromkeys(int(g) for g in gears)}
+        matrices = {g: _linear_matrices(dl) for g, dl in per_gear.items()}      # once per gear, not per case
+        lines = [per_gear[int(g)] for g in gears]
+        a = np.stack([matrices[int(g)][0] for g in gears])
+        b = np.stack([matrices[int(g)][1] for g in gears])
         return cls(vehicle, np.asarray(gears, dtype=int), a, b,
                    np.stack([dl.inertias for dl in lines]), np.stack([dl.ratios for dl in lines]),
                    np.stack([dl.stiffness for dl in lines]), np.stack([dl.damping for dl in lines]),

@@ -17,6 +17,7 @@ of one vehicle and scenario advance together as arrays. Per ECU sample T0:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,7 +34,7 @@ from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
-__all__ = ["INITIAL_SPEED", "MAX_STEP", "Case", "Trace", "trace_metrics", "rate_limited", "simulate",
+__all__ = ["INITIAL_SPEED", "MAX_STEP", "CHUNK_CASES", "kernel_chunks", "Case", "Trace", "trace_metrics", "rate_limited", "simulate",
            "slowest_shuffle_period", "run_length", "window_start"]
 
 #: Vehicle speed when the load change starts (m/s).
@@ -101,6 +102,29 @@ class Case:
         tau_act = self.actuator_dead_time if self.design_actuator_dead_time is None \
             else self.design_actuator_dead_time
         return Ecu(sample_time, tau_ms, tau_act)
+
+
+#: Cases per work item of the kernel: its lanes pay off up to a few dozen cases of a group, the
+#: traces of an item stay small (about 160 KB per case), and a sweep of a few hundred cases
+#: still makes enough items to keep every worker busy.
+CHUNK_CASES = 32
+
+
+def kernel_chunks(cases: Sequence[Case], sample_time: float, size: int = CHUNK_CASES) -> list[tuple[Case, ...]]:
+    """``cases`` cut into work items of at most ``size`` cases, sized for the kernel.
+
+    Cases that share a gear and the fractional parts of their dead times (one group
+    of the kernel, the same matrix exponentials) are put next to each other. The
+    items do not depend on the number of workers, so neither do the results (a
+    case's last bits may depend on the batch it is simulated in: padded histories).
+    The order of the cases changes: key the results by case.
+    """
+    def group(case: Case) -> tuple:
+        return (case.gear, whole_and_fraction(case.measurement_dead_time, sample_time)[1],
+                whole_and_fraction(case.actuator_dead_time, sample_time)[1])
+
+    ordered = sorted(cases, key=group)
+    return [tuple(ordered[i:i + size]) for i in range(0, len(ordered), size)]
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from .metrics import METRIC_NAMES
 from .pipeline import select_gears
 from .ploop import detailed_margin, sampled_radius
 from . import strategies
-from .simulation import Case, simulate, trace_metrics
+from .simulation import Case, kernel_chunks, simulate, trace_metrics
 from .structure import gear_structure
 from .vehicle import Scenario, Vehicle
 
@@ -199,14 +199,14 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     by_case = {}
     with open_executor(jobs, scheduler) as executor:
         for sc in chosen:
-            # one chunk per worker: the cases of a chunk are simulated as one batch
-            metrics = []
-            work = [(vehicle, chunk, sc, models) for chunk in split(cases, executor.workers)]
-            for chunk_metrics in executor.map(_simulate_chunk, work):
-                metrics.extend(chunk_metrics)
+            # chunks sized for the kernel; each comes back as metrics only (memory flat in the cases)
+            chunks = kernel_chunks(cases, ecu.sample_time)
+            by_case[sc.name] = {}
+            for chunk, chunk_metrics in zip(chunks, executor.map(_simulate_chunk, [(vehicle, c, sc, models)
+                                                                                     for c in chunks])):
+                by_case[sc.name].update(zip(chunk, chunk_metrics))
                 if progress:
                     progress(len(chunk_metrics))
-            by_case[sc.name] = dict(zip(cases, metrics))
         radii = [r for part in executor.map(_analyse_chunk, [(vehicle, c) for c in split(triples, executor.workers)])
                  for r in part]
     rows = []

@@ -1,9 +1,10 @@
-"""How long `ajcli design` takes on the bundled 8-gear vehicle: JSON only, and the full report.
+"""How long the command line takes: start-up, and `ajcli design` of the bundled 8-gear vehicle.
 
-Run: python benchmarks/design_speed.py [--repeat N]
-Prints the wall time of the whole command (a fresh process each time, as a user
-or CI runs it) for --format json and for --format html,pdf,json, and the stages
-inside one process.
+Run: python benchmarks/design_speed.py [--repeat N] [--reports]
+Prints the wall time of whole commands (a fresh process each time, as a user or CI
+runs them): `ajcli --help`, `ajcli check`, `ajcli design --format json` (and with
+--reports the HTML and PDF report too, about 40 s more), then the stages of a
+design inside one process.
 """
 
 from __future__ import annotations
@@ -19,8 +20,16 @@ import time
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--reports", action="store_true", help="also time --format html,pdf,json")
     args = parser.parse_args()
-    for formats in ("json", "html,pdf,json"):
+    for command in (["--help"], ["check", "vehicles/p2-sedan-8at.toml"]):
+        times = []
+        for _ in range(args.repeat):
+            start = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "ajcli", *command], check=True, stdout=subprocess.DEVNULL)
+            times.append(time.perf_counter() - start)
+        print(f"ajcli {' '.join(command)}: best {min(times):.2f} s over {len(times)} runs (fresh process each)")
+    for formats in ("json", "html,pdf,json") if args.reports else ("json",):
         times = []
         with tempfile.TemporaryDirectory() as out:
             for _ in range(args.repeat):

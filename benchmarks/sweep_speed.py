@@ -1,26 +1,59 @@
-"""Speed of the reference sweep against a straightforward per-case loop.
+"""Load changes per second: the sweep in one process, against baselines measured in the same run.
 
-Run: python benchmarks/sweep_speed.py [--jobs N] [--loop-cases N]
+Run: python benchmarks/sweep_speed.py [--loop-cases N] [--no-scaling]
 
-The reference sweep: the bundled 8-gear vehicle, --tau-ms 0:100:5 (21 dead times,
-168 dead-time cases per strategy, 2 s of simulated time each, detailed plant).
-The per-case loop simulates one p_feedback case at a time the obvious way: the
-ECU in Python, scipy's solve_ivp between samples on the same plant equations.
+Prints, each with wall time and CPU time of this process (on a machine shared with
+other work the CPU time is the steadier per-core figure; ratios are taken in the
+same run):
+
+1. the first run after an install: the kernel's compile into an empty numba cache,
+   then the same run with the cache warm (fresh processes);
+2. the reference sweeps in one process (jobs=1): the sedan (8 gears) and the SUV
+   (7 gears), --tau-ms 0:100:5, the file's scenario, every strategy: load changes
+   per second = simulated cases / time, all of sweep() included (designs,
+   simulation, metrics, the sampled-loop analysis of every row);
+3. the compiled kernel against the same loop in numpy (simulate(compiled=False))
+   on the sedan's reference cases of two gears;
+4. the per-case loop the obvious way (the ECU in Python, solve_ivp between samples,
+   one p_feedback case at a time) against the sweep's time per case;
+5. a 1,008-case sweep with 1 and 2 processes.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
-import numpy as np
-from scipy.integrate import solve_ivp
+# one BLAS thread, as the ajcli command sets it (ajcli/__main__.py): the matrices are small
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
 
-from ajcli import default_vehicle_path, load_vehicle
-from ajcli.executor import default_jobs
-from ajcli.plant import Plant
-from ajcli.simulation import INITIAL_SPEED
-from ajcli.sweeps import sweep, sweep_cases
+import numpy as np  # noqa: E402
+from scipy.integrate import solve_ivp  # noqa: E402
+
+from ajcli import default_vehicle_path, load_vehicle  # noqa: E402
+from ajcli.plant import Plant  # noqa: E402
+from ajcli.simulation import INITIAL_SPEED, simulate  # noqa: E402
+from ajcli.structure import gear_structure  # noqa: E402
+from ajcli.sweeps import sweep, sweep_cases  # noqa: E402
+
+SUV = os.path.join(os.path.dirname(__file__), "..", "vehicles", "p2-suv-7at-lash.toml")
+REFERENCE_TAUS = [i * 0.005 for i in range(21)]          # --tau-ms 0:100:5
+
+
+class Clock:
+    """Wall and CPU seconds of a block."""
+
+    def __enter__(self):
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall, self.cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
 
 
 def per_case_loop(vehicle, gear: int, tau_ms: float, tau_act: float, gain: float) -> float:
@@ -43,29 +76,74 @@ def per_case_loop(vehicle, gear: int, tau_ms: float, tau_act: float, gain: float
     return time.perf_counter() - start
 
 
+def first_run() -> None:
+    """A small design-sized simulation in a fresh process: empty numba cache, then warm."""
+    code = ("import time; t = time.perf_counter(); import ajcli; from ajcli.simulation import Case, simulate; "
+            "from ajcli.structure import gear_structure; v = ajcli.load_vehicle(ajcli.default_vehicle_path()); "
+            "simulate(v, [Case(1, s, 0.01, 0.008, 30.0) for s in ('none', 'p_feedback', 'compensated')], "
+            "v.scenarios[0], {1: gear_structure(v, 1).three_mass}); print(time.perf_counter() - t)")
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        cold, warm = (float(subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True,
+                                           text=True).stdout) for _ in range(2))
+    print(f"1. first run after an install (3 cases, fresh process): {cold:.1f} s with an empty numba cache "
+          f"(the kernel compiles once), {warm:.1f} s warm")
+
+
+def reference_sweep(path, label: str) -> float:
+    vehicle = load_vehicle(path)
+    sweep(vehicle, measurement_dead_times=REFERENCE_TAUS[:2], gears=[vehicle.gears[0]], jobs=1)     # warm-up
+    n = len(sweep_cases(vehicle, REFERENCE_TAUS))
+    with Clock() as c:
+        sweep(vehicle, measurement_dead_times=REFERENCE_TAUS, jobs=1)
+    print(f"2. {label}: {len(vehicle.gears)} gears x 21 dead times, {n} load changes in one process: "
+          f"{c.wall:.2f} s wall ({n / c.wall:.0f}/s), {c.cpu:.2f} s CPU ({n / c.cpu:.0f}/s per core)")
+    return c.cpu / n
+
+
+def kernel_against_numpy() -> None:
+    vehicle = load_vehicle(default_vehicle_path())
+    cases = [c for c in sweep_cases(vehicle, REFERENCE_TAUS) if c.gear in (3, 6)]
+    models = {g: gear_structure(vehicle, g).three_mass for g in (3, 6)}
+    scenario = vehicle.scenarios[0]
+    simulate(vehicle, cases[:2], scenario, models)                                             # warm-up
+    with Clock() as compiled:
+        simulate(vehicle, cases, scenario, models)
+    with Clock() as python:
+        simulate(vehicle, cases, scenario, models, compiled=False)
+    print(f"3. simulate() of {len(cases)} reference cases: compiled {1e3 * compiled.cpu / len(cases):.2f} ms, "
+          f"numpy loop {1e3 * python.cpu / len(cases):.2f} ms CPU per case: {python.cpu / compiled.cpu:.1f} x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--jobs", type=int, default=default_jobs())
-    parser.add_argument("--loop-cases", type=int, default=3)
+    parser.add_argument("--loop-cases", type=int, default=2, help="solve_ivp cases for the baseline")
+    parser.add_argument("--no-scaling", action="store_true", help="skip the 1 vs 2 processes comparison")
     args = parser.parse_args()
+    first_run()
+    per_case = reference_sweep(default_vehicle_path(), "sedan reference sweep")
+    reference_sweep(SUV, "SUV reference sweep (lash, friction, table)")
+    kernel_against_numpy()
     vehicle = load_vehicle(default_vehicle_path())
-    taus = [i * 0.005 for i in range(21)]
-    sweep(vehicle, measurement_dead_times=taus[:2], gears=[1], jobs=1)            # warm-up (imports, caches)
-    start = time.perf_counter()
-    result = sweep(vehicle, measurement_dead_times=taus, jobs=args.jobs)
-    wall = time.perf_counter() - start
-    simulated = len(sweep_cases(vehicle, measurement_dead_times=taus))
-    per_case = wall / simulated
-    print(f"reference sweep: {len(vehicle.gears)} gears x {len(taus)} dead times = {len(result.rows)} rows, "
-          f"{simulated} simulated cases, {wall:.2f} s wall with --jobs {args.jobs} "
-          f"({simulated / wall:.0f} cases/s, {1e3 * per_case:.1f} ms per case)")
-    loop = [per_case_loop(vehicle, 1 + 3 * i % 8, taus[2 + i], vehicle.ecu.actuator_dead_time,
-                          vehicle.controller.feedback_gain) for i in range(args.loop_cases)]
-    if not loop:
-        return
-    mean = float(np.mean(loop))
-    print(f"per-case loop (solve_ivp between samples): {mean:.2f} s per case over {len(loop)} cases")
-    print(f"speed-up: {mean / per_case:.0f}x per case")
+    loop = []
+    for i in range(args.loop_cases):
+        with Clock() as c:
+            per_case_loop(vehicle, 1 + 3 * i % 8, REFERENCE_TAUS[2 + i], vehicle.ecu.actuator_dead_time,
+                          vehicle.controller.feedback_gain)
+        loop.append(c.cpu)
+    if loop:
+        print(f"4. per-case loop (solve_ivp between samples): {np.mean(loop):.2f} s CPU per case; the sedan "
+              f"sweep takes {1e3 * per_case:.2f} ms per case: {np.mean(loop) / per_case:.0f} x")
+    if not args.no_scaling:
+        taus = [i * 0.001 for i in range(31)]
+        n = len(sweep_cases(vehicle, taus, gains=[30.0, 100.0]))
+        walls = {}
+        for jobs in (1, 2):
+            with Clock() as c:
+                sweep(vehicle, measurement_dead_times=taus, gains=[30.0, 100.0], jobs=jobs)
+            walls[jobs] = c.wall
+        print(f"5. {n}-case sweep: {walls[1]:.2f} s with 1 process, {walls[2]:.2f} s with 2: "
+              f"{walls[1] / walls[2]:.2f} x (meaningful on a quiet machine only)")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from ajcli.errors import DesignError
-from ajcli.metrics import is_settling, load_change_metrics
+from ajcli.metrics import is_settling, load_change_metrics, turning_points
 
 T = np.linspace(0.0, 12.0, 12001)
 START = 0.5
@@ -101,3 +101,12 @@ def test_a_response_that_has_not_settled_says_so():
             assert m.settling_time is None
     unstable = load_change_metrics(T, np.exp(T), np.exp(0.5 * T) * np.sin(20 * T), START, 0.0)
     assert not unstable.stable and not unstable.settled and unstable.settling_time is None
+
+
+def test_turning_points_of_a_sampled_cosine():
+    """cos(2 pi k / 40): extremes every 20 samples; the start and the last, unfinished swing are no turns."""
+    k = np.arange(401)
+    y = np.cos(2 * np.pi * k / 40)
+    assert np.array_equal(turning_points(y, 0.5), np.arange(20, 381, 20))
+    assert np.array_equal(turning_points(np.repeat(y, 2), 0.5), np.arange(40, 761, 40))   # plateaus of two
+    assert turning_points(y, 2.5).size == 0 and turning_points(y[:1], 0.1).size == 0

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from ajcli import strategies
 from ajcli.errors import DesignError
 from ajcli.feedback import CompensatedFeedback
 from ajcli.jsonout import dumps
@@ -94,3 +95,22 @@ def test_sweep_all_scenarios(sedan):
     assert {r.scenario for r in every.rows} == {s.name for s in sedan.scenarios}
     assert len(every.rows) == len(sedan.scenarios) * len(one.rows)
     assert [r for r in every.rows if r.scenario == one.scenario] == list(one.rows)
+
+
+def test_sweep_simulates_in_bounded_chunks(sedan, monkeypatch):
+    """Traces live per chunk of at most CHUNK_CASES cases, so a sweep's memory does not grow with its size."""
+    from ajcli import sweeps
+    from ajcli.simulation import CHUNK_CASES
+
+    sizes = []
+    real = sweeps.simulate
+
+    def spy(vehicle, cases, *args, **kwargs):
+        sizes.append(len(cases))
+        return real(vehicle, cases, *args, **kwargs)
+
+    monkeypatch.setattr(sweeps, "simulate", spy)
+    args = dict(measurement_dead_times=[0.001 * i for i in range(20)], gains=[30.0, 100.0], gears=[2])
+    result = sweep(sedan, jobs=1, **args)
+    assert sum(sizes) == len(sweeps.sweep_cases(sedan, **args)) > 2 * CHUNK_CASES
+    assert max(sizes) <= CHUNK_CASES and len(result.rows) == 20 * 2 * len(strategies.names())
