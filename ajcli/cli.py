@@ -203,14 +203,13 @@ def modal(file: str | None, fmt: str, gears: tuple[int, ...]) -> None:
     Example:
       ajcli modal vehicles/p2-suv-7at-lash.toml --format json
     """
-    from .jsonout import dumps
-    from .pipeline import gear_structure, select_gears, vehicle_header
+    from .jsonout import dumps, envelope
+    from .pipeline import gear_structure, select_gears
 
     vehicle = _vehicle(file)
     results = [gear_structure(vehicle, g) for g in select_gears(vehicle, gears)]
     if fmt == "json":
-        click.echo(dumps({"format": 1, "vehicle": vehicle_header(vehicle),
-                          "gears": [r.to_dict() for r in results]}))
+        click.echo(dumps(envelope(vehicle, gears=[r.to_dict() for r in results])))
     else:
         click.echo(f"{vehicle.name} ({vehicle.source})")
         click.echo(_modal_table(results))
@@ -271,16 +270,15 @@ def margin(file: str | None, gains: list[float] | None, safety: float, fmt: str,
     Example:
       ajcli margin vehicles/p2-sedan-8at.toml --gain 30,300,600 --format json
     """
-    from .jsonout import dumps
-    from .pipeline import ecu_header, gear_control, gear_structure, select_gears, vehicle_header
+    from .jsonout import dumps, envelope
+    from .pipeline import ecu_header, gear_control, gear_structure, select_gears
 
     vehicle = _vehicle(file)
     _check_swept(vehicle, None, None, gains)
     results = [gear_control(vehicle, gear_structure(vehicle, g), gains or (), safety)
                for g in select_gears(vehicle, gears)]
     if fmt == "json":
-        click.echo(dumps({"format": 1, "vehicle": vehicle_header(vehicle), "ecu": ecu_header(vehicle),
-                          "gears": [r.to_dict() for r in results]}))
+        click.echo(dumps(envelope(vehicle, ecu=ecu_header(vehicle), gears=[r.to_dict() for r in results])))
         return
     click.echo(f"{vehicle.name} ({vehicle.source})")
     click.echo(f"total dead time tau_ms + tau_act + T0/2 = {1e3 * vehicle.ecu.total_dead_time:.2f} ms")

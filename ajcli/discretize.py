@@ -13,12 +13,15 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-__all__ = ["propagate", "zoh", "split_input", "DelayedInput", "whole_and_fraction", "delayed_input",
+__all__ = ["propagate", "split_input", "DelayedInput", "whole_and_fraction", "delayed_input",
            "p_loop_closed", "spectral_radius"]
 
 
 def propagate(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """``e^{A t}`` and ``int_0^t e^{A v} dv B`` from one matrix exponential."""
+    """``e^{A t}`` and ``int_0^t e^{A v} dv B`` from one matrix exponential.
+
+    At ``t = T0`` this is the zero-order-hold discretisation ``(Ad, Bd)``.
+    """
     b = np.asarray(b, dtype=float)
     vector = b.ndim == 1
     b2 = b[:, None] if vector else b
@@ -29,11 +32,6 @@ def propagate(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.nd
     e = scipy.linalg.expm(aug * t)
     gamma = e[:n, n:]
     return e[:n, :n], (gamma[:, 0] if vector else gamma)
-
-
-def zoh(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretisation: ``Ad = e^{A T}``, ``Bd = int_0^T e^{A v} dv B``."""
-    return propagate(a, b, t)
 
 
 def split_input(a: np.ndarray, b: np.ndarray, t: float, switch: float) -> tuple[np.ndarray, np.ndarray]:
@@ -70,7 +68,7 @@ def whole_and_fraction(tau: float, t: float) -> tuple[int, float]:
 def delayed_input(a: np.ndarray, b: np.ndarray, t: float, tau: float) -> DelayedInput:
     """The modified z-transform of the plant ``(a, b)`` with the input delayed by ``tau``."""
     n, mu = whole_and_fraction(tau, t)
-    ad, bd = zoh(a, b, t)
+    ad, bd = propagate(a, b, t)
     if mu == 0.0:
         return DelayedInput(n, 0.0, ad, np.zeros_like(bd), bd)
     before, after = split_input(a, b, t, mu * t)

@@ -36,9 +36,8 @@ class LinearDriveline:
         c_k and d_k on the output side of each coupling.
     twist_matrix : ndarray, shape (n, n-1)
         G with columns g_k = e_k / r_k - e_{k+1}: twists are ``G.T @ phi``.
-    b_ice, b_em, b_load : ndarray, shape (n,)
-        Where u_ICE, u_EM and the road load torque (counted positive as a
-        resisting torque) act.
+    b_ice, b_em : ndarray, shape (n,)
+        Where u_ICE and u_EM act.
     y_weights : ndarray, shape (n,)
         ``y = y_weights @ omega = omega_em / i_g - omega_vehicle``.
     """
@@ -52,7 +51,6 @@ class LinearDriveline:
     twist_matrix: np.ndarray
     b_ice: np.ndarray
     b_em: np.ndarray
-    b_load: np.ndarray
     y_weights: np.ndarray
 
     @property
@@ -161,7 +159,7 @@ def build_chain(inertias, stiffness, damping, ratios, gear: int = 0,
     return LinearDriveline(
         gear=gear, total_ratio=i_g, ratios=r, inertias=inertias,
         stiffness=np.asarray(stiffness, dtype=float), damping=np.asarray(damping, dtype=float),
-        twist_matrix=g, b_ice=unit[0], b_em=unit[em_index], b_load=-unit[-1],
+        twist_matrix=g, b_ice=unit[0], b_em=unit[em_index],
         y_weights=unit[em_index] / i_g - unit[-1],
     )
 

@@ -21,17 +21,18 @@ observer's, whatever the dead times (the compensation's defining property).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import DesignError
-from .discretize import DelayedInput, delayed_input, propagate, whole_and_fraction, zoh
+from .discretize import DelayedInput, delayed_input, propagate, whole_and_fraction
 from .reduction import ThreeMassModel
 from .vehicle import Ecu
 
 __all__ = ["OBSERVER_DAMPING", "observer_poles", "observer_gain", "MeasuredTimeModel", "CompensatorDesign",
-           "CompensatedFeedback"]
+           "CompensatedFeedback", "CompensatedFeedbackBatch"]
 
 #: The observer damps each mode to at least this ratio.
 OBSERVER_DAMPING = 0.7
@@ -190,58 +191,38 @@ def _pick(hist: np.ndarray, index: np.ndarray) -> np.ndarray:
     return np.take_along_axis(hist, idx[..., None], axis=-1)[..., 0]
 
 
-class CompensatedFeedback:
-    """The EM feedback of the ICE ECU: observer, predictor and P law.
+class CompensatedFeedbackBatch:
+    """The compensated ECU task over one design or a batch of them: buffers, :meth:`step`.
 
     Steps like an ECU task: :meth:`step` takes the (delayed) measurement and the
-    planned ICE torques and returns the EM command; it keeps its own buffers.
-    :meth:`stack` makes one object that steps many designs (gears, dead times,
-    gains) at once with the same code.
+    planned ICE torques and returns the EM command; the object keeps its own
+    buffers. ``design`` may carry a leading case axis (:meth:`CompensatorDesign.stack`,
+    or :meth:`of` a list of controllers): all cases then advance together with the
+    same code. Without a case axis it steps a single controller.
 
     Parameters
     ----------
-    model : ThreeMassModel
-        The design model.
-    ecu : Ecu
-        Sample time and dead times the compensation is designed for.
-    gain : float
-        K (N m per rad/s of y).
-    observer_bandwidth : float
-        rad/s, see :func:`observer_poles`.
-    em_limit : float, optional
-        The ECU clips its command to +-em_limit (and so knows what was applied).
+    design : CompensatorDesign
+        The arrays of the task.
+    unit_equilibrium : ndarray, shape (..., 4)
+        The design model's state at rest per N m of ICE torque (:meth:`reset`).
     """
 
-    def __init__(self, model: ThreeMassModel, ecu: Ecu, gain: float, observer_bandwidth: float = 60.0,
-                 em_limit: float | None = None):
-        self.model, self.ecu, self.gain = model, ecu, float(gain)
-        self.poles = observer_poles(model, observer_bandwidth, ecu.sample_time)
-        self.design = _design(model, ecu, self.gain, self.poles, em_limit)
-        self.bd = zoh(model.A, model.B, ecu.sample_time)[1]
+    def __init__(self, design: CompensatorDesign, unit_equilibrium: np.ndarray):
+        self.design = design
+        self.unit_equilibrium = np.asarray(unit_equilibrium, dtype=float)
         self.reset(0.0)
 
     @classmethod
-    def stack(cls, controllers: list[CompensatedFeedback]) -> CompensatedFeedback:
-        """One controller that advances all ``controllers`` together (state axis 0 = case)."""
-        bank = cls.__new__(cls)
-        bank.model, bank.ecu, bank.gain = None, None, np.array([c.gain for c in controllers])
-        bank.poles = np.stack([c.poles for c in controllers])
-        bank.design = CompensatorDesign.stack([c.design for c in controllers])
-        bank.equilibria = np.stack([c.model.equilibrium(1.0) for c in controllers])
-        return bank
+    def of(cls, controllers: Sequence[CompensatedFeedbackBatch]) -> CompensatedFeedbackBatch:
+        """One batch that advances all ``controllers`` together (axis 0 = controller)."""
+        return cls(CompensatorDesign.stack([c.design for c in controllers]),
+                   np.stack([c.unit_equilibrium for c in controllers]))
 
-    @classmethod
-    def from_design(cls, design: CompensatorDesign, unit_equilibrium: np.ndarray) -> CompensatedFeedback:
-        """A controller that steps ``design`` as given (e.g. read back from an export).
-
-        ``unit_equilibrium`` is the model state at rest per N m of ICE torque
-        (:meth:`reset`). It carries no model, so the analysis methods are unavailable.
-        """
-        ctrl = cls.__new__(cls)
-        ctrl.model, ctrl.ecu, ctrl.gain, ctrl.poles = None, None, np.asarray(design.gain), None
-        ctrl.design, ctrl.equilibria = design, np.asarray(unit_equilibrium, dtype=float)
-        ctrl.reset(0.0)
-        return ctrl
+    @property
+    def gain(self) -> np.ndarray:
+        """K of each case (N m per rad/s of y)."""
+        return self.design.gain
 
     @property
     def plan_length(self) -> int:
@@ -259,7 +240,7 @@ class CompensatedFeedback:
     def reset(self, u_ice0: float | np.ndarray, batch: tuple[int, ...] = ()) -> None:
         """Start at rest: the model in equilibrium under ``u_ice0``, no EM torque."""
         d = self.design
-        unit = self.model.equilibrium(1.0) if self.model is not None else self.equilibria
+        unit = self.unit_equilibrium
         batch = batch or d.gain.shape
         u0 = np.broadcast_to(np.asarray(u_ice0, dtype=float), batch)
         self.xi = u0[..., None] * unit
@@ -310,7 +291,7 @@ class CompensatedFeedback:
         return u
 
     def tapped_form(self, reference: np.ndarray, u_ice0: np.ndarray):
-        """This (stacked) controller in the simulation kernel's tapped linear form (kernel.py).
+        """This batch (with a case axis) in the simulation kernel's tapped linear form (kernel.py).
 
         :meth:`step` rewritten with the state ``q = [xi, window]`` (8):
         ``u = clip(gain (rho - C q))`` with ``C q = c e_horizon xi + c window``, and
@@ -339,14 +320,43 @@ class CompensatedFeedback:
             gain=np.asarray(d.gain, float), reference=np.asarray(reference, float), dy=np.zeros(n),
             limit=np.asarray(d.em_limit, float), a=a, by=np.concatenate([d.observer_gain, zero], 1),
             bu=np.concatenate([zero, d.em_step], 1), c=np.concatenate([np.einsum("ni,nij->nj", c, eh), c], 1),
-            q0=np.concatenate([u0[:, None] * self.equilibria, window0], 1),
+            q0=np.concatenate([u0[:, None] * self.unit_equilibrium, window0], 1),
             u_lags=np.stack([d.em_n + 1, d.em_n], 1).astype(np.int64),
             u_taps=np.stack([stacked(d.em_before), stacked(d.em_after)], 1),
             ice_lags=np.stack([d.ice_n + 1, d.ice_n, np.zeros(n, int)], 1).astype(np.int64),
             ice_taps=np.stack([stacked(d.ice_before), stacked(d.ice_after), np.concatenate([zero, d.ice_step], 1)],
                               1))
 
-    # ------------------------------------------------------------------ analysis
+
+
+class CompensatedFeedback(CompensatedFeedbackBatch):
+    """The EM feedback of the ICE ECU: observer, predictor and P law, designed for one case.
+
+    A batch of one (no case axis) that also keeps its design model and offers the
+    analysis of the loop; :meth:`CompensatedFeedbackBatch.of` steps many of them
+    (gears, dead times, gains) together.
+
+    Parameters
+    ----------
+    model : ThreeMassModel
+        The design model.
+    ecu : Ecu
+        Sample time and dead times the compensation is designed for.
+    gain : float
+        K (N m per rad/s of y).
+    observer_bandwidth : float
+        rad/s, see :func:`observer_poles`.
+    em_limit : float, optional
+        The ECU clips its command to +-em_limit (and so knows what was applied).
+    """
+
+    def __init__(self, model: ThreeMassModel, ecu: Ecu, gain: float, observer_bandwidth: float = 60.0,
+                 em_limit: float | None = None):
+        self.model, self.ecu = model, ecu
+        self.poles = observer_poles(model, observer_bandwidth, ecu.sample_time)
+        self.bd = propagate(model.A, model.B, ecu.sample_time)[1]
+        super().__init__(_design(model, ecu, float(gain), self.poles, em_limit), model.equilibrium(1.0))
+
     def state_feedback_eigenvalues(self) -> np.ndarray:
         """eig(Ad - Bd_EM K C): the loop as if there were no dead time."""
         d = self.design
@@ -398,7 +408,7 @@ def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
     a, b, c = model.A, model.B, np.ravel(model.C)
     t, tau_ms, tau_act = ecu.sample_time, ecu.measurement_dead_time, ecu.actuator_dead_time
     plant = MeasuredTimeModel.build(a, b, c, ecu)
-    ad, bd = zoh(a, b, t)
+    ad, bd = propagate(a, b, t)
     e_horizon, _ = propagate(a, b[:, 0], tau_ms + tau_act)
     e_act, _ = propagate(a, b[:, 0], tau_act)
     n_act, mu_act = whole_and_fraction(tau_act, t)

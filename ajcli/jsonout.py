@@ -8,7 +8,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plain", "dumps"]
+__all__ = ["FORMAT", "plain", "vehicle_header", "envelope", "dumps"]
+
+#: The format of the JSON documents ajcli writes (results.json, modal, margin, sweep.json).
+FORMAT = 1
 
 
 def plain(value: Any) -> Any:
@@ -31,6 +34,26 @@ def plain(value: Any) -> Any:
         value = float(value)
         return value if math.isfinite(value) else None
     return value
+
+
+def vehicle_header(vehicle: Any) -> dict:
+    """The ``vehicle`` entry of every JSON document: the vehicle's name and the file it came from."""
+    return {"name": vehicle.name, "file": vehicle.source}
+
+
+def envelope(vehicle: Any, **sections: Any) -> dict:
+    """Every JSON document ajcli writes about a vehicle: the common head, then ``sections`` in order.
+
+    results.json, ``ajcli modal/margin --format json`` and sweep.json all start with
+    ``{"format": 1, "ajcli_version": ..., "vehicle": {"name": ..., "file": ...}}``.
+
+    >>> from types import SimpleNamespace
+    >>> doc = envelope(SimpleNamespace(name="sedan", source="s.toml"), rows=[])
+    >>> list(doc), doc["vehicle"]
+    (['format', 'ajcli_version', 'vehicle', 'rows'], {'name': 'sedan', 'file': 's.toml'})
+    """
+    from . import __version__
+    return {"format": FORMAT, "ajcli_version": __version__, "vehicle": vehicle_header(vehicle), **sections}
 
 
 def dumps(value: Any) -> str:

@@ -14,6 +14,7 @@ from .errors import DesignError, design_step
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
 from .executor import parallel_map
+from .jsonout import envelope
 from .export.cost import PRECISIONS, StepCost, step_cost
 from .rating import Rating, Recommendation, rate, recommend
 from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid,
@@ -25,7 +26,7 @@ from .structure import GearStructure, gear_structure
 from .vehicle import Scenario, Vehicle
 
 __all__ = ["GearStructure", "GearControl", "GearDesign", "DesignResult", "CompensatedSummary", "design",
-           "gear_structure", "gear_control", "compensated_summary", "select_gears", "vehicle_header",
+           "gear_structure", "gear_control", "compensated_summary", "select_gears",
            "ecu_header", "linear_verdicts", "bode_frequencies", "scenario_header"]
 
 
@@ -45,11 +46,6 @@ def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ..
         raise DesignError(f"gear {missing[0]} does not exist: {vehicle.source or vehicle.name} "
                           f"has gears 1 to {len(vehicle.gears)}")
     return tuple(chosen)
-
-
-def vehicle_header(vehicle: Vehicle) -> dict:
-    """results.json ``vehicle``."""
-    return {"name": vehicle.name, "file": vehicle.source}
 
 
 def scenario_header(vehicle: Vehicle, scenario: Scenario) -> dict:
@@ -187,13 +183,11 @@ class DesignResult:
 
     def to_dict(self) -> dict:
         """results.json, format 1."""
-        from . import __version__
-        return {"format": 1, "ajcli_version": __version__, "vehicle": vehicle_header(self.vehicle),
-                "ecu": ecu_header(self.vehicle),
-                "controller": dataclasses.asdict(self.vehicle.controller),
-                "strategies": {s.name: s.definition for s in strategies.strategies()},
-                "scenarios": [scenario_header(self.vehicle, sc) for sc in self.vehicle.scenarios],
-                "gears": [g.to_dict() for g in self.gears]}
+        return envelope(self.vehicle, ecu=ecu_header(self.vehicle),
+                        controller=dataclasses.asdict(self.vehicle.controller),
+                        strategies={s.name: s.definition for s in strategies.strategies()},
+                        scenarios=[scenario_header(self.vehicle, sc) for sc in self.vehicle.scenarios],
+                        gears=[g.to_dict() for g in self.gears])
 
 
 def _analyse_gear(job: tuple[Vehicle, int]) -> tuple[GearControl, CompensatedSummary, LoopResponse]:

@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from .feedback import CompensatedFeedback
+from .feedback import CompensatedFeedback, CompensatedFeedbackBatch
 from .feedforward import Feedforward, fit_transition
 from .reduction import ThreeMassModel
 from .vehicle import Scenario, Vehicle
@@ -234,7 +234,7 @@ class CompensatedBatch:
         self.ice = np.array([p.ice_torque for p in plans])
         self.reference = np.array([p.reference for p in plans])
         ecus = [c.design_ecu(t0) for c in cases]
-        self.bank = CompensatedFeedback.stack([
+        self.bank = CompensatedFeedbackBatch.of([
             CompensatedFeedback(context.models[c.gear], ecu, c.gain, ctrl.observer_bandwidth, ctrl.em_torque_limit)
             for c, ecu in zip(cases, ecus)])
         self.bank.reset(self.ice[:, 0])

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 
 from .errors import DesignError
 from .executor import open_executor, split
+from .jsonout import envelope
 from .metrics import METRIC_NAMES
 from .pipeline import select_gears
 from .ploop import detailed_margin, sampled_radius
@@ -72,9 +73,8 @@ class SweepResult:
     rows: tuple[SweepRow, ...]
 
     def to_dict(self) -> dict:
-        """``{"format": 1, "rows": [...]}`` plus what was swept."""
-        return {"format": 1, "vehicle": {"name": self.vehicle.name, "file": self.vehicle.source},
-                "mode": self.mode, "scenario": self.scenario, "rows": [r.to_dict() for r in self.rows]}
+        """sweep.json: the common head (jsonout.envelope), what was swept and the rows."""
+        return envelope(self.vehicle, mode=self.mode, scenario=self.scenario, rows=[r.to_dict() for r in self.rows])
 
     def columns(self) -> dict[str, list]:
         """A pandas-free table: column name -> values, in row order."""

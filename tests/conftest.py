@@ -1,17 +1,12 @@
-"""Shared fixtures: the bundled vehicles and a helper that edits a vehicle file's text."""
+"""Shared fixtures: the bundled vehicles and builders of edited vehicles (from tests/references.py)."""
 
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
-
 import pytest
 
 from ajcli.vehicle import load_vehicle, parse_vehicle
-
-ROOT = Path(__file__).resolve().parents[1]
-SEDAN = ROOT / "vehicles" / "p2-sedan-8at.toml"
-SUV = ROOT / "vehicles" / "p2-suv-7at-lash.toml"
+from references import SEDAN, SUV, edited
 
 
 @pytest.fixture(scope="session")
@@ -27,12 +22,6 @@ def sedan():
 @pytest.fixture(scope="session")
 def suv():
     return load_vehicle(SUV)
-
-
-def edited(text: str, old: str, new: str) -> str:
-    """``text`` with the single occurrence of ``old`` replaced; fails loudly if absent."""
-    assert text.count(old) == 1, f"{old!r} occurs {text.count(old)} times"
-    return text.replace(old, new)
 
 
 @pytest.fixture

@@ -67,3 +67,14 @@ def test_importing_ajcli_changes_nothing_global():
     lazy = subprocess.run([sys.executable, "-c", "import ajcli, sys; print('numpy' in sys.modules)"],
                           capture_output=True, text=True, check=True, env=env)
     assert lazy.stdout.strip() == "False"            # ajcli --version needs no numerics
+
+
+def test_no_test_module_imports_another():
+    """Shared references live in tests/references.py; conftest only provides fixtures."""
+    offenders = []
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
+            offenders += [f"{path.name}: {n}" for n in names if n == "conftest" or n.startswith("test_")]
+    assert not offenders

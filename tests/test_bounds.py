@@ -7,7 +7,7 @@ from ajcli.bounds import BOUNDS, bound_for, bounds_table
 from ajcli.errors import MAX_PROBLEMS_SHOWN, VehicleFileError
 from ajcli.vehicle import load_vehicle, parse_vehicle
 
-from conftest import ROOT, SEDAN, SUV, edited
+from references import ROOT, SEDAN, SUV, edited
 
 
 def refused(text: str) -> list[tuple[str, str]]:

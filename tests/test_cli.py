@@ -8,7 +8,7 @@ from click.testing import CliRunner
 from ajcli import __version__
 from ajcli.cli import main
 
-from conftest import SEDAN, SUV, edited
+from references import SEDAN, SUV, edited
 
 
 @pytest.fixture

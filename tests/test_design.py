@@ -8,7 +8,7 @@ from ajcli.pipeline import design
 from ajcli.jsonout import dumps
 from ajcli.vehicle import parse_vehicle
 
-from conftest import SUV, edited
+from references import SUV, edited
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from ajcli.discretize import delayed_input, p_loop_closed, spectral_radius, whole_and_fraction, zoh
+from ajcli.discretize import delayed_input, p_loop_closed, spectral_radius, whole_and_fraction, propagate
 from ajcli.reduction import ThreeMassModel
 
 MODEL = ThreeMassModel(J1=0.2, J2=0.18, J3=200.0, c1=2500.0, d1=3.5, c2=5000.0, d2=30.0, ig=9.0)
@@ -55,7 +55,7 @@ def test_whole_and_fraction_is_robust_to_rounding():
 
 
 def test_zoh_of_an_integrator():
-    ad, bd = zoh(np.zeros((1, 1)), np.ones(1), 0.5)
+    ad, bd = propagate(np.zeros((1, 1)), np.ones(1), 0.5)
     assert ad[0, 0] == 1.0 and bd[0] == pytest.approx(0.5)
 
 

@@ -34,7 +34,7 @@ from ajcli.simulation import Case, Trace, simulate
 from ajcli.structure import gear_structure
 from ajcli.vehicle import Vehicle, load_vehicle
 
-from conftest import ROOT, SEDAN, SUV
+from references import ROOT, SEDAN, SUV
 
 FRACTIONAL = ROOT / "tests" / "data" / "p2-compact-6dct-fractional.toml"
 VEHICLES = {"sedan": SEDAN, "suv": SUV, "fractional": FRACTIONAL}

@@ -6,8 +6,8 @@ import scipy.linalg
 from numpy.testing import assert_allclose
 
 from ajcli.discretize import p_loop_closed, spectral_radius
-from ajcli.discretize import zoh
-from ajcli.feedback import CompensatedFeedback, MeasuredTimeModel, observer_gain, observer_poles
+from ajcli.discretize import propagate
+from ajcli.feedback import CompensatedFeedback, CompensatedFeedbackBatch, MeasuredTimeModel, observer_gain, observer_poles
 from ajcli.structure import gear_structure
 from ajcli.vehicle import Ecu
 
@@ -32,7 +32,7 @@ def test_observer_gain_places_the_poles(vehicle, request):
     for gear in (1, len(v.gears)):
         model = gear_structure(v, gear).three_mass
         for t0 in (0.001, v.ecu.sample_time):
-            ad = zoh(model.A, model.B, t0)[0]
+            ad = propagate(model.A, model.B, t0)[0]
             c = np.ravel(model.C)
             poles = observer_poles(model, v.controller.observer_bandwidth, t0)
             gain = observer_gain(ad, c, poles)
@@ -138,7 +138,7 @@ def test_stacked_steps_equal_single_steps(sedan):
     specs = [(1, Ecu(0.001, 0.004, 0.0025), 80.0), (5, Ecu(0.001, 0.0123, 0.0), 30.0),
              (8, Ecu(0.001, 0.0, 0.0071), 150.0)]
     singles = [CompensatedFeedback(gear_structure(sedan, g).three_mass, e, k, em_limit=40.0) for g, e, k in specs]
-    bank = CompensatedFeedback.stack(singles)
+    bank = CompensatedFeedbackBatch.of(singles)
     u0 = np.array([0.0, 50.0, 100.0])
     bank.reset(u0)
     for s, u in zip(singles, u0):

@@ -5,7 +5,7 @@ from numpy.testing import assert_allclose
 from ajcli.driveline import build_chain, linear_driveline
 from ajcli.modal import modal_analysis
 
-from test_driveline import stiffness_by_hand
+from references import stiffness_by_hand
 
 
 def independent_frequencies_hz(dl):

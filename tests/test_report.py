@@ -16,7 +16,7 @@ from ajcli.report.render import html_to_pdf
 from ajcli.sweeps import sweep
 from ajcli.vehicle import parse_vehicle
 
-from conftest import ROOT, SEDAN, edited
+from references import ROOT, SEDAN, edited
 
 NASTY = '<script>alert("x")</script> & Co'
 
@@ -167,7 +167,7 @@ def test_target_cost_block(html, result):
 # ------------------------------------------------------------------ the findings of issue 14, one test each
 from ajcli.report import view  # noqa: E402
 from ajcli.report.plots import log_ticks  # noqa: E402
-from conftest import SUV  # noqa: E402
+from references import SUV  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from ajcli.structure import gear_structure
 from ajcli.sweeps import sweep, sweep_cases
 from ajcli.vehicle import Scenario
 
-from conftest import SEDAN
+from references import SEDAN
 
 
 class DelayedCopy:

@@ -5,7 +5,7 @@ import pytest
 from ajcli.errors import VehicleFileError
 from ajcli.vehicle import COUPLING_NAMES, DEFAULT_SCENARIOS, default_vehicle_path, load_vehicle, parse_vehicle
 
-from conftest import SUV, edited
+from references import SUV, edited
 
 
 def problems(vehicle_from, *replacements):

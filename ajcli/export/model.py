@@ -4,7 +4,7 @@
 gear exactly as ``ajcli design`` does and samples each scenario's feedforward
 at the ECU rate. The writers (json, mat, c) only format this model; the
 readers turn a file back into it, and :func:`rebuild_controller` turns a gear
-back into a :class:`~ajcli.feedback.CompensatedFeedback` that steps like the
+back into a :class:`~ajcli.feedback.CompensatedFeedbackBatch` that steps like the
 original.
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DesignError
-from ..feedback import CompensatedFeedback, CompensatorDesign
+from ..feedback import CompensatedFeedback, CompensatedFeedbackBatch, CompensatorDesign
 from ..structure import gear_structure
 from ..vehicle import Controller, Ecu, Scenario, Vehicle
 from .schedule import scenario_schedule
@@ -197,12 +197,12 @@ def _table(vehicle: Vehicle, scenario: Scenario, gear: int, model, cf: Compensat
                          s.ice_torque, s.reference)
 
 
-def rebuild_controller(*gears: GearExport) -> CompensatedFeedback:
+def rebuild_controller(*gears: GearExport) -> CompensatedFeedbackBatch:
     """A controller that steps the exported arrays of ``gears`` (e.g. read back from a file).
 
     One gear: a single controller; several: one batch whose axis 0 runs over them.
     """
     if len(gears) == 1:
-        return CompensatedFeedback.from_design(gears[0].design, gears[0].equilibrium)
-    return CompensatedFeedback.from_design(CompensatorDesign.stack([g.design for g in gears]),
-                                           np.stack([g.equilibrium for g in gears]))
+        return CompensatedFeedbackBatch(gears[0].design, gears[0].equilibrium)
+    return CompensatedFeedbackBatch(CompensatorDesign.stack([g.design for g in gears]),
+                                    np.stack([g.equilibrium for g in gears]))

@@ -1,0 +1,31 @@
+"""What several test modules share: the bundled vehicle files, a text editor for them, and
+references built by hand (not by ajcli). Test modules import from here, never from each other
+or from conftest (which only turns these into fixtures)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SEDAN = ROOT / "vehicles" / "p2-sedan-8at.toml"
+SUV = ROOT / "vehicles" / "p2-suv-7at-lash.toml"
+
+
+def edited(text: str, old: str, new: str) -> str:
+    """``text`` with the single occurrence of ``old`` replaced; fails loudly if absent."""
+    assert text.count(old) == 1, f"{old!r} occurs {text.count(old)} times"
+    return text.replace(old, new)
+
+
+def stiffness_by_hand(c, r):
+    """K from the potential energy 1/2 sum c_k (phi_k / r_k - phi_{k+1})^2, entry by entry."""
+    n = len(c) + 1
+    k = np.zeros((n, n))
+    for i, (ci, ri) in enumerate(zip(c, r)):
+        k[i, i] += ci / ri ** 2
+        k[i, i + 1] -= ci / ri
+        k[i + 1, i] -= ci / ri
+        k[i + 1, i + 1] += ci
+    return k
