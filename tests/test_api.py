@@ -78,3 +78,23 @@ def test_no_test_module_imports_another():
                 [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
             offenders += [f"{path.name}: {n}" for n in names if n == "conftest" or n.startswith("test_")]
     assert not offenders
+
+
+def _documented_keys(section: str) -> set[str]:
+    """The backticked keys in the first column of a table under ``## section`` of docs/results-json.md."""
+    text = (Path(__file__).parents[1] / "docs" / "results-json.md").read_text()
+    body = text.split(f"## {section}\n", 1)[1].split("\n## ", 1)[0]
+    keys = set()
+    for line in body.splitlines():
+        if line.startswith("| `"):
+            keys |= {k.strip(" `") for k in line.split("|")[1].split(",")}
+    return keys
+
+
+def test_results_json_is_documented(sedan):
+    from ajcli.jsonout import dumps
+    data = json.loads(dumps(ajcli.design(sedan, gears=[1], jobs=1).to_dict()))
+    message = "document the key in docs/results-json.md"
+    assert _documented_keys("The envelope") | _documented_keys("Top level of results.json") == set(data), message
+    assert _documented_keys("Per gear") == set(data["gears"][0]), message
+    assert {"frequency", "phase_margin_deg", "delay"} == set(data["gears"][0]["p_control"]["crossovers"][0])
