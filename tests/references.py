@@ -29,3 +29,34 @@ def stiffness_by_hand(c, r):
         k[i + 1, i] -= ci / ri
         k[i + 1, i + 1] += ci
     return k
+
+
+def toml_text(data: dict) -> str:
+    """A small TOML writer for the test's edited files (tables, arrays of tables, scalars, lists)."""
+    def scalar(v) -> str:
+        if isinstance(v, bool):
+            return str(v).lower()
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(scalar(x) for x in v) + "]"
+        return repr(v)
+
+    out: list[str] = []
+
+    def emit(table: dict, path: str) -> None:
+        for k, v in table.items():
+            if not isinstance(v, dict) and not (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
+                out.append(f"{k} = {scalar(v)}")
+        for k, v in table.items():
+            sub = f"{path}.{k}" if path else k
+            if isinstance(v, dict):
+                out.append(f"\n[{sub}]")
+                emit(v, sub)
+            elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+                for item in v:
+                    out.append(f"\n[[{sub}]]")
+                    emit(item, sub)
+
+    emit(data, "")
+    return "\n".join(out) + "\n"

@@ -16,6 +16,8 @@ import pytest
 from ajcli.errors import VehicleFileError
 from ajcli.vehicle import COUPLING_NAMES, parse_vehicle
 
+from references import toml_text
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "vehicle-format.md"
 SEDAN = ROOT / "vehicles" / "p2-sedan-8at.toml"
@@ -42,37 +44,6 @@ def documented_rows() -> dict[str, dict[str, str]]:
 
 
 ROWS = documented_rows()
-
-
-def toml_text(data: dict) -> str:
-    """A small TOML writer for the test's edited files (tables, arrays of tables, scalars, lists)."""
-    def scalar(v) -> str:
-        if isinstance(v, bool):
-            return str(v).lower()
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        if isinstance(v, list):
-            return "[" + ", ".join(scalar(x) for x in v) + "]"
-        return repr(v)
-
-    out: list[str] = []
-
-    def emit(table: dict, path: str) -> None:
-        for k, v in table.items():
-            if not isinstance(v, dict) and not (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
-                out.append(f"{k} = {scalar(v)}")
-        for k, v in table.items():
-            sub = f"{path}.{k}" if path else k
-            if isinstance(v, dict):
-                out.append(f"\n[{sub}]")
-                emit(v, sub)
-            elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-                for item in v:
-                    out.append(f"\n[[{sub}]]")
-                    emit(item, sub)
-
-    emit(data, "")
-    return "\n".join(out) + "\n"
 
 
 def sedan() -> dict:

@@ -22,8 +22,7 @@ from hypothesis import strategies as st
 import ajcli.jsonout
 from ajcli.cli import main
 
-from conftest import SEDAN
-from test_docs import toml_text
+from references import SEDAN, toml_text
 
 EXAMPLES = 250
 

@@ -13,7 +13,7 @@ import pytest
 
 from ajcli import interrupts
 
-from conftest import SEDAN
+from references import SEDAN
 
 
 def _children(pid: int) -> set[int]:
