@@ -142,17 +142,16 @@ def recommend(ratings: Mapping[str, Mapping[str, Rating]], file_gain: float, aff
         return Recommendation(None, None, "unstable", "no strategy settles in every scenario")
     best = min(candidates, key=lambda s: rank(worst[s]))
     rating = worst[best].level
-    scenarios = "every scenario" if len(ratings) > 1 else "the scenario"
-    why = f"best worst-case rating over {scenarios} ({rating})"
+    why = f"best worst case over the scenarios: {rating}"
     if best not in uses_gain:
-        return Recommendation(best, None, rating, f"{why}; it uses no feedback gain")
+        return Recommendation(best, None, rating, f"{why}; uses no feedback gain")
     if best == p_loop and affordable_gain < file_gain:
         return Recommendation(best, _round_down(affordable_gain), rating,
-                              f"{why}; the file's K = {file_gain:g} breaks the {safety_factor:g} x safety factor "
-                              f"of the detailed delay margin, so the largest gain that keeps it; its comfort "
-                              f"was not simulated", gain_simulated=False)
+                              f"{why}; the file's K = {file_gain:g} breaks the {safety_factor:g} × safety factor of "
+                              "the detailed delay margin: the largest K that keeps it (not simulated)",
+                              gain_simulated=False)
     if best == p_loop:
-        return Recommendation(best, file_gain, rating, f"{why}; the file's K keeps the {safety_factor:g} x "
-                              "safety factor of the detailed delay margin (a larger gain was not simulated)")
-    return Recommendation(best, file_gain, rating, f"{why}; its loop on the detailed chain is stable at the "
-                          "file's dead times with the file's K (a larger gain was not simulated)")
+        return Recommendation(best, file_gain, rating,
+                              f"{why}; the file's K keeps the {safety_factor:g} × safety factor of the delay margin")
+    return Recommendation(best, file_gain, rating, f"{why}; its loop is stable on the detailed chain at the file's "
+                          "dead times")

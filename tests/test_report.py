@@ -298,8 +298,12 @@ def test_one_notation_in_the_report(html):
 def test_scan_limit_reads_as_going_on():
     from ajcli.ploop import SampledVerdict
     text = view.stable_intervals_text(SampledVerdict(True, 0.99, ((0.0005, 0.0505),), 0.0505))
-    assert text == "0.5 ms to beyond 50.5 ms (the end of the scan)"
-    assert view.stable_intervals_text(SampledVerdict(False, 1.1, ((0.0005, 0.01),), 0.05)) == "0.5–10 ms"
+    assert text == "0.500 ms to beyond 50.5 ms (the end of the scan)"
+    assert view.stable_intervals_text(SampledVerdict(False, 1.1, ((0.0005, 0.01),), 0.05)) == "0.500–10.0 ms"
+
+
+def test_three_significant_figures_with_trailing_zeros():
+    assert [view._num(v) for v in (2.0, 142.0, 1500.0, 0.000672, 0.5)] == ["2.00", "142", "1500", "0.000672", "0.500"]
 
 
 def test_strategies_defined_in_the_report(html):
@@ -320,7 +324,7 @@ def test_sweep_ticks_are_the_given_values_and_the_axes_line_up(sedan):
     axes_box = r'<clipPath id="[^"]+">\s*<rect x="([0-9.]+)" y="[0-9.]+" width="([0-9.]+)"'
     clips = [re.search(axes_box, str(svg)).groups() for svg in (section["map"], section["comfort"])]
     assert clips[0] == clips[1]                                      # the same x position and width
-    assert [c["text"] for c in section["table"]["rows"][-1][1:]] == ["8.5", "11", "18.5", "28.5"]   # totals
+    assert [c["text"] for c in section["table"]["rows"][-1][1:]] == ["8.50", "11.0", "18.5", "28.5"]   # totals
 
 
 def test_a_response_that_did_not_settle_is_shown_so(html, result):

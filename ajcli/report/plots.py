@@ -188,16 +188,18 @@ def bode(gear: GearDesign) -> str:
             if sets and model == "detailed":
                 at = float(np.interp(math.log(fc), np.log(r.frequency_hz), phase8))
                 phase.plot([fc], [at], marker="s", markersize=5, color=f"C{i}", linestyle="none", zorder=5)
-                phase.annotate(f"PM {pm:.3g}° at {fc:.3g} Hz", (fc, at), xytext=(4, 4 + 9 * i),
-                               textcoords="offset points", fontsize=6.5, color=f"C{i}")
+                right_half = math.log(fc) > 0.5 * (math.log(r.frequency_hz[0]) + math.log(r.frequency_hz[-1]))
+                phase.annotate(f"PM {pm:.3g}° at {fc:.3g} Hz", (fc, at), xytext=(-4 if right_half else 4, 4 + 9 * i),
+                               textcoords="offset points", fontsize=6.5, color=f"C{i}",
+                               ha="right" if right_half else "left")
         mag.axhline(0.0, color="black", linewidth=0.6)
         mag.set_xlim(r.frequency_hz[0], r.frequency_hz[-1])
         log_ticks(phase.xaxis)
         mag.set_ylabel("|L| (dB)")
         phase.set_ylabel("arg L (°)")
         phase.set_xlabel("frequency (Hz)")
-        mag.set_title("Open loop of P feedback on the EM (phase: the same for every K); "
-                      "● □ crossovers, filled: sets the margin", fontsize=8)
+        mag.set_title("Open loop L of P feedback (phase: the same for every K); ○ □ crossovers, filled: "
+                      "the one that sets the margin", fontsize=7.5)
         fig.legend(*mag.get_legend_handles_labels(), loc="lower center", ncol=3, frameon=False)
         return _svg(fig, bottom=0.22, top=0.93, hspace=0.1)
 
@@ -329,7 +331,7 @@ def overview_margins(gears: Sequence[int], dm_three_mass_ms: Sequence[float], dm
     """Across gears: the delay margins of P at the file's K against the dead time; K affordable against the file's K."""
     x = np.arange(len(gears))
     with matplotlib.rc_context(_RC):
-        fig, (dm, k) = _subplots(1, 2, figsize=(6.9, 2.5))
+        fig, (dm, k) = _subplots(1, 2, figsize=(6.9, 2.3))
         dm.semilogy(x, dm_three_mass_ms, marker="o", linestyle="none", label="three-mass")
         dm.semilogy(x, dm_detailed_ms, marker="s", linestyle="none", markerfacecolor="none", label="detailed")
         dm.axhline(total_dead_time_ms, color="#d62728", linewidth=0.9, label="total dead time")
@@ -349,7 +351,7 @@ def overview_margins(gears: Sequence[int], dm_three_mass_ms: Sequence[float], dm
         k.set_xlabel("gear")
         k.set_ylabel("gain (N m s/rad)")
         k.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=1, frameon=False, fontsize=6.5)
-        return _svg(fig, left=0.09, right=0.99, bottom=0.17, top=0.8, wspace=0.3)
+        return _svg(fig, left=0.09, right=0.99, bottom=0.18, top=0.79, wspace=0.3)
 
 
 def overview_ratings(gears: Sequence[int], ratings: dict[str, dict[str, list[str]]],

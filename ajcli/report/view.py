@@ -67,9 +67,10 @@ def _num(value: float | None, unit: str = "", scale: float = 1.0, digits: int = 
     if isinstance(value, float) and math.isinf(value):
         return "∞"
     v = value * scale
-    text = f"{v:.{digits}g}"
-    if "e" in text:                                   # 3 figures without an exponent where it fits
-        text = f"{v:.{max(digits - 1 - math.floor(math.log10(abs(v))), 0)}f}" if 1e-4 < abs(v) < 1e6 else text
+    text = f"{v:#.{digits}g}".rstrip(".")            # trailing zeros kept: 2.00, not 2
+    if "e" in text and 1e-4 < abs(v) < 1e6:          # the same figures without an exponent where it fits
+        text = f"{round(v, digits - 1 - math.floor(math.log10(abs(v)))):.0f}" if abs(v) >= 1 else \
+            f"{v:.{digits - 1 - math.floor(math.log10(abs(v)))}f}"
     return f"{text} {unit}" if unit else text
 
 
