@@ -19,11 +19,11 @@ import numpy as np
 from ..errors import DesignError
 from ..feedback import CompensatedFeedback, CompensatedFeedbackBatch, CompensatorDesign
 from ..structure import gear_structure
-from ..vehicle import Controller, Ecu, Scenario, Vehicle
-from .schedule import scenario_schedule
+from ..vehicle import Controller, Ecu, Vehicle
+from .schedule import ScenarioTable, scenario_schedule
 
-__all__ = ["FORMAT", "Field", "GEAR_FIELDS", "ScenarioTable", "GearExport", "ControllerExport", "build_export", "design_dimensions",
-           "rebuild_controller"]
+__all__ = ["FORMAT", "Field", "GEAR_FIELDS", "ScenarioTable", "GearExport", "ControllerExport", "build_export",
+           "design_dimensions", "rebuild_controller"]
 
 #: Version of the export format (JSON ``format``, MAT ``format``).
 FORMAT = 1
@@ -72,38 +72,6 @@ def design_dimensions(design: CompensatorDesign) -> dict[str, int]:
     """The sizes of one design: plan length P, history lengths Li, Le and the delays in whole samples."""
     return {"plan_length": design.plan_length, "ice_history": design.ice_length, "em_history": design.em_length,
             "ice_n": int(design.ice_n), "em_n": int(design.em_n)}
-
-
-@dataclass(frozen=True)
-class ScenarioTable:
-    """A scenario's ICE plan and reference at the ECU rate, for one gear.
-
-    Before ``start_sample`` the ECU knows nothing of the load change: it plans
-    ``ice_torque_before`` and uses ``reference_before``. From then on sample
-    ``start_sample + j`` applies ``ice_torque[j]`` and uses ``reference[j]``
-    (r at t_k + tau_act); past the end the last entries hold.
-    """
-
-    name: str
-    start: float                 # s
-    start_sample: int            # first sample k with t_k >= start
-    ice_torque_before: float     # N m
-    reference_before: float      # rad/s
-    ice_torque: np.ndarray       # N m, (J,)
-    reference: np.ndarray        # rad/s, (J,)
-
-    def sequence(self, samples: int, plan_length: int) -> tuple[np.ndarray, np.ndarray]:
-        """ICE plans (samples, plan_length) and references (samples,) of samples 0 .. samples-1.
-
-        Row k holds the ICE torque of sample k and of the next ``plan_length - 1`` samples.
-        """
-        j = np.arange(samples) - self.start_sample
-        last = self.ice_torque.size - 1
-        index = np.minimum(np.maximum(j, 0)[:, None] + np.arange(plan_length), last)
-        before = j < 0
-        plans = np.where(before[:, None], self.ice_torque_before, self.ice_torque[index])
-        references = np.where(before, self.reference_before, self.reference[np.minimum(np.maximum(j, 0), last)])
-        return plans, references
 
 
 @dataclass(frozen=True)
@@ -179,7 +147,7 @@ def build_export(vehicle: Vehicle, gears: tuple[int, ...]) -> ControllerExport:
         structure = gear_structure(vehicle, g)
         cf = _design_controller(vehicle, structure)
         model = structure.three_mass
-        tables = tuple(_table(vehicle, scenario, g, model, cf) for scenario in vehicle.scenarios)
+        tables = tuple(scenario_schedule(vehicle, scenario, g, model, cf.plan_length) for scenario in vehicle.scenarios)
         gear = GearExport(g, structure.total_ratio, cf.design, model.equilibrium(1.0), cf.poles, tables)
         for f in GEAR_FIELDS:
             value = gear.array(f.name)
@@ -189,12 +157,6 @@ def build_export(vehicle: Vehicle, gears: tuple[int, ...]) -> ControllerExport:
     text = vehicle.source_text.encode("utf-8")
     return ControllerExport(vehicle.name, Path(vehicle.source).name, hashlib.sha256(text).hexdigest(), __version__,
                             vehicle.ecu, vehicle.controller, tuple(out))
-
-
-def _table(vehicle: Vehicle, scenario: Scenario, gear: int, model, cf: CompensatedFeedback) -> ScenarioTable:
-    s = scenario_schedule(vehicle, scenario, gear, model, cf.plan_length)
-    return ScenarioTable(scenario.name, scenario.start, s.start_sample, s.ice_torque_before, s.reference_before,
-                         s.ice_torque, s.reference)
 
 
 def rebuild_controller(*gears: GearExport) -> CompensatedFeedbackBatch:

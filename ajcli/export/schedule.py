@@ -20,21 +20,42 @@ from ..reduction import ThreeMassModel
 from ..simulation import Case, rate_limited
 from ..vehicle import Scenario, Vehicle
 
-__all__ = ["STRATEGY", "Schedule", "scenario_schedule"]
+__all__ = ["STRATEGY", "ScenarioTable", "scenario_schedule"]
 
 #: The registry entry whose controller is exported.
 STRATEGY = "compensated"
 
 
 @dataclass(frozen=True)
-class Schedule:
-    """See :class:`ajcli.export.model.ScenarioTable` for the meaning of the fields."""
+class ScenarioTable:
+    """A scenario's ICE plan and reference at the ECU rate, for one gear.
 
-    start_sample: int
-    ice_torque_before: float
-    reference_before: float
-    ice_torque: np.ndarray
-    reference: np.ndarray
+    Before ``start_sample`` the ECU knows nothing of the load change: it plans
+    ``ice_torque_before`` and uses ``reference_before``. From then on sample
+    ``start_sample + j`` applies ``ice_torque[j]`` and uses ``reference[j]``
+    (r at t_k + tau_act); past the end the last entries hold.
+    """
+
+    name: str
+    start: float                 # s
+    start_sample: int            # first sample k with t_k >= start
+    ice_torque_before: float     # N m
+    reference_before: float      # rad/s
+    ice_torque: np.ndarray       # N m, (J,)
+    reference: np.ndarray        # rad/s, (J,)
+
+    def sequence(self, samples: int, plan_length: int) -> tuple[np.ndarray, np.ndarray]:
+        """ICE plans (samples, plan_length) and references (samples,) of samples 0 .. samples-1.
+
+        Row k holds the ICE torque of sample k and of the next ``plan_length - 1`` samples.
+        """
+        j = np.arange(samples) - self.start_sample
+        last = self.ice_torque.size - 1
+        index = np.minimum(np.maximum(j, 0)[:, None] + np.arange(plan_length), last)
+        before = j < 0
+        plans = np.where(before[:, None], self.ice_torque_before, self.ice_torque[index])
+        references = np.where(before, self.reference_before, self.reference[np.minimum(np.maximum(j, 0), last)])
+        return plans, references
 
 
 def _settled_time(vehicle: Vehicle, scenario: Scenario, model: ThreeMassModel, plan_length: int) -> float:
@@ -49,7 +70,7 @@ def _settled_time(vehicle: Vehicle, scenario: Scenario, model: ThreeMassModel, p
 
 
 def scenario_schedule(vehicle: Vehicle, scenario: Scenario, gear: int, model: ThreeMassModel,
-                      plan_length: int) -> Schedule:
+                      plan_length: int) -> ScenarioTable:
     """Sample ``scenario`` for the controller of ``gear`` (design model ``model``) at the ECU rate."""
     ecu, ctrl = vehicle.ecu, vehicle.controller
     t0 = ecu.sample_time
@@ -65,5 +86,5 @@ def scenario_schedule(vehicle: Vehicle, scenario: Scenario, gear: int, model: Th
     ice, ref = batch.ice[0, k0:], batch.reference_ahead[0, k0:]
     varying = np.nonzero((ice != ice[-1]) | (ref != ref[-1]))[0]
     length = int(varying[-1]) + 2 if varying.size else 1
-    return Schedule(k0, float(batch.ice[0, 0]), float(batch.reference[0, 0]), ice[:length].copy(),
-                    ref[:length].copy())
+    return ScenarioTable(scenario.name, scenario.start, k0, float(batch.ice[0, 0]), float(batch.reference[0, 0]),
+                         ice[:length].copy(), ref[:length].copy())
