@@ -25,7 +25,7 @@ import click
 from . import interrupts
 from .bounds import MAX_DELAY_SAMPLES, bound_for
 from .errors import AjcliError, DesignError
-from .output import output_folders, write_folder_atomic
+from .output import output_folders, pending_file, write_folder_atomic
 from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
 
@@ -308,6 +308,8 @@ def _margin_table(results: list[GearControl], with_gains: bool) -> str:
 
 
 FORMATS = ("html", "pdf", "json")
+#: Samples of the design report's robustness section: a modest count that keeps CI fast.
+ROBUST_SAMPLES = 16
 
 
 def _format_list(allowed: tuple[str, ...]) -> Callable:
@@ -348,9 +350,11 @@ def _progress(total: int, label: str):
 @click.option("--template-dir", type=click.Path(file_okay=False, exists=True), default=None,
               help="Your own report templates (report.html.j2, report.css) instead of the shipped ones.")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
+@click.option("--robust-samples", type=click.IntRange(min=0), default=ROBUST_SAMPLES, show_default=True,
+              help="Samples of the robustness section (ajcli robust with the file's uncertainty); 0: none.")
 @_domain_errors
 def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears: tuple[int, ...],
-           template_dir: str | None, jobs: int | None) -> None:
+           template_dir: str | None, jobs: int | None, robust_samples: int) -> None:
     """The whole anti-jerk design of every gear, into results files.
 
     Modal analysis, three-mass identification, delay margins of P feedback,
@@ -378,12 +382,19 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
                 result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), jobs=jobs)
             except DesignError as err:
                 raise DesignError(f"{path}: {err}") from err
+        robustness = None
+        if robust_samples:
+            from .robust import robust
+            robustness = robust(vehicle, robust_samples, gears=chosen, jobs=jobs)
         outputs = {}                                   # everything is built before anything is written
         if "json" in formats:
-            outputs["results.json"] = dumps(result.to_dict()) + "\n"
+            data = result.to_dict()
+            if robustness is not None:
+                data["robustness"] = robustness.to_dict()
+            outputs["results.json"] = dumps(data) + "\n"
         if "html" in formats or "pdf" in formats:
             from .report.build import design_report_html
-            html = design_report_html(result, template_dir, jobs)
+            html = design_report_html(result, template_dir, jobs, robustness)
             if "html" in formats:
                 outputs["report.html"] = html
             if "pdf" in formats:
@@ -529,3 +540,90 @@ def export_command(file: str, gears: tuple[int, ...], out_dir: str, formats: tup
     headers, rows = cost_table(target_costs(exp, precision))
     click.echo(f"cost of the C step on the target ({precision}; sizes for this machine's ABI):")
     click.echo(render_table(headers, rows))
+
+
+@main.command("robust", context_settings=CONTEXT)
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--samples", type=click.IntRange(min=1), required=True, metavar="N",
+              help="Number of Monte Carlo samples of the uncertain plant.")
+@click.option("--seed", type=click.IntRange(min=0), default=1, show_default=True,
+              help="Seed of the scrambled Sobol sequence / Latin hypercube.")
+@gear_option
+@click.option("--strategy", "strategies", multiple=True, metavar="NAME",
+              help="Strategy to assess (repeatable); default p_feedback and compensated.")
+@click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
+              help="Scenario (repeatable); default every scenario of the file.")
+@click.option("--sample", "sample", type=click.IntRange(min=0), default=None, metavar="I",
+              help="Re-run sample I of this --samples/--seed run alone: its parameters and metrics.")
+@click.option("--format", "fmt", type=click.Choice(["table", "json", "csv"]), default="table",
+              show_default=True, help="What to print (csv: one row per sample, gear, strategy, scenario).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Also write robust.json, robust.csv, robust.html and robust.pdf into this folder.")
+@click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
+@scheduler_option
+@_domain_errors
+def robust_command(file: str, samples: int, seed: int, gears: tuple[int, ...], strategies: tuple[str, ...],
+                   scenarios: tuple[str, ...], sample: int | None, fmt: str, out_dir: str | None,
+                   jobs: int | None, scheduler: str | None) -> None:
+    """Monte Carlo over the uncertain plant: will the design hold on the real car?
+
+    The feedforward and the controllers are designed once per gear on the
+    nominal file; each sample perturbs only the simulated plant (inertias,
+    stiffnesses, damping, damper table, friction, lash, mass, road load, dead
+    times) as the file's [uncertainty] table says (defaults without it). Per
+    gear, strategy and scenario: the probability of instability with its 95 %
+    interval, percentiles of the metrics, the worst sample and which parameters
+    drive the oscillation and the instability. The same --seed gives the same
+    results for any --jobs and --scheduler.
+
+    \b
+    Example:
+      ajcli robust vehicles/p2-sedan-8at.toml --samples 256 --out robust
+      ajcli robust vehicles/p2-sedan-8at.toml --samples 256 --sample 17
+      ajcli robust car.toml --samples 10000 --scheduler tcp://10.0.0.5:8786 --format csv > rows.csv
+    """
+    from .jsonout import dumps
+    from .robust import one_sample, robust
+    from .robust_table import sample_table, summary_table
+
+    vehicle = load_vehicle(file)
+    if sample is not None:
+        values, rows = one_sample(vehicle, samples, sample, seed, gears, strategies, scenarios)
+        if fmt == "table":
+            click.echo(sample_table(sample, values, rows), nl=False)
+        else:
+            click.echo(dumps({"format": 1, "sample": sample, "seed": seed, "samples": samples,
+                              "parameters": values, "results": rows}))
+        return
+    sinks = []
+    if fmt == "csv":
+        sinks.append(sys.stdout)
+    with contextlib.ExitStack() as stack:
+        if out_dir:
+            sinks.append(stack.enter_context(pending_file(Path(out_dir) / "robust.csv")))
+        with _progress(samples, Path(file).name) as bar:
+            result = robust(vehicle, samples, seed, gears, strategies, scenarios, jobs, scheduler,
+                            csv_out=_Tee(sinks) if sinks else None, progress=bar.update)
+        if out_dir:                                    # everything is built before the csv is renamed
+            from .report.build import robust_report_html
+            from .report.render import html_to_pdf
+            html = robust_report_html(result)
+            outputs = {"robust.json": dumps(result.to_dict()) + "\n", "robust.html": html,
+                       "robust.pdf": html_to_pdf(html)}
+            write_folder_atomic(Path(out_dir), outputs)
+    if fmt == "json":
+        click.echo(dumps(result.to_dict()))
+    elif fmt == "table":
+        click.echo(summary_table(result), nl=False)
+
+
+class _Tee:
+    """Writes to several text streams."""
+
+    def __init__(self, streams: list):
+        self.streams = streams
+
+    def write(self, text: str) -> None:
+        for stream in self.streams:
+            stream.write(text)
+

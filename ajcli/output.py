@@ -9,11 +9,13 @@ import contextlib
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TextIO
 
 from .errors import AjcliError
 
-__all__ = ["write_atomic", "write_folder_atomic", "OutputError", "output_folder", "output_folders"]
+__all__ = ["write_atomic", "write_folder_atomic", "OutputError", "output_folder", "output_folders", "pending_file"]
 
 
 def write_atomic(path: Path, data: str | bytes) -> None:
@@ -126,6 +128,23 @@ def output_folders(out_dir: str | Path, paths: list[str]) -> list[Path]:
                               "different names")
         seen[folder] = path
     return folders
+
+
+@contextlib.contextmanager
+def pending_file(path: Path) -> Iterator[TextIO]:
+    """A text file written while the block runs (streamed output), renamed to ``path`` only if it succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle = tempfile.NamedTemporaryFile("w", dir=path.parent, prefix=f".{path.name}.", suffix=".tmp",
+                                         delete=False, encoding="utf-8", newline="")
+    try:
+        with handle:
+            yield handle
+        os.chmod(handle.name, 0o666 & ~_umask())
+        os.replace(handle.name, path)
+    except BaseException:
+        Path(handle.name).unlink(missing_ok=True)
+        raise
 
 
 def _umask() -> int:

@@ -13,10 +13,14 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import bounds
 from .errors import VehicleFileError
 from .validation import Problems, TableReader
+
+if TYPE_CHECKING:
+    from .uncertainty import Uncertainty
 
 __all__ = ["FORMAT", "INERTIA_KEYS", "INERTIA_NAMES", "COUPLING_NAMES", "EM_INDEX", "DEFAULT_VEHICLE",
            "GRAVITY", "DamperCharacteristic", "Coupling", "Road", "Ecu", "Controller", "Scenario",
@@ -169,6 +173,8 @@ class Vehicle:
     road: Road = Road()
     scenarios: tuple[Scenario, ...] = DEFAULT_SCENARIOS
     report: ReportThresholds = ReportThresholds()
+    #: The file's ``[uncertainty]`` (ajcli.uncertainty); None: the defaults.
+    uncertainty: Uncertainty | None = None
     source: str = ""
     source_text: str = field(default="", repr=False, compare=False)
 
@@ -219,7 +225,8 @@ class Vehicle:
 
 # --------------------------------------------------------------------------- reading
 
-_TOP_KEYS = ("format", "vehicle", "road", "inertias", "couplings", "ecu", "controller", "scenario", "report")
+_TOP_KEYS = ("format", "vehicle", "road", "inertias", "couplings", "ecu", "controller", "scenario", "report",
+             "uncertainty")
 #: Every coupling may have a characteristic, friction and lash (couplings.py).
 _COUPLING_KEYS = {name: ("stiffness", "damping", "twist", "torque", "hysteresis", "backlash")
                   for name in COUPLING_NAMES}
@@ -282,6 +289,7 @@ def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
         body=_read_body(root), inertias=_read_inertias(root), couplings=_read_couplings(root),
         ecu=_read_ecu(root), controller=_read_controller(root), road=_read_road(root),
         scenarios=_read_scenarios(root), report=_read_report(root),
+        uncertainty=_read_uncertainty(root),
     )
     if not problems:
         _check_costs(root, parts["ecu"], parts["controller"], parts["scenarios"])
@@ -419,6 +427,12 @@ def _read_road(root: TableReader) -> Road:
         air_density=t.number("air_density", 1.2, minimum="nonnegative"),
         grade=t.number("grade", 0.0, limit=math.pi / 2),
     )
+
+
+def _read_uncertainty(root: TableReader) -> Uncertainty:
+    from .uncertainty import read_uncertainty     # that module builds on this one's names
+
+    return read_uncertainty(root)
 
 
 def _read_scenarios(root: TableReader) -> tuple[Scenario, ...]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..pipeline import DesignResult
+from ..robust import RobustResult
 from ..sweeps import SweepResult
 from .render import render_html
 from .view import design_view, sweep_view
@@ -13,11 +14,24 @@ __all__ = ["design_report_html", "sweep_report_html"]
 
 
 def design_report_html(result: DesignResult, template_dir: str | Path | None = None,
-                       jobs: int | None = None) -> str:
-    """The self-contained HTML report of a design (CSS inlined, plots as inline SVG)."""
-    return render_html("report.html.j2", design_view(result, jobs), template_dir)
+                       jobs: int | None = None, robustness: RobustResult | None = None) -> str:
+    """The self-contained HTML report of a design (CSS inlined, plots as inline SVG).
+
+    ``robustness`` (a Monte Carlo of the same vehicle) adds the robustness section.
+    """
+    view = design_view(result, jobs)
+    if robustness is not None:
+        from .robust_view import robustness_section
+        view["robustness"] = robustness_section(robustness)
+    return render_html("report.html.j2", view, template_dir)
 
 
 def sweep_report_html(result: SweepResult, template_dir: str | Path | None = None) -> str:
     """The self-contained HTML page of a sweep: stability maps and comfort per gear and gain."""
     return render_html("sweep.html.j2", sweep_view(result), template_dir)
+
+
+def robust_report_html(result: RobustResult, template_dir: str | Path | None = None) -> str:
+    """The self-contained HTML report of a Monte Carlo run (``ajcli robust``)."""
+    from .robust_view import robust_view
+    return render_html("robust.html.j2", robust_view(result), template_dir)

@@ -1,0 +1,326 @@
+"""Monte Carlo over the uncertain plant: how likely the nominal design is to hold on a real car.
+
+The feedforward and the controllers are designed once per gear on the nominal
+file (the nominal three-mass models and dead times); every sample perturbs only
+the plant that is simulated (ajcli.uncertainty). Each sample is simulated on its
+own (gears x strategies as one batch per scenario), so its result does not depend
+on how samples are grouped into tasks or where the tasks run: the same seed gives
+byte-identical files for any ``--jobs`` and any scheduler.
+
+Per gear, strategy and scenario the summary gives the probability of instability
+with its Wilson 95 % interval, 5/50/95 % percentiles of every metric over the
+stable samples, the worst sample, and the rank correlation (Spearman) of every
+parameter with the oscillation and with instability.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import TextIO
+
+import numpy as np
+
+from . import strategies as registry
+from .errors import DesignError
+from .executor import open_executor
+from .metrics import METRIC_NAMES
+from .pipeline import select_gears
+from .reduction import ThreeMassModel
+from .simulation import Case, simulate, trace_metrics
+from .structure import gear_structure
+from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, perturbed
+from .vehicle import Scenario, Vehicle
+
+__all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "wilson_interval", "rank_correlation",
+           "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS", "PERCENTILES", "csv_header"]
+
+DEFAULT_STRATEGIES = ("p_feedback", "compensated")
+DEFAULT_SEED = 1
+#: A task holds enough samples to take about this long (s): Dask's overhead stays small.
+TASK_SECONDS = 0.5
+PERCENTILES = (5, 50, 95)
+#: Two-sided 95 % normal quantile.
+Z95 = 1.959963984540054
+#: Metrics summarised by percentiles (every metric but the stable flag).
+VALUE_METRICS = tuple(m for m in METRIC_NAMES if m != "stable")
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default)."""
+    if trials == 0:
+        return 0.0, 1.0
+    p = successes / trials
+    denominator = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denominator
+    half = z / denominator * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials))
+    # exact ends where rounding could put them a hair beyond the observed proportion
+    lo = 0.0 if successes == 0 else max(0.0, min(p, centre - half))
+    hi = 1.0 if successes == trials else min(1.0, max(p, centre + half))
+    return lo, hi
+
+
+def rank_correlation(x: np.ndarray, y: np.ndarray) -> float | None:
+    """Spearman's rank correlation (ties averaged); None when either side is constant or too short."""
+    from scipy.stats import rankdata
+
+    if x.size < 3:
+        return None
+    rx, ry = rankdata(x), rankdata(y)
+    rx, ry = rx - rx.mean(), ry - ry.mean()
+    norm = math.sqrt(float(rx @ rx) * float(ry @ ry))
+    return float(rx @ ry) / norm if norm > 0 else None
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What a worker needs: the nominal vehicle, its design models and the cases of a sample."""
+
+    vehicle: Vehicle
+    models: dict[int, ThreeMassModel]
+    cases: tuple[Case, ...]
+    scenarios: tuple[Scenario, ...]
+
+
+def _metric_row(m) -> list[float]:
+    return [float(bool(m.stable))] + [math.nan if getattr(m, k) is None else float(getattr(m, k))
+                                      for k in VALUE_METRICS]
+
+
+def run_one_sample(plan: _Plan, values: dict[str, float]) -> np.ndarray:
+    """Metrics of one sample: (scenarios x cases, 1 + metrics), stable as 0/1, None as NaN.
+
+    The plant is the perturbed vehicle; the controllers see the nominal models and
+    the nominal dead times (``design_*`` of each case).
+    """
+    plant = perturbed(plan.vehicle, values)
+    ecu = plant.ecu
+    cases = [Case(c.gear, c.strategy, ecu.measurement_dead_time, ecu.actuator_dead_time, c.gain,
+                  c.measurement_dead_time, c.actuator_dead_time) for c in plan.cases]
+    out = []
+    for scenario in plan.scenarios:
+        trace = simulate(plant, cases, scenario, plan.models)
+        out += [_metric_row(trace_metrics(plant, scenario, trace, i)) for i in range(len(cases))]
+    return np.array(out)
+
+
+def _run_chunk(job: tuple[_Plan, tuple[tuple[int, dict[str, float]], ...]]) -> list[tuple[int, np.ndarray]]:
+    """A task: several samples, each simulated alone."""
+    plan, samples = job
+    return [(index, run_one_sample(plan, values)) for index, values in samples]
+
+
+@dataclass(frozen=True)
+class CaseSummary:
+    """The Monte Carlo summary of one gear, strategy and scenario."""
+
+    gear: int
+    strategy: str
+    scenario: str
+    samples: int
+    unstable: int
+    interval: tuple[float, float]
+    nominal: dict[str, float | bool | None]
+    percentiles: dict[str, dict[str, float] | None]
+    worst: dict
+    sensitivity: dict[str, dict[str, float | None]]
+
+    @property
+    def probability(self) -> float:
+        return self.unstable / self.samples
+
+    def to_dict(self) -> dict:
+        return {"gear": self.gear, "strategy": self.strategy, "scenario": self.scenario,
+                "samples": self.samples, "unstable": self.unstable, "instability_probability": self.probability,
+                "confidence_interval_95": list(self.interval), "nominal": self.nominal,
+                "percentiles": self.percentiles, "worst": self.worst, "sensitivity": self.sensitivity}
+
+
+@dataclass(frozen=True)
+class RobustResult:
+    """Everything ``ajcli robust`` reports (robust.json), without the per-sample rows."""
+
+    vehicle: Vehicle
+    uncertainty: Uncertainty
+    draws: Draws
+    seed: int
+    summaries: tuple[CaseSummary, ...]
+
+    @property
+    def samples(self) -> int:
+        return int(self.draws.values.shape[0])
+
+    def to_dict(self) -> dict:
+        """robust.json, format 1."""
+        from . import __version__
+        from .pipeline import vehicle_header
+        return {"format": 1, "ajcli_version": __version__, "vehicle": vehicle_header(self.vehicle),
+                "samples": self.samples, "seed": self.seed,
+                "uncertainty": {**self.uncertainty.to_dict(),
+                                "parameters": [p.to_dict() for p in self.draws.parameters]},
+                "truncated": {"samples": self.draws.truncated_samples,
+                              "by_parameter": self.draws.truncated_by_parameter()},
+                "results": [s.to_dict() for s in self.summaries]}
+
+
+def csv_header(draws: Draws) -> list[str]:
+    """Columns of robust.csv: the case, its metrics, the sample's parameters."""
+    return ["sample", "gear", "strategy", "scenario", "stable"] + list(VALUE_METRICS) + [p.name for p in draws.parameters]
+
+
+def _csv_value(value: float) -> str:
+    return "" if math.isnan(value) else repr(float(value))
+
+
+def _csv_lines(index: int, metrics: np.ndarray, labels: list[tuple[int, str, str]], params: list[str]) -> str:
+    out = []
+    for (gear, strategy, scenario), row in zip(labels, metrics):
+        stable = "true" if row[0] else "false"
+        out.append(",".join([str(index), str(gear), strategy, scenario, stable]
+                            + [_csv_value(v) for v in row[1:]] + params))
+    return "\n".join(out) + "\n"
+
+
+def _select_scenarios(vehicle: Vehicle, names: Iterable[str] | None) -> tuple[Scenario, ...]:
+    if not names:
+        return vehicle.scenarios
+    known = {s.name: s for s in vehicle.scenarios}
+    for name in names:
+        if name not in known:
+            raise DesignError(f"no scenario {name!r} in {vehicle.source or vehicle.name}; "
+                              f"it has {', '.join(known)}")
+    return tuple(known[n] for n in dict.fromkeys(names))
+
+
+def _select_strategies(names: Iterable[str] | None) -> tuple[str, ...]:
+    chosen = tuple(dict.fromkeys(names)) if names else DEFAULT_STRATEGIES
+    for name in chosen:
+        if name not in registry.names():
+            raise DesignError(f"unknown strategy {name!r}; one of {', '.join(registry.names())}")
+    return chosen
+
+
+def make_plan(vehicle: Vehicle, gears: Iterable[int] | None = None, strategies: Iterable[str] | None = None,
+              scenarios: Iterable[str] | None = None) -> _Plan:
+    """The nominal design (three-mass model per gear) and the cases every sample simulates."""
+    chosen = select_gears(vehicle, gears)
+    ecu, k = vehicle.ecu, vehicle.controller.feedback_gain
+    models = {g: gear_structure(vehicle, g).three_mass for g in chosen}
+    cases = tuple(Case(g, s, ecu.measurement_dead_time, ecu.actuator_dead_time, k)
+                  for g in chosen for s in _select_strategies(strategies))
+    return _Plan(vehicle, models, cases, _select_scenarios(vehicle, scenarios))
+
+
+def _labels(plan: _Plan) -> list[tuple[int, str, str]]:
+    return [(c.gear, c.strategy, sc.name) for sc in plan.scenarios for c in plan.cases]
+
+
+def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iterable[int] | None = None,
+           strategies: Iterable[str] | None = None, scenarios: Iterable[str] | None = None,
+           jobs: int | None = None, scheduler: str | None = None, csv_out: TextIO | None = None,
+           progress: Callable[[int], None] | None = None) -> RobustResult:
+    """Monte Carlo of the nominal design over the vehicle's ``[uncertainty]``.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Its ``uncertainty`` (the defaults when None) says what is sampled.
+    samples : int
+        Number of samples (>= 1).
+    seed : int
+        Seed of the scrambled Sobol sequence or Latin hypercube.
+    gears, strategies, scenarios : iterable, optional
+        Default: every gear, ``p_feedback`` and ``compensated``, every scenario.
+    jobs : int, optional
+        Local processes (default: the cores); ignored with ``scheduler``.
+    scheduler : str, optional
+        ``local[:N]`` or ``tcp://HOST:PORT`` (ajcli.executor).
+    csv_out : text file, optional
+        Receives robust.csv (header, then rows as samples finish, in sample order).
+    progress : callable, optional
+        Called with the number of samples finished after each task.
+
+    Returns
+    -------
+    RobustResult
+    """
+    if samples < 1:
+        raise DesignError(f"the number of samples must be at least 1, got {samples}")
+    plan = make_plan(vehicle, gears, strategies, scenarios)
+    uncertainty = vehicle.uncertainty or DEFAULT_UNCERTAINTY
+    draws = draw(vehicle, uncertainty, samples, seed)
+    labels = _labels(plan)
+    with open_executor(jobs, scheduler) as executor:          # first: an unreachable cluster fails fast
+        started = time.perf_counter()
+        nominal = run_one_sample(plan, {})
+        per_sample = max(time.perf_counter() - started, 1e-3)
+        if csv_out is not None:
+            csv_out.write(",".join(csv_header(draws)) + "\n")
+        results = np.empty((samples,) + nominal.shape)
+        size = max(1, math.ceil(TASK_SECONDS / per_sample))
+        size = min(size, max(1, math.ceil(samples / executor.workers)))
+        for chunk in executor.map(_run_chunk, _tasks(plan, draws, size)):
+            for index, metrics in chunk:
+                results[index] = metrics
+                if csv_out is not None:
+                    csv_out.write(_csv_lines(index, metrics, labels,
+                                             [repr(float(v)) for v in draws.values[index]]))
+            if progress:
+                progress(len(chunk))
+    summaries = tuple(_summary(label, nominal[j], results[:, j], draws) for j, label in enumerate(labels))
+    return RobustResult(vehicle, uncertainty, draws, seed, summaries)
+
+
+def _tasks(plan: _Plan, draws: Draws, size: int) -> Iterator[tuple[_Plan, tuple]]:
+    n = draws.values.shape[0]
+    for start in range(0, n, size):
+        yield plan, tuple((i, draws.row(i)) for i in range(start, min(start + size, n)))
+
+
+def _metric_dict(row: np.ndarray) -> dict[str, float | bool | None]:
+    out: dict[str, float | bool | None] = {"stable": bool(row[0])}
+    out.update({k: None if math.isnan(v) else float(v) for k, v in zip(VALUE_METRICS, row[1:])})
+    return out
+
+
+def _summary(label: tuple[int, str, str], nominal: np.ndarray, rows: np.ndarray, draws: Draws) -> CaseSummary:
+    gear, strategy, scenario = label
+    stable = rows[:, 0] > 0.5
+    unstable = int(np.count_nonzero(~stable))
+    percentiles = {}
+    for j, name in enumerate(VALUE_METRICS, start=1):
+        values = rows[stable, j]
+        values = values[np.isfinite(values)]
+        percentiles[name] = ({f"p{q}": float(v) for q, v in zip(PERCENTILES, np.percentile(values, PERCENTILES))}
+                             if values.size else None)
+    oscillation = rows[:, 1 + VALUE_METRICS.index("oscillation")]
+    if unstable:
+        worst = int(np.argmax(~stable))           # the first unstable sample
+    else:
+        worst = int(np.nanargmax(oscillation)) if np.isfinite(oscillation).any() else 0
+    finite = stable & np.isfinite(oscillation)
+    sensitivity = {
+        "oscillation": {p.name: rank_correlation(draws.values[finite, i], oscillation[finite])
+                        for i, p in enumerate(draws.parameters)},
+        "instability": {p.name: rank_correlation(draws.values[:, i], (~stable).astype(float))
+                        for i, p in enumerate(draws.parameters)},
+    }
+    return CaseSummary(gear, strategy, scenario, rows.shape[0], unstable, wilson_interval(unstable, rows.shape[0]),
+                       _metric_dict(nominal), percentiles,
+                       {"sample": worst, **_metric_dict(rows[worst]), "parameters": draws.row(worst)}, sensitivity)
+
+
+def one_sample(vehicle: Vehicle, samples: int, index: int, seed: int = DEFAULT_SEED,
+               gears: Iterable[int] | None = None, strategies: Iterable[str] | None = None,
+               scenarios: Iterable[str] | None = None) -> tuple[dict[str, float], list[dict]]:
+    """Sample ``index`` of a run of ``samples`` alone: its parameters and its metrics per case."""
+    if not 0 <= index < samples:
+        raise DesignError(f"sample {index} does not exist: a run of {samples} samples has 0 to {samples - 1}")
+    plan = make_plan(vehicle, gears, strategies, scenarios)
+    draws = draw(vehicle, vehicle.uncertainty or DEFAULT_UNCERTAINTY, samples, seed)
+    values = draws.row(index)
+    metrics = run_one_sample(plan, values)
+    return values, [{"gear": g, "strategy": s, "scenario": sc, **_metric_dict(m)}
+                    for (g, s, sc), m in zip(_labels(plan), metrics)]

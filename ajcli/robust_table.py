@@ -1,0 +1,53 @@
+"""Terminal tables of ``ajcli robust`` (a run's summary, one sample alone)."""
+
+from __future__ import annotations
+
+from .robust import VALUE_METRICS, CaseSummary, RobustResult
+from .tables import render_table
+
+__all__ = ["summary_table", "sample_table", "top_sensitivity"]
+
+
+def _g(value: float | None, fmt: str = ".3g") -> str:
+    return "-" if value is None else f"{value:{fmt}}"
+
+
+def top_sensitivity(summary: CaseSummary, target: str) -> tuple[str, float] | None:
+    """The parameter with the largest |rank correlation| with ``target`` (oscillation or instability)."""
+    ranked = [(name, rho) for name, rho in summary.sensitivity[target].items() if rho is not None]
+    return max(ranked, key=lambda item: (abs(item[1]), item[0])) if ranked else None
+
+
+def summary_table(result: RobustResult) -> str:
+    """Per gear, strategy and scenario: P(unstable) with its interval, oscillation percentiles, drivers."""
+    headers = ["gear", "strategy", "scenario", "P(unstable)", "95 % CI", "osc p5", "p50", "p95 rad/s",
+               "worst", "drives oscillation", "drives instability"]
+    rows = []
+    for s in result.summaries:
+        osc = s.percentiles["oscillation"] or {}
+        drivers = []
+        for target in ("oscillation", "instability"):
+            top = top_sensitivity(s, target)
+            drivers.append(f"{top[0]} ({top[1]:+.2f})" if top else "-")
+        rows.append([str(s.gear), s.strategy, s.scenario, f"{100 * s.probability:.1f} %",
+                     f"{100 * s.interval[0]:.1f}-{100 * s.interval[1]:.1f} %", _g(osc.get("p5")),
+                     _g(osc.get("p50")), _g(osc.get("p95")), f"#{s.worst['sample']}", *drivers])
+    d = result.draws
+    truncated = d.truncated_samples
+    note = (f"{result.samples} samples, seed {result.seed}, {result.uncertainty.sampling} "
+            f"{result.uncertainty.distribution}, {len(d.parameters)} parameters"
+            f"{'' if result.uncertainty.from_file else ' (default uncertainty: the file has no [uncertainty])'}; "
+            f"{truncated} sample{'s' * (truncated != 1)} truncated at a physical bound; "
+            "drivers: Spearman rank correlation")
+    return render_table(headers, rows) + "\n" + note + "\n"
+
+
+def sample_table(index: int, values: dict[str, float], rows: list[dict]) -> str:
+    """One sample: its parameters, then its metrics per case."""
+    params = render_table(["parameter", "value"], [[k, f"{v:.6g}"] for k, v in values.items()]) if values else \
+        "no uncertain parameter"
+    headers = ["gear", "strategy", "scenario", "stable"] + list(VALUE_METRICS)
+    body = [[str(r["gear"]), r["strategy"], r["scenario"], "yes" if r["stable"] else "NO"]
+            + [_g(r[m], ".4g") for m in VALUE_METRICS] for r in rows]
+    return (f"sample {index}\n" + params + "\n(relative parameters are factors of the nominal value, dead "
+            "times in s)\n\n" + render_table(headers, body) + "\n")

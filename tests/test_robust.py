@@ -1,0 +1,302 @@
+"""ajcli robust: the [uncertainty] table, the draws, the Monte Carlo and its reproducibility.
+
+References the Monte Carlo did not produce: the nominal design (zero spreads), the sampled
+P loop's spectral radius (an eigenvalue verdict per sample and the dead time where it
+crosses 1, found by root finding), the Wilson interval's closed form.
+"""
+
+import dataclasses
+import io
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from scipy.optimize import brentq
+
+from ajcli.cli import main
+from ajcli.errors import DesignError, VehicleFileError
+from ajcli.jsonout import dumps
+from ajcli.pipeline import design
+from ajcli.report.build import robust_report_html
+from ajcli.ploop import sampled_radius
+from ajcli.robust import rank_correlation, robust, wilson_interval
+from ajcli.structure import gear_structure
+from ajcli.uncertainty import (DEFAULT_UNCERTAINTY, MIN_FACTOR, Uncertainty, draw, parameters, perturbed,
+                               unit_draws)
+from ajcli.vehicle import load_vehicle, parse_vehicle
+
+from conftest import ROOT, SEDAN, SUV
+
+COUPE = ROOT / "tests" / "data" / "robust-coupe.toml"
+ONLY = ["inertias = 0.0", "stiffnesses = 0.0", "dampings = 0.0", "road = 0.0", "mass = 0.0", "dead_times = 0.0"]
+
+
+def coupe_with(*lines: str, gain: float | None = None) -> str:
+    """The coupe's text with its [uncertainty] table replaced by ``lines``."""
+    text = COUPE.read_text().split("[uncertainty]")[0] + "[uncertainty]\n" + "\n".join(lines) + "\n"
+    return text.replace("feedback_gain = 25.0", f"feedback_gain = {gain}") if gain else text
+
+
+@pytest.fixture(scope="module")
+def coupe():
+    return load_vehicle(COUPE)
+
+
+# ------------------------------------------------------------------ the table
+
+def test_defaults_when_the_file_has_no_table(sedan, suv):
+    assert sedan.uncertainty == DEFAULT_UNCERTAINTY and not sedan.uncertainty.from_file
+    names = [p.name for p in parameters(sedan, DEFAULT_UNCERTAINTY)]
+    assert "stiffness_drive_shaft" in names and "measurement_dead_time" in names and "mass" in names
+    assert not {"lash", "friction", "damper_table"} & set(names)       # the sedan has none of them
+    suv_names = [p.name for p in parameters(suv, DEFAULT_UNCERTAINTY)]
+    assert {"lash", "friction", "damper_table"} <= set(suv_names)
+    assert "stiffness_torsional_damper" not in suv_names                # the table is the damper's spring
+
+
+def test_member_keys_beat_their_group(coupe):
+    u = coupe.uncertainty
+    assert u.from_file and u.distribution == "normal" and u.sampling == "sobol"
+    assert u.spread("stiffness_drive_shaft") == 0.15 and u.spread("stiffness_gearbox") == 0.08
+    assert u.spread("measurement_dead_time") == 0.002 and u.spread("mass") == 0.10      # a default
+
+
+@pytest.mark.parametrize("lines, words", [
+    (["stiffnesses = -0.1"], ["uncertainty.stiffnesses: must not be negative"]),
+    (["stifness_drive_shaft = 0.1"], ["uncertainty.stifness_drive_shaft: unknown key",
+                                       "did you mean 'stiffness_drive_shaft'"]),
+    (["distribution = \"gauss\""], ["uncertainty.distribution: must be one of uniform, normal"]),
+    (["sampling = \"random\""], ["uncertainty.sampling: must be one of sobol, lhs"]),
+    (["mass = 1.5"], ["uncertainty.mass: must be at most 1"]),
+    (["dead_times = 0.5"], ["uncertainty.dead_times: must be at most 0.1 s"]),
+    (["lash = \"big\""], ["uncertainty.lash: must be a number"]),
+])
+def test_bad_tables_are_refused_with_the_key(lines, words):
+    with pytest.raises(VehicleFileError) as err:
+        parse_vehicle(coupe_with(*lines), "bad.toml")
+    for word in words:
+        assert word in str(err.value)
+
+
+# ------------------------------------------------------------------ the draws
+
+def test_uniform_draws_stay_in_their_band_and_are_reproducible(coupe):
+    u = dataclasses.replace(coupe.uncertainty, distribution="uniform")
+    d = draw(coupe, u, 64, seed=3)
+    for j, p in enumerate(d.parameters):
+        centre = 1.0 if p.relative else p.nominal
+        assert np.all(np.abs(d.values[:, j] - centre) <= p.spread + 1e-15)
+        assert np.ptp(d.values[:, j]) > 1.5 * p.spread        # Sobol fills the band
+    assert np.array_equal(draw(coupe, u, 64, seed=3).values, d.values)
+    assert not np.array_equal(draw(coupe, u, 64, seed=4).values, d.values)
+    # the Sobol prefix does not depend on the sample count: sample I is the same in every run
+    assert np.array_equal(draw(coupe, u, 40, seed=3).values, d.values[:40])
+    lhs = unit_draws(3, 10, "lhs", 1)
+    assert all(sorted(np.floor(lhs[:, j] * 10).astype(int)) == list(range(10)) for j in range(3))
+
+
+def test_normal_draws_are_truncated_at_the_physical_bound_and_counted():
+    v = parse_vehicle(coupe_with(*ONLY, "distribution = \"normal\"", "inertia_em = 0.9",
+                                 "measurement_dead_time = 0.01"), "wide.toml")
+    d = draw(v, v.uncertainty, 512, seed=1)
+    names = [p.name for p in d.parameters]
+    assert names == ["inertia_em", "measurement_dead_time"]
+    em, ms = d.values[:, 0], d.values[:, 1]
+    assert em.min() == MIN_FACTOR and ms.min() == 0.0
+    # P(1 + 0.9 z < 0.1) = P(z < -1) = 15.9 %; P(0.006 + 0.01 z < 0) = P(z < -0.6) = 27.4 %
+    assert abs(np.mean(d.truncated[:, 0]) - 0.1587) < 0.02
+    assert abs(np.mean(d.truncated[:, 1]) - 0.2743) < 0.02
+    assert d.truncated_samples == np.count_nonzero(d.truncated.any(axis=1))
+    assert d.truncated_by_parameter() == {"inertia_em": int(d.truncated[:, 0].sum()),
+                                          "measurement_dead_time": int(d.truncated[:, 1].sum())}
+    # the draws kept follow the normal above the bound: mean 1 + 0.9 phi(1) / (1 - Phi(1)) = 1.2589
+    assert abs(np.mean(em[~d.truncated[:, 0]]) - 1.2589) < 0.02
+
+
+def test_perturbed_applies_factors_and_dead_times(suv):
+    values = {"inertia_em": 1.1, "stiffness_gearbox": 0.9, "damping_drive_shaft": 0.5, "mass": 1.2,
+              "damper_table": 1.05, "friction": 0.5, "lash": 2.0, "drag_area": 0.8, "actuator_dead_time": 0.003}
+    p = perturbed(suv, values)
+    assert p.inertias[2] == suv.inertias[2] * 1.1 and p.mass == suv.mass * 1.2
+    assert p.coupling("gearbox").stiffness == suv.coupling("gearbox").stiffness * 0.9
+    assert p.coupling("drive_shaft").damping == suv.coupling("drive_shaft").damping * 0.5
+    assert p.coupling("drive_shaft").backlash == suv.coupling("drive_shaft").backlash * 2.0
+    damper, nominal = p.coupling("torsional_damper"), suv.coupling("torsional_damper")
+    assert damper.hysteresis == nominal.hysteresis * 0.5
+    assert damper.characteristic.torque == tuple(t * 1.05 for t in nominal.characteristic.torque)
+    assert damper.stiffness == nominal.stiffness * 1.05
+    assert p.road.drag_area == suv.road.drag_area * 0.8 and p.ecu.actuator_dead_time == 0.003
+    assert p.ecu.measurement_dead_time == suv.ecu.measurement_dead_time
+    assert perturbed(suv, {}) is suv
+
+
+def test_wilson_interval_and_rank_correlation():
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)       # 3.84 / 13.84
+    lo, hi = wilson_interval(5, 10)
+    assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    x = np.arange(10.0)
+    assert rank_correlation(x, x ** 3) == pytest.approx(1.0)
+    assert rank_correlation(x, -np.exp(x)) == pytest.approx(-1.0)
+    assert rank_correlation(x, np.ones(10)) is None
+
+
+# ------------------------------------------------------------------ the Monte Carlo
+
+def test_zero_spreads_give_the_nominal_design_exactly(coupe):
+    zero = Uncertainty(tuple((k, 0.0) for k, _ in DEFAULT_UNCERTAINTY.spreads), from_file=True)
+    vehicle = dataclasses.replace(coupe, uncertainty=zero)
+    strategies = ["none", "feedforward", "p_feedback", "compensated"]
+    result = robust(vehicle, 2, gears=[2], strategies=strategies, jobs=1)
+    nominal = design(coupe, gears=[2], jobs=1).gears[0].scenarios
+    assert result.draws.parameters == ()
+    for s in result.summaries:
+        expected = nominal[s.scenario][s.strategy].to_dict()
+        assert s.nominal == expected
+        assert {k: v for k, v in s.worst.items() if k in expected} == expected
+        for name, q in s.percentiles.items():
+            assert q is None if expected[name] is None else set(q.values()) == {expected[name]}
+
+
+def test_instability_probability_of_a_p_loop_whose_radius_crosses_one():
+    """Gear 1, K = 200: the sampled P loop turns unstable where tau_ms + tau_act crosses d* ~ 9.7 ms.
+
+    tau_ms is uniform in 6 +- 4 ms (tau_act 4 ms), so P(unstable) = (14 ms - d*) / 8 ms; every
+    sample's simulated verdict must also equal the eigenvalue verdict at its own dead time.
+    """
+    v = parse_vehicle(coupe_with(*ONLY, "distribution = \"uniform\"", "measurement_dead_time = 0.004",
+                                 gain=200.0), "band.toml")
+    structure = gear_structure(v, 1)
+
+    def excess(dead: float) -> float:
+        return sampled_radius(structure, 200.0, v.ecu.sample_time, dead) - 1.0
+
+    crossing = brentq(excess, 0.007, 0.012, xtol=1e-10)
+    expected = (0.014 - crossing) / 0.008
+    assert 0.3 < expected < 0.7
+    rows = io.StringIO()
+    result = robust(v, 16, gears=[1], strategies=["p_feedback"], jobs=2, csv_out=rows)
+    s = result.summaries[0]
+    assert s.interval[0] <= expected <= s.interval[1]
+    assert abs(s.probability - expected) <= 1.0 / 16 + 1e-12        # 1-D Sobol points are evenly spread
+    lines = rows.getvalue().splitlines()
+    header = lines[0].split(",")
+    for line in lines[1:]:
+        row = dict(zip(header, line.split(",")))
+        dead = float(row["measurement_dead_time"]) + 0.004
+        assert (row["stable"] == "true") == (excess(dead) < 0), dead
+    assert s.sensitivity["instability"]["measurement_dead_time"] > 0.5
+    html = robust_report_html(result)              # a report with unstable samples draws too
+    assert html.count("<svg") == 3 and "P(unstable)" in html
+
+
+def test_every_sample_gives_finite_metrics_or_unstable(coupe):
+    result = robust(coupe, 4, jobs=1)
+    for s in result.summaries:
+        for q in s.percentiles.values():
+            assert q is None or all(math.isfinite(v) for v in q.values())
+        assert 0 <= s.unstable <= s.samples == 4
+
+
+def test_bad_arguments(coupe):
+    with pytest.raises(DesignError, match="at least 1"):
+        robust(coupe, 0)
+    with pytest.raises(DesignError, match="unknown strategy 'pid'"):
+        robust(coupe, 2, strategies=["pid"])
+    with pytest.raises(DesignError, match="no scenario 'brake'"):
+        robust(coupe, 2, scenarios=["brake"])
+    with pytest.raises(DesignError, match="gear 7 does not exist"):
+        robust(coupe, 2, gears=[7])
+
+
+# ------------------------------------------------------------------ reproducible anywhere
+
+ARGS = dict(gears=[1], strategies=["p_feedback", "compensated"])
+
+
+def _files(vehicle, **kwargs) -> tuple[str, str]:
+    rows = io.StringIO()
+    result = robust(vehicle, 6, seed=5, csv_out=rows, **ARGS, **kwargs)
+    return dumps(result.to_dict()), rows.getvalue()
+
+
+@pytest.fixture(scope="module")
+def local_files(coupe):
+    return _files(coupe, jobs=1)
+
+
+def test_same_results_for_any_jobs_and_a_local_cluster(coupe, local_files):
+    pytest.importorskip("distributed", reason="the dask extra is not installed")
+    assert _files(coupe, jobs=2) == local_files
+    assert _files(coupe, scheduler="local:2") == local_files
+    summary, rows = local_files
+    assert len(rows.splitlines()) == 1 + 6 * 2
+    assert json.loads(summary)["samples"] == 6
+
+
+# ------------------------------------------------------------------ the command line
+
+@pytest.fixture
+def run():
+    def invoke(*args):
+        return CliRunner().invoke(main, [str(a) for a in args])
+    return invoke
+
+
+def test_cli_writes_every_file_and_one_sample_reruns(run, tmp_path, local_files):
+    out = tmp_path / "out"
+    result = run("robust", COUPE, "--samples", 6, "--seed", 5, "--gear", 1, "--strategy", "p_feedback",
+                 "--strategy", "compensated", "--out", out, "--jobs", 1)
+    assert result.exit_code == 0, result.output
+    assert "P(unstable)" in result.output and "6 samples, seed 5" in result.output
+    assert sorted(p.name for p in out.iterdir()) == ["robust.csv", "robust.html", "robust.json", "robust.pdf"]
+    summary, rows = local_files
+    assert (out / "robust.csv").read_text() == rows
+    assert (out / "robust.json").read_text() == summary + "\n"
+    html = (out / "robust.html").read_text()
+    assert "Uncertain parameters" in html and "Gear 1: sensitivity" in html and html.count("<svg") == 3
+    assert (out / "robust.pdf").read_bytes().startswith(b"%PDF")
+    # sample 3 alone: the same parameters and metrics as its rows in the run
+    alone = run("robust", COUPE, "--samples", 6, "--seed", 5, "--gear", 1, "--strategy", "p_feedback",
+                "--strategy", "compensated", "--sample", 3, "--format", "json")
+    assert alone.exit_code == 0, alone.output
+    data = json.loads(alone.output)
+    header, *lines = rows.splitlines()
+    mine = [dict(zip(header.split(","), line.split(","))) for line in lines if line.startswith("3,")]
+    assert [r["oscillation"] for r in mine] == [repr(r["oscillation"]) for r in data["results"]]
+    assert float(mine[0]["stiffness_drive_shaft"]) == data["parameters"]["stiffness_drive_shaft"]
+    table = run("robust", COUPE, "--samples", 6, "--seed", 5, "--gear", 1, "--sample", 3)
+    assert table.exit_code == 0 and "stiffness_drive_shaft" in table.output and "sample 3" in table.output
+
+
+def assert_clean_error(result, *words):
+    assert result.exit_code == 1, result.output
+    assert isinstance(result.exception, SystemExit)
+    for word in words:
+        assert word in result.output
+
+
+def test_cli_bad_input(run, tmp_path):
+    assert run("robust", COUPE, "--samples", 0).exit_code == 2
+    assert run("robust", COUPE).exit_code == 2                          # --samples is required
+    assert_clean_error(run("robust", COUPE, "--samples", 2, "--strategy", "pid"), "unknown strategy 'pid'")
+    assert_clean_error(run("robust", COUPE, "--samples", 2, "--scenario", "brake"), "no scenario 'brake'")
+    assert_clean_error(run("robust", COUPE, "--samples", 2, "--sample", 2), "sample 2 does not exist")
+    bad = tmp_path / "bad.toml"
+    bad.write_text(coupe_with("dampings = -1", "lash_ = 0.1"))
+    assert_clean_error(run("robust", bad, "--samples", 2, "--out", tmp_path / "out"),
+                       "uncertainty.dampings: must not be negative", "uncertainty.lash_: unknown key",
+                       "did you mean 'lash'")
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_unreachable_scheduler_fails_within_ten_seconds(run, tmp_path):
+    start = time.monotonic()
+    result = run("robust", COUPE, "--samples", 2, "--gear", 1, "--scheduler", "tcp://127.0.0.1:9",
+                 "--out", tmp_path / "out")
+    assert time.monotonic() - start < 10
+    assert_clean_error(result, "cannot reach the Dask scheduler at tcp://127.0.0.1:9")
+    assert not any((tmp_path / "out").glob("*"))
