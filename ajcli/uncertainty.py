@@ -18,11 +18,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from .validation import TableReader
 from .vehicle import COUPLING_NAMES, INERTIA_KEYS, DamperCharacteristic, Vehicle
+
+if TYPE_CHECKING:        # numpy is imported where draws are made: reading a file (ajcli check) needs none
+    import numpy as np
 
 __all__ = ["Uncertainty", "Parameter", "Draws", "DEFAULT_UNCERTAINTY", "GROUP_DEFAULTS", "SAMPLINGS",
            "DISTRIBUTIONS", "MIN_FACTOR", "read_uncertainty", "parameters", "draw", "perturbed"]
@@ -199,7 +201,7 @@ class Draws:
     @property
     def truncated_samples(self) -> int:
         """Samples in which at least one parameter was truncated."""
-        return int(np.count_nonzero(self.truncated.any(axis=1))) if self.truncated.size else 0
+        return int(self.truncated.any(axis=1).sum()) if self.truncated.size else 0
 
     def truncated_by_parameter(self) -> dict[str, int]:
         return {p.name: int(n) for p, n in zip(self.parameters, self.truncated.sum(axis=0)) if n}
@@ -211,6 +213,7 @@ def unit_draws(dimensions: int, samples: int, sampling: str, seed: int) -> np.nd
     Sobol points are the first ``samples`` of the 2^m sequence (its prefix is
     still balanced and does not depend on ``samples``).
     """
+    import numpy as np
     from scipy.stats import qmc
 
     if dimensions == 0:
@@ -223,6 +226,7 @@ def unit_draws(dimensions: int, samples: int, sampling: str, seed: int) -> np.nd
 
 def draw(vehicle: Vehicle, uncertainty: Uncertainty, samples: int, seed: int) -> Draws:
     """The values of every sample (see the module docstring)."""
+    import numpy as np
     from scipy.stats import norm
 
     params = parameters(vehicle, uncertainty)
