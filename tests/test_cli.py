@@ -140,7 +140,7 @@ def test_margin_bad_gain_is_a_usage_error(run, spec):
 
 
 def test_design_default_vehicle_writes_results(run, tmp_path):
-    result = run("design", "--out", tmp_path, "--gear", "3")
+    result = run("design", "--out", tmp_path, "--gear", "3", "--robust-samples", 0)
     assert result.exit_code == 0, result.output
     data = json.loads((tmp_path / "p2-sedan-8at" / "results.json").read_text())
     assert [g["gear"] for g in data["gears"]] == [3]
@@ -148,7 +148,7 @@ def test_design_default_vehicle_writes_results(run, tmp_path):
 
 
 def test_design_with_file(run, tmp_path):
-    result = run("design", SUV, "--out", tmp_path, "--gear", "1", "--format", "json")
+    result = run("design", SUV, "--out", tmp_path, "--gear", "1", "--format", "json", "--robust-samples", 0)
     assert result.exit_code == 0, result.output
     assert (tmp_path / "p2-suv-7at-lash" / "results.json").is_file()
 
@@ -156,7 +156,7 @@ def test_design_with_file(run, tmp_path):
 def test_design_bad_second_file_writes_nothing(run, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(edited(SEDAN.read_text(), "sample_time = 0.001", "sample_time = -0.001"))
-    result = run("design", SEDAN, bad, "--out", tmp_path / "out")
+    result = run("design", SEDAN, bad, "--out", tmp_path / "out", "--robust-samples", 0)
     assert_clean_error(result, "bad.toml: ecu.sample_time: must be positive")
     assert not (tmp_path / "out").exists()
 

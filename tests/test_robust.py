@@ -272,6 +272,17 @@ def test_cli_writes_every_file_and_one_sample_reruns(run, tmp_path, local_files)
     assert table.exit_code == 0 and "stiffness_drive_shaft" in table.output and "sample 3" in table.output
 
 
+def test_design_report_has_a_robustness_section(run, tmp_path):
+    result = run("design", COUPE, "--gear", 1, "--robust-samples", 3, "--format", "json,html", "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    data = json.loads((tmp_path / COUPE.stem / "results.json").read_text())
+    robustness = data["robustness"]
+    assert robustness["samples"] == 3 and robustness["uncertainty"]["from_file"]
+    assert {(r["gear"], r["strategy"]) for r in robustness["results"]} == {(1, "p_feedback"), (1, "compensated")}
+    html = (tmp_path / COUPE.stem / "report.html").read_text()
+    assert "Robustness: how likely the design is to hold" in html and "Uncertain parameters" in html
+
+
 def assert_clean_error(result, *words):
     assert result.exit_code == 1, result.output
     assert isinstance(result.exception, SystemExit)

@@ -76,7 +76,7 @@ def test_unknown_strategies_are_refused_with_the_registered_names():
 def test_a_sixth_strategy_through_design_results_json_and_the_report(sixth, tmp_path):
     out = tmp_path / "out"
     run = CliRunner().invoke(main, ["design", str(SEDAN), "--gear", "2", "--format", "json,html",
-                                    "--jobs", "1", "--out", str(out)])
+                                    "--jobs", "1", "--robust-samples", "0", "--out", str(out)])
     assert run.exit_code == 0, run.output
     data = json.loads((out / SEDAN.stem / "results.json").read_text())
     assert data["strategies"]["p_copy"] == SIXTH.definition
