@@ -8,12 +8,23 @@ from .. import __version__
 from ..robust import CaseSummary, RobustResult
 from ..uncertainty import Parameter
 from . import robust_plots
-from .view import _cell, _num, _report_date
+from .view import _report_date
 
 __all__ = ["robust_view", "robustness_section"]
 
 #: The interval's lower end above this is a design that fails too often to ship (red).
 BAD_PROBABILITY = 0.05
+
+
+def _cell(text: str, verdict: bool | None = None) -> dict:
+    """A table cell of the robustness tables: green where good, red where bad."""
+    return {"text": text, "cls": "" if verdict is None else ("ok" if verdict else "bad")}
+
+
+def _num(value: float | None, fmt: str = ".3g", scale: float = 1.0, unit: str = "") -> str:
+    if value is None:
+        return "–"
+    return f"{value * scale:{fmt}}" + (f" {unit}" if unit else "")
 
 
 def _spread(p: Parameter, distribution: str) -> str:
