@@ -35,7 +35,8 @@ from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, perturbe
 from .vehicle import Scenario, Vehicle
 
 __all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "wilson_interval", "rank_correlation",
-           "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS", "PERCENTILES", "csv_header"]
+           "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS", "PERCENTILES", "VALUE_METRICS", "csv_header",
+           "make_plan", "one_sample"]
 
 DEFAULT_STRATEGIES = ("p_feedback", "compensated")
 DEFAULT_SEED = 1

@@ -27,7 +27,8 @@ if TYPE_CHECKING:        # numpy is imported where draws are made: reading a fil
     import numpy as np
 
 __all__ = ["Uncertainty", "Parameter", "Draws", "DEFAULT_UNCERTAINTY", "GROUP_DEFAULTS", "SAMPLINGS",
-           "DISTRIBUTIONS", "MIN_FACTOR", "read_uncertainty", "parameters", "draw", "perturbed"]
+           "DISTRIBUTIONS", "MIN_FACTOR", "MEMBERS", "read_uncertainty", "parameters", "draw", "perturbed",
+           "unit_draws"]
 
 SAMPLINGS = ("sobol", "lhs")
 DISTRIBUTIONS = ("uniform", "normal")

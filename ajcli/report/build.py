@@ -10,7 +10,7 @@ from ..sweeps import SweepResult
 from .render import render_html
 from .view import design_view, sweep_view
 
-__all__ = ["design_report_html", "sweep_report_html"]
+__all__ = ["design_report_html", "sweep_report_html", "robust_report_html"]
 
 
 def design_report_html(result: DesignResult, template_dir: str | Path | None = None,

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import matplotlib
 import numpy as np
 
 from .. import strategies as registry
 from ..robust import CaseSummary
-from .plots import _RC, _svg, plt
+from .plots import _RC, _subplots, _svg
 
 __all__ = ["instability_bars", "oscillation_ranges", "tornado"]
 
@@ -24,8 +25,8 @@ def _grouped(summaries: list[CaseSummary]) -> tuple[list[int], list[str], dict, 
 def instability_bars(summaries: list[CaseSummary], title: str) -> str:
     """P(unstable) per gear (groups) and strategy (bars), with the Wilson 95 % interval."""
     gears, strategies, pick, width = _grouped(summaries)
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 2.4))
+    with matplotlib.rc_context(_RC):
+        fig, ax = _subplots(figsize=(6.4, 2.4))
         x = np.arange(len(gears))
         for i, strategy in enumerate(strategies):
             rows = [pick[(g, strategy)] for g in gears]
@@ -45,8 +46,8 @@ def instability_bars(summaries: list[CaseSummary], title: str) -> str:
 def oscillation_ranges(summaries: list[CaseSummary], title: str) -> str:
     """Oscillation over the stable samples: 5-95 % range and median per gear and strategy; x the nominal."""
     gears, strategies, pick, width = _grouped(summaries)
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 2.6))
+    with matplotlib.rc_context(_RC):
+        fig, ax = _subplots(figsize=(6.4, 2.6))
         for i, strategy in enumerate(strategies):
             colour = registry.get(strategy).colour
             for j, g in enumerate(gears):
@@ -79,8 +80,8 @@ def tornado(summaries: list[CaseSummary], title: str, target: str = "oscillation
     strength = {n: max(abs(s.sensitivity[target][n] or 0.0) for s in summaries) for n in names}
     top = sorted(names, key=lambda n: (-strength[n], n))[:TORNADO_BARS][::-1]
     height = 0.8 / len(strategies)
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(6.4, 0.28 * max(len(top), 1) * len(strategies) + 1.0))
+    with matplotlib.rc_context(_RC):
+        fig, ax = _subplots(figsize=(6.4, 0.28 * max(len(top), 1) * len(strategies) + 1.0))
         y = np.arange(len(top))
         for i, s in enumerate(summaries):
             values = [s.sensitivity[target][n] or 0.0 for n in top]
