@@ -390,7 +390,8 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
         if "json" in formats:
             data = result.to_dict()
             if robustness is not None:
-                data["robustness"] = robustness.to_dict()
+                data["robustness"] = {k: v for k, v in robustness.to_dict().items()
+                                      if k not in ("format", "ajcli_version", "vehicle")}
             outputs["results.json"] = dumps(data) + "\n"
         if "html" in formats or "pdf" in formats:
             from .report.build import design_report_html

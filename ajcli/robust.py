@@ -155,15 +155,13 @@ class RobustResult:
 
     def to_dict(self) -> dict:
         """robust.json, format 1."""
-        from . import __version__
-        from .pipeline import vehicle_header
-        return {"format": 1, "ajcli_version": __version__, "vehicle": vehicle_header(self.vehicle),
-                "samples": self.samples, "seed": self.seed,
-                "uncertainty": {**self.uncertainty.to_dict(),
-                                "parameters": [p.to_dict() for p in self.draws.parameters]},
-                "truncated": {"samples": self.draws.truncated_samples,
-                              "by_parameter": self.draws.truncated_by_parameter()},
-                "results": [s.to_dict() for s in self.summaries]}
+        from .jsonout import envelope
+        return envelope(self.vehicle, samples=self.samples, seed=self.seed,
+                        uncertainty={**self.uncertainty.to_dict(),
+                                     "parameters": [p.to_dict() for p in self.draws.parameters]},
+                        truncated={"samples": self.draws.truncated_samples,
+                                   "by_parameter": self.draws.truncated_by_parameter()},
+                        results=[s.to_dict() for s in self.summaries])
 
 
 def csv_header(draws: Draws) -> list[str]:
