@@ -28,7 +28,7 @@ from ajcli.uncertainty import (DEFAULT_UNCERTAINTY, MIN_FACTOR, Uncertainty, dra
                                unit_draws)
 from ajcli.vehicle import load_vehicle, parse_vehicle
 
-from conftest import ROOT, SEDAN, SUV
+from references import ROOT
 
 COUPE = ROOT / "tests" / "data" / "robust-coupe.toml"
 ONLY = ["inertias = 0.0", "stiffnesses = 0.0", "dampings = 0.0", "road = 0.0", "mass = 0.0", "dead_times = 0.0"]

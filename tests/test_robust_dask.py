@@ -21,7 +21,7 @@ from ajcli.jsonout import dumps
 from ajcli.robust import robust
 from ajcli.vehicle import load_vehicle
 
-from conftest import ROOT
+from references import ROOT
 
 distributed = pytest.importorskip("distributed", reason="the dask extra is not installed")
 
