@@ -257,7 +257,9 @@ class CompensatedFeedbackBatch:
         d = self.design
         return _mv(d.e_horizon, self.xi) + self.window + _mv(d.plan_matrix, ice_plan)
 
-    def step(self, y_measured: np.ndarray, ice_plan: np.ndarray, reference: np.ndarray | float = 0.0
+    def step(self, y_measured: np.ndarray, ice_plan: np.ndarray, reference: np.ndarray | float = 0.0,
+             feedforward: np.ndarray | float = 0.0, gain_scale: np.ndarray | float = 1.0,
+             prediction_offset: np.ndarray | None = None, observer_offset: np.ndarray | None = None
              ) -> np.ndarray:
         """One ECU task: EM command from the delayed measurement.
 
@@ -269,6 +271,13 @@ class CompensatedFeedbackBatch:
             ICE torque applied now (index 0) and planned for the next n_act samples.
         reference : float or array
             r at ``t_k + tau_act``.
+        feedforward, gain_scale : float or array, optional
+            ``u_EM = feedforward + gain_scale K (r - y_pred)`` (a planned EM
+            torque and a scheduled gain); the command, so clipped, is what the
+            model's history holds.
+        prediction_offset, observer_offset : array (batch, 4), optional
+            Added to the predicted state and to the observer's next state: what
+            a model beyond the linear one (lash.py's dead zone) adds.
 
         Returns
         -------
@@ -277,7 +286,10 @@ class CompensatedFeedbackBatch:
         d = self.design
         ice_plan = np.asarray(ice_plan, dtype=float)
         x_pred = self.predict(ice_plan)
-        u = np.clip(d.gain * (reference - np.sum(x_pred * d.c, axis=-1)), -d.em_limit, d.em_limit)
+        if prediction_offset is not None:
+            x_pred = x_pred + prediction_offset
+        u = np.clip(feedforward + gain_scale * d.gain * (reference - np.sum(x_pred * d.c, axis=-1)),
+                    -d.em_limit, d.em_limit)
         self.ice_hist = np.concatenate([ice_plan[..., :1], self.ice_hist[..., :-1]], axis=-1)
         self.em_hist = np.concatenate([np.asarray(u)[..., None], self.em_hist[..., :-1]], axis=-1)
         g = (_pick(self.ice_hist, d.ice_n + 1)[..., None] * d.ice_before
@@ -286,6 +298,8 @@ class CompensatedFeedbackBatch:
              + _pick(self.em_hist, d.em_n)[..., None] * d.em_after)
         innovation = y_measured - np.sum(self.xi * d.c, axis=-1)
         self.xi = _mv(d.ad, self.xi) + g + innovation[..., None] * d.observer_gain
+        if observer_offset is not None:
+            self.xi = self.xi + observer_offset
         self.window = (_mv(d.ad, self.window) + ice_plan[..., :1] * d.ice_step
                        + np.asarray(u)[..., None] * d.em_step - _mv(d.e_horizon, g))
         return u

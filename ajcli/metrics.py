@@ -88,6 +88,10 @@ class LoadChangeMetrics:
     peak_jerk: float | None = None
     oscillation: float | None = None
     settled: bool = False
+    #: Through the lash (reversal.py); None when no lash is crossed, whatever the stability.
+    impact_speed: float | None = None
+    lash_crossings: int | None = None
+    gap_time: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -32,6 +32,7 @@ from .metrics import LoadChangeMetrics, load_change_metrics
 from .modal import undamped_modes
 from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
+from .reversal import LashRecorder, reversal_metrics
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
 __all__ = ["INITIAL_SPEED", "MAX_STEP", "CHUNK_CASES", "kernel_chunks", "Case", "Trace", "trace_metrics", "rate_limited", "simulate",
@@ -153,6 +154,12 @@ class Trace:
     y_measured: np.ndarray
     em_command: np.ndarray
     energy: dict[str, np.ndarray] | None = field(default=None)
+    #: With lash: its coupling's twist (rad) and torque (N m) per sample, its width (rad) and
+    #: the contact events of every case (reversal.py).
+    lash_twist: np.ndarray | None = None
+    lash_torque: np.ndarray | None = None
+    lash_width: float | None = None
+    contacts: tuple | None = None
 
     @property
     def jerk(self) -> np.ndarray:
@@ -161,7 +168,8 @@ class Trace:
 
 
 def trace_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace, row: int) -> LoadChangeMetrics:
-    """The load-change metrics of one simulated case (metrics.py), in the shared window of its gear.
+    """The load-change metrics of one simulated case (metrics.py, the lash's in reversal.py), in the shared
+    window of its gear.
 
     Raises
     ------
@@ -178,9 +186,13 @@ def trace_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace, row: int) 
         raise DesignError(f"the transition{why} ends at {end:.4g} s, too late for a run of {run:g} s "
                           f"(at least {MIN_WINDOW:g} s must follow it): lengthen the scenario's duration"
                           + (" or raise controller.ice_torque_rate_limit" if rate else ""))
-    return load_change_metrics(
+    metrics = load_change_metrics(
         trace.t, trace.acceleration[row], trace.y[row], scenario.start, transition,
         float(trace.final_acceleration[row]), trace.u_em[row], vehicle.controller.em_torque_limit)
+    if trace.contacts is None:
+        return metrics
+    lash = reversal_metrics(trace.contacts[row], scenario.start, float(trace.t[-1]))
+    return dataclasses.replace(metrics, **dataclasses.asdict(lash))
 
 
 def window_start(context: strategies.StrategyContext, gear: int) -> float:
@@ -354,6 +366,10 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     energy = {k: np.zeros(n) for k in ("work_ice", "work_em", "damping", "road", "friction")} if track_energy else None
     e0 = plant.stored_energy(x, friction) if track_energy else None
     rows = np.arange(n)
+    recorder = LashRecorder(plant, plant.lash_coupling) if plant.lash_coupling is not None else None
+    if recorder is not None:
+        lash_out = {name: np.empty((n, samples + 1)) for name in ("twist", "torque")}
+        step_offsets = np.cumsum(h, axis=1) - h
 
     def em_at(k_index: np.ndarray) -> np.ndarray:
         return np.where(k_index >= 0, em_cmd[rows, np.maximum(k_index, 0)], 0.0)
@@ -368,6 +384,8 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
         out["y"][:, k] = plant.y(x)
         out["u_ice"][:, k] = commands.u_ice[:, k]
         out["u_em"][:, k] = np.where(mu_act > 0, em_before, em_after)
+        if recorder is not None:
+            lash_out["twist"][:, k], lash_out["torque"][:, k] = recorder.sample(x, friction)
         if k == samples:
             final = plant.rigid_acceleration(x, np.stack([commands.u_ice[:, k], out["u_em"][:, k]], axis=1))
             break
@@ -381,13 +399,19 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
             if track_energy:
                 _accumulate(energy, plant, x, new, friction, u, h[:, j])
             friction = plant.update_friction(friction, x, new)
+            if recorder is not None:
+                recorder.step(x, new, t[k] + step_offsets[:, j], h[:, j])
             x = new
             if record[:, j].any():
                 y_rec[:, k] = np.where(record[:, j], plant.y(x), y_rec[:, k])
     if track_energy:
         energy["stored_change"] = plant.stored_energy(x, friction) - e0
+    lash = ({} if recorder is None else
+            {"lash_twist": lash_out["twist"], "lash_torque": lash_out["torque"],
+             "lash_width": plant.laws[plant.lash_coupling].backlash,
+             "contacts": recorder.events()})
     return Trace(t, out["acceleration"], out["y"], out["u_ice"], out["u_em"], commands.transition_time,
-                 commands.window_start, final, y_seen, em_cmd, energy)
+                 commands.window_start, final, y_seen, em_cmd, energy, **lash)
 
 
 def _accumulate(energy: dict, plant: Plant, x0: np.ndarray, x1: np.ndarray, friction: np.ndarray,

@@ -29,7 +29,7 @@ and reads the extra fields in its own ``controller``; a controller may keep any
 state of its own and reads the vehicle (lash, gear ratios) from the context.
 
 >>> [s.name for s in strategies()]
-['none', 'feedforward', 'p_feedback', 'compensated']
+['none', 'feedforward', 'p_feedback', 'compensated', 'lash_aware']
 >>> sorted(get("p_feedback").swept), get("compensated").designed_for_dead_time
 (['dead_time', 'gain'], True)
 """
@@ -110,6 +110,8 @@ class StrategyContext:
     models: Mapping[int, ThreeMassModel]
     t: np.ndarray
     _feedforwards: dict = field(default_factory=dict, repr=False)
+    #: Work a strategy's factories share across its cases (keyed by the strategy's own tuples).
+    shared: dict = field(default_factory=dict, repr=False)
 
     @property
     def sample_time(self) -> float:
@@ -274,6 +276,16 @@ class CompensatedBatch:
         return self.bank.tapped_form(r - planned, self.ice[:, 0])
 
 
+def _lash_aware_plan(context: StrategyContext, case: Case) -> Plan:
+    from .lash_control import lash_aware_plan        # lash_control builds on this module
+    return lash_aware_plan(context, case)
+
+
+def _lash_aware_controller(context: StrategyContext, cases: Sequence[Case], plans: Sequence[Plan]) -> EmController:
+    from .lash_control import LashAwareBatch
+    return LashAwareBatch(context, cases, plans)
+
+
 # ---------------------------------------------------------------------------- the registry
 REGISTRY: dict[str, Strategy] = {s.name: s for s in (
     Strategy("none", "no anti-jerk control: the ICE torque steps, the EM gives no torque",
@@ -286,6 +298,11 @@ REGISTRY: dict[str, Strategy] = {s.name: s for s in (
     Strategy("compensated", "the ICE feedforward plus P feedback on the EM applied to the output predicted "
              "over the dead times by an observer of the delayed state", frozenset({"dead_time", "gain"}),
              feedforward_plan, CompensatedBatch, colour="#2ca02c", line_width=1.6, designed_for_dead_time=True),
+    Strategy("lash_aware", "where the load change reverses the lash torque: unload to the gap, cross it on the "
+             "EM at a planned contact speed, flat re-load after contact, with compensated feedback on a model "
+             "with the dead zone; elsewhere exactly compensated", frozenset({"dead_time", "gain"}),
+             _lash_aware_plan, _lash_aware_controller, colour="#9467bd", line_style="--", line_width=1.6,
+             designed_for_dead_time=True),
 )}
 
 

@@ -18,6 +18,7 @@ from .errors import DesignError
 from .executor import open_executor, split
 from .jsonout import envelope
 from .metrics import METRIC_NAMES
+from .reversal import REVERSAL_NAMES
 from .pipeline import select_gears
 from .ploop import detailed_margin, sampled_radius
 from . import strategies
@@ -29,7 +30,8 @@ __all__ = ["MODES", "COLUMNS", "SweepRow", "SweepResult", "sweep_cases", "sweep"
 
 MODES = ("matched", "fixed")
 COLUMNS = ("gear", "scenario", "measurement_dead_time", "actuator_dead_time", "total_dead_time", "gain",
-           "strategy") + METRIC_NAMES + ("analysis_stable", "spectral_radius", "delay_margin_detailed")
+           "strategy") + METRIC_NAMES + ("analysis_stable", "spectral_radius", "delay_margin_detailed") \
+    + REVERSAL_NAMES
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,9 @@ class SweepRow:
     analysis_stable: bool | None = None
     spectral_radius: float | None = None
     delay_margin_detailed: float | None = None
+    impact_speed: float | None = None
+    lash_crossings: int | None = None
+    gap_time: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)

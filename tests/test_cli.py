@@ -7,6 +7,7 @@ from click.testing import CliRunner
 
 from ajcli import __version__
 from ajcli.cli import main
+from ajcli.strategies import names
 
 from references import SEDAN, SUV, edited
 
@@ -170,7 +171,7 @@ def test_sweep_json(run):
     result = run("sweep", SEDAN, "--tau-ms", "0:10:5", "--gear", "2", "--format", "json", "--jobs", "1")
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
-    assert data["format"] == 1 and len(data["rows"]) == 3 * 4
+    assert data["format"] == 1 and len(data["rows"]) == 3 * len(names())
     assert {"gear", "measurement_dead_time", "actuator_dead_time", "gain", "strategy", "stable",
             "overshoot", "settling_time", "response_time", "peak_jerk", "oscillation"} <= set(data["rows"][0])
     assert sorted({r["measurement_dead_time"] for r in data["rows"]}) == [0.0, 0.005, 0.01]

@@ -5,6 +5,8 @@ import pytest
 
 from ajcli.errors import DesignError
 from ajcli.pipeline import design
+from ajcli.reversal import REVERSAL_NAMES
+from ajcli.strategies import names
 from ajcli.jsonout import dumps
 from ajcli.vehicle import parse_vehicle
 
@@ -41,12 +43,13 @@ def test_results_json_fields(hard_result):
         assert {"stable", "closed_loop_eigenvalues"} <= set(g["compensated"])
         assert set(g["scenarios"]) == {"tip-in", "tip-out"}
         for strategies in g["scenarios"].values():
-            assert set(strategies) == {"none", "feedforward", "p_feedback", "compensated"}
+            assert set(strategies) == set(names())
             for m in strategies.values():
                 assert set(m) == {"stable", "overshoot", "settling_time", "settled", "response_time", "peak_jerk",
-                                  "oscillation"}
-                if not m["stable"]:
-                    assert all(m[k] is None for k in m if k not in ("stable", "settled")) and not m["settled"]
+                                  "oscillation", "impact_speed", "lash_crossings", "gap_time"}
+                if not m["stable"]:                # the reversal's figures are facts of the response either way
+                    assert all(m[k] is None for k in m if k not in ("stable", "settled") + REVERSAL_NAMES)
+                    assert not m["settled"]
                 assert (m["settling_time"] is None) == (not m["settled"])
     runs = {sc["name"]: sc["duration"] for sc in data["scenarios"]}
     for g in data["gears"]:             # no settling time is the run length: it is null then, settled false

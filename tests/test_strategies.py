@@ -48,8 +48,8 @@ def sixth(monkeypatch):
     monkeypatch.setitem(strategies.REGISTRY, GAIN_ONLY.name, GAIN_ONLY)
 
 
-def test_the_registry_defines_the_four_strategies():
-    assert strategies.names() == ("none", "feedforward", "p_feedback", "compensated")
+def test_the_registry_defines_the_five_strategies():
+    assert strategies.names() == ("none", "feedforward", "p_feedback", "compensated", "lash_aware")
     assert strategies.baseline().name == "none" and strategies.p_loop_strategy().name == "p_feedback"
     for s in strategies.strategies():
         assert s.definition and s.colour
@@ -81,7 +81,8 @@ def test_a_sixth_strategy_through_design_results_json_and_the_report(sixth, tmp_
     data = json.loads((out / SEDAN.stem / "results.json").read_text())
     assert data["strategies"]["p_copy"] == SIXTH.definition
     for by_strategy in data["gears"][0]["scenarios"].values():
-        assert list(by_strategy) == ["none", "feedforward", "p_feedback", "compensated", "p_copy", "gain_only"]
+        assert list(by_strategy) == ["none", "feedforward", "p_feedback", "compensated", "lash_aware", "p_copy",
+                                   "gain_only"]
         # the new path (own factory and controller class) reproduces p_feedback exactly
         assert by_strategy["p_copy"] == by_strategy["p_feedback"] == by_strategy["gain_only"]
     html = (out / SEDAN.stem / "report.html").read_text()
@@ -95,8 +96,8 @@ def test_a_sixth_strategy_in_the_sweep(sixth, sedan):
     taus, gains = [0.0, 0.03], [60.0, 300.0]
     cases = sweep_cases(sedan, taus, None, gains, [1])
     per_strategy = {name: sum(c.strategy == name for c in cases) for name in strategies.names()}
-    assert per_strategy == {"none": 1, "feedforward": 1, "p_feedback": 4, "compensated": 4, "p_copy": 4,
-                            "gain_only": 2}
+    assert per_strategy == {"none": 1, "feedforward": 1, "p_feedback": 4, "compensated": 4, "lash_aware": 4,
+                            "p_copy": 4, "gain_only": 2}
     result = sweep(sedan, taus, None, gains, gears=[1], jobs=1)
     rows = {(r.strategy, r.measurement_dead_time, r.gain): r for r in result.rows}
     for m in taus:

@@ -7,6 +7,7 @@ from ajcli.feedback import CompensatedFeedback
 from ajcli.jsonout import dumps
 from ajcli.ploop import sampled_verdict
 from ajcli.structure import gear_structure
+from ajcli import strategies
 from ajcli.sweeps import COLUMNS, sweep
 from ajcli.sweep_table import stability_map, to_csv
 from ajcli.vehicle import Ecu
@@ -22,8 +23,8 @@ def band_sweep(sedan):
 
 def test_rows_cover_the_grid(band_sweep):
     rows = band_sweep.rows
-    assert len(rows) == len(TAU) * 4
-    assert {r.strategy for r in rows} == {"none", "feedforward", "p_feedback", "compensated"}
+    assert len(rows) == len(TAU) * len(strategies.names())
+    assert {r.strategy for r in rows} == set(strategies.names())
     assert list(band_sweep.columns()) == list(COLUMNS)
     # strategies that do not depend on the dead time are the same in every row
     none = [r for r in rows if r.strategy == "none"]

@@ -326,6 +326,53 @@ def load_changes(panels: Sequence[LoadChangePanel], gear: int) -> str:
         return _svg(fig, left=0.1, right=0.99, bottom=0.07, top=0.91, hspace=0.35, wspace=0.18)
 
 
+def crosses_lash(panel: LoadChangePanel, gear: int) -> bool:
+    """Some strategy of ``gear`` loses contact across the lash in this scenario (a lash panel is drawn)."""
+    trace = panel.trace
+    return trace.contacts is not None and any((~trace.contacts[i].made).any()
+                                              for i, c in enumerate(panel.cases) if c.gear == gear)
+
+
+def lash_panel(panels: Sequence[LoadChangePanel], gear: int) -> str:
+    """The lash's coupling through each scenario that crosses it: torque, and twist with the gap as a band.
+
+    One column per scenario in ``panels`` (each with lash); triangles mark the instants
+    contact is made. The time axis is the panel's window, stretched to the last contact.
+    """
+    with plt.rc_context(_RC):
+        fig, axes = plt.subplots(2, len(panels), figsize=(6.9, 3.6), squeeze=False, sharex="col")
+        handles = {}
+        for col, panel in enumerate(panels):
+            trace = panel.trace
+            half = 0.5 * trace.lash_width
+            rows = [i for i, c in enumerate(panel.cases) if c.gear == gear]
+            torque_ax, twist_ax = axes[0, col], axes[1, col]
+            twist_ax.axhspan(-half, half, color="#bbbbbb", alpha=0.35, linewidth=0)
+            last = panel.window[1]
+            for i in sorted(rows, key=lambda r: -registry.get(panel.cases[r].strategy).line_width):
+                name = panel.cases[i].strategy
+                line, = torque_ax.plot(*_envelope(trace.t, trace.lash_torque[i]), **_style(name))
+                handles.setdefault(name, line)
+                twist_ax.plot(*_envelope(trace.t, trace.lash_twist[i]), **_style(name))
+                events = trace.contacts[i]
+                made = events.time[events.made]
+                flank = np.sign(np.interp(made, trace.t, trace.lash_twist[i])) * half
+                twist_ax.plot(made, flank, linestyle="none", marker="v", markersize=4, color=registry.get(name).colour)
+                last = max([last] + list(made[made <= trace.t[-1]] + 0.1))
+            torque_ax.set_xlim(panel.window[0], min(last, trace.t[-1]))
+            torque_ax.axhline(0.0, color="black", linewidth=0.6)
+            torque_ax.set_title(f"{panel.name}, gear {gear}: the lash's coupling")
+            torque_ax.tick_params(labelbottom=False)
+            twist_ax.set_xlabel("time (s); ▼ contact made, gap shaded", fontsize=7)
+            if col == 0:
+                torque_ax.set_ylabel("torque (N m)", fontsize=7)
+                twist_ax.set_ylabel("twist (rad)", fontsize=7)
+        shown = [n for n in registry.names() if n in handles]
+        fig.legend([handles[n] for n in shown], shown, loc="upper center", ncol=len(shown), frameon=False)
+        fig.align_ylabels(axes[:, 0])
+        return _svg(fig, left=0.1, right=0.99, bottom=0.13, top=0.84, hspace=0.12, wspace=0.2)
+
+
 def overview_margins(gears: Sequence[int], dm_three_mass_ms: Sequence[float], dm_detailed_ms: Sequence[float],
                      total_dead_time_ms: float, safety: float, affordable: Sequence[float], file_gain: float) -> str:
     """Across gears: the delay margins of P at the file's K against the dead time; K affordable against the file's K."""

@@ -21,6 +21,7 @@ from ..metrics import METRIC_DEFINITIONS, METRIC_NAMES, LoadChangeMetrics
 from ..pipeline import DesignResult, GearDesign
 from ..ploop import SampledVerdict
 from ..rating import CRITERIA, Rating, best_strategy
+from ..reversal import REVERSAL_DEFINITIONS
 from ..sweeps import SweepResult
 from ..vehicle import Vehicle
 from . import plots
@@ -243,7 +244,18 @@ def _load_table(gear: GearDesign, observed: dict[str, float]) -> dict:
                             (m.response_time, 1), (m.oscillation, 1),
                             (m.peak_jerk, 1), (c.peak_jerk_filtered, 1), (c.kick, 1), (c.response_delay, 1),
                             (c.a_w, 1), (c.mtvv, 1), (c.vdv, 1), (c.residual_mtvv, 1))])
-    return {"headers": _LOAD_HEADERS, "rows": rows}
+    return _with_reversal_columns({"headers": _LOAD_HEADERS, "rows": rows}, gear)
+
+
+def _with_reversal_columns(table: dict, gear: GearDesign) -> dict:
+    """The load table with impact speed, lash crossings and time in gap when some case crosses a lash."""
+    per_row = [per[s] for per in gear.scenarios.values() for s in registry.names() if s in per]
+    if all(m.lash_crossings is None for m in per_row):
+        return table
+    table = {"headers": table["headers"] + ["impact speed (rad/s)", "lash crossings", "time in gap (s)"],
+             "rows": [row + [_cell(_num(m.impact_speed)), _cell("–" if m.lash_crossings is None else str(m.lash_crossings)),
+                             _cell(_num(m.gap_time))] for row, m in zip(table["rows"], per_row)]}
+    return table
 
 
 def _best(gear: GearDesign, scenario: str) -> str | None:
@@ -306,7 +318,14 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
             "bode": Markup(plots.bode(gear)),
             "margin": Markup(plots.margin_over_gain(gear, total, k_file)),
             "load_table": _load_table(gear, observed), "notes": notes,
-            "load_figure": Markup(plots.load_changes(panels, s.gear))}
+            "load_figure": Markup(plots.load_changes(panels, s.gear)),
+            "lash_figure": _lash_figure(panels, s.gear)}
+
+
+def _lash_figure(panels: list, gear: int) -> Markup | None:
+    """The lash panel of the scenarios that cross the lash in ``gear`` (None if none does)."""
+    crossing = [p for p in panels if plots.crosses_lash(p, gear)]
+    return Markup(plots.lash_panel(crossing, gear)) if crossing else None
 
 
 def _recommendation_text(rec) -> str:
@@ -452,7 +471,8 @@ def design_view(result: DesignResult, jobs: int | None = None) -> dict:
         "gears": gears,
         "metric_definitions": [(name.replace("_", " "), unicode_notation(METRIC_DEFINITIONS[name]))
                                for name in METRIC_NAMES]
-        + [(name.replace("_", " "), unicode_notation(text)) for name, text in COMFORT_DEFINITIONS.items()],
+        + [(name.replace("_", " "), unicode_notation(text)) for name, text in COMFORT_DEFINITIONS.items()]
+        + [(name.replace("_", " "), unicode_notation(text)) for name, text in REVERSAL_DEFINITIONS.items()],
         "method": METHOD,
         "source_text": v.source_text,
     }
