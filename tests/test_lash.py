@@ -251,3 +251,19 @@ def test_an_untuned_van_with_two_lashes_in_series():
         assert lash.stable and lash.overshoot <= 0.05
         assert lash.impact_speed <= 0.5 * comp.impact_speed
         assert lash.oscillation <= 0.5 * min(m.oscillation for m in (p, comp) if m.stable)
+
+
+def test_the_scheduled_variant_measured_against_the_switched_one(suv, monkeypatch):
+    """The alternative kept for the comparison (lash_control.GAP_FEEDBACK): linear law, gain off in the gap.
+
+    On the SUV it leaves more oscillation than the switched model's prediction (the note of issue 11).
+    """
+    import ajcli.lash_control as lash_control
+    models = _models(suv, (6,))
+    results = {}
+    for variant in ("hybrid", "scheduled"):
+        monkeypatch.setattr(lash_control, "GAP_FEEDBACK", variant)
+        trace = simulate(suv, [Case(6, "lash_aware", 0.012, 0.010, 60.0)], TIP_OUT, models)
+        results[variant] = trace_metrics(suv, TIP_OUT, trace, 0)
+    assert results["scheduled"].stable and results["hybrid"].stable
+    assert results["hybrid"].oscillation < 0.5 * results["scheduled"].oscillation

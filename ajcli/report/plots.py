@@ -337,7 +337,8 @@ def lash_panel(panels: Sequence[LoadChangePanel], gear: int) -> str:
     """The lash's coupling through each scenario that crosses it: torque, and twist with the gap as a band.
 
     One column per scenario in ``panels`` (each with lash); triangles mark the instants
-    contact is made. The time axis is the panel's window, stretched to the last contact.
+    contact is made. Time: the panel's window; the scale: the controlled strategies (the
+    uncontrolled baseline may be clipped).
     """
     with plt.rc_context(_RC):
         fig, axes = plt.subplots(2, len(panels), figsize=(6.9, 3.6), squeeze=False, sharex="col")
@@ -348,7 +349,12 @@ def lash_panel(panels: Sequence[LoadChangePanel], gear: int) -> str:
             rows = [i for i, c in enumerate(panel.cases) if c.gear == gear]
             torque_ax, twist_ax = axes[0, col], axes[1, col]
             twist_ax.axhspan(-half, half, color="#bbbbbb", alpha=0.35, linewidth=0)
-            last = panel.window[1]
+            lo_t, hi_t = panel.window
+            inside = (trace.t >= lo_t) & (trace.t <= hi_t)
+            scaled = [i for i in rows if not registry.get(panel.cases[i].strategy).baseline] or rows
+            for ax, data, floor in ((torque_ax, trace.lash_torque, 1.0), (twist_ax, trace.lash_twist, 3 * half)):
+                reach = max(floor, float(np.max(np.abs(data[scaled][:, inside]))))
+                ax.set_ylim(-1.1 * reach, 1.1 * reach)        # the uncontrolled baseline may be clipped
             for i in sorted(rows, key=lambda r: -registry.get(panel.cases[r].strategy).line_width):
                 name = panel.cases[i].strategy
                 line, = torque_ax.plot(*_envelope(trace.t, trace.lash_torque[i]), **_style(name))
@@ -358,8 +364,7 @@ def lash_panel(panels: Sequence[LoadChangePanel], gear: int) -> str:
                 made = events.time[events.made]
                 flank = np.sign(np.interp(made, trace.t, trace.lash_twist[i])) * half
                 twist_ax.plot(made, flank, linestyle="none", marker="v", markersize=4, color=registry.get(name).colour)
-                last = max([last] + list(made[made <= trace.t[-1]] + 0.1))
-            torque_ax.set_xlim(panel.window[0], min(last, trace.t[-1]))
+            torque_ax.set_xlim(lo_t, hi_t)
             torque_ax.axhline(0.0, color="black", linewidth=0.6)
             torque_ax.set_title(f"{panel.name}, gear {gear}: the lash's coupling")
             torque_ax.tick_params(labelbottom=False)

@@ -230,26 +230,57 @@ _LOAD_HEADERS = ["scenario", "strategy", "rating", "overshoot (%)", "settling ti
 def _load_table(gear: GearDesign, observed: dict[str, float]) -> dict:
     """One row per scenario and strategy: the rating, today's metrics and the comfort figures (units in the headers).
 
-    ``observed`` is the simulated time after the load change (s) per scenario.
+    ``observed`` is the simulated time after the load change (s) per scenario. Strategies
+    with identical results share a row (:func:`_identical_groups`).
     """
-    rows = []
+    rows, shown = [], []
     for name, per in gear.scenarios.items():
         best = _best(gear, name)
-        for k, strategy in enumerate(n for n in registry.names() if n in per):
+        for k, group in enumerate(_identical_groups(gear, name)):
+            strategy = group[0]
             m, c, r = per[strategy], gear.comfort[name][strategy], gear.ratings[name][strategy]
-            rows.append([_cell(name if k == 0 else ""), _cell(("★\u00a0" if strategy == best else "") + strategy),
+            shown.append(m)
+            rows.append([_cell(name if k == 0 else ""), _cell(("★\u00a0" if best in group else "") + strategy),
                          _cell(r.level, _LEVEL_CLASS[r.level]), _cell(_num(m.overshoot, scale=100)),
                          _cell(_two_lines(settling_text(m, observed[name])))]
                         + [_cell(_num(value, scale=scale)) for value, scale in (
                             (m.response_time, 1), (m.oscillation, 1),
                             (m.peak_jerk, 1), (c.peak_jerk_filtered, 1), (c.kick, 1), (c.response_delay, 1),
                             (c.a_w, 1), (c.mtvv, 1), (c.vdv, 1), (c.residual_mtvv, 1))])
-    return _with_reversal_columns({"headers": _LOAD_HEADERS, "rows": rows}, gear)
+    return _with_reversal_columns({"headers": _LOAD_HEADERS, "rows": rows}, shown)
 
 
-def _with_reversal_columns(table: dict, gear: GearDesign) -> dict:
+def _identical_note(gear: GearDesign) -> str | None:
+    """Which strategies the load table shows once because their results equal an earlier one's."""
+    same = {}
+    for name in gear.scenarios:
+        for group in _identical_groups(gear, name):
+            for other in group[1:]:
+                same.setdefault((other, group[0]), []).append(name)
+    if not same:
+        return None
+    return "; ".join(f"{other} = {first} in {', '.join(names)}" for (other, first), names in same.items()) \
+        + " (identical results, one row)."
+
+
+def _identical_groups(gear: GearDesign, scenario: str) -> list[list[str]]:
+    """The scenario's strategies in registry order, those with identical results in one row.
+
+    ``lash_aware`` is ``compensated`` where nothing reverses the lash torque: one row then.
+    """
+    per, comfort = gear.scenarios[scenario], gear.comfort[scenario]
+    groups: list[list[str]] = []
+    for n in (n for n in registry.names() if n in per):
+        same = next((g for g in groups if per[g[0]] == per[n] and comfort[g[0]] == comfort[n]), None)
+        if same is None:
+            groups.append([n])
+        else:
+            same.append(n)
+    return groups
+
+
+def _with_reversal_columns(table: dict, per_row: list[LoadChangeMetrics]) -> dict:
     """The load table with impact speed, lash crossings and time in gap when some case crosses a lash."""
-    per_row = [per[s] for per in gear.scenarios.values() for s in registry.names() if s in per]
     if all(m.lash_crossings is None for m in per_row):
         return table
     table = {"headers": table["headers"] + ["impact speed (rad/s)", "lash crossings", "time in gap (s)"],
@@ -308,6 +339,8 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
     rec = gear.recommendation
     notes = list(dict.fromkeys(text for per in gear.scenarios.values() for k, mm in per.items()
                                if (text := _disagreement(result, gear, k, mm.stable))))
+    if (same := _identical_note(gear)) is not None:
+        facts.append(("shown once in the load-change table", same))
     return {"id": f"gear-{s.gear}", "title": f"Gear {s.gear}", "facts": facts,
             "recommendation": _recommendation_text(rec),
             "modes": {"headers": ["mode", "frequency", "damping ratio ζ", "dominant coupling"], "rows": modes},
