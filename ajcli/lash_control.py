@@ -103,6 +103,8 @@ class LashAwareBatch:
                                        [plans[i] for i in self.rows_plain]) if self.rows_plain.size else None)
         self.lash = (_GapAwareBank(context, [cases[i] for i in self.rows_lash], [plans[i] for i in self.rows_lash],
                                    self.variant) if self.rows_lash.size else None)
+        if self.lash is None:                 # compensated alone: the compiled kernel may run it
+            self.tapped_form = self.plain.tapped_form
 
     def step(self, y_measured: np.ndarray) -> np.ndarray:
         u = np.zeros(self.size)

@@ -321,7 +321,9 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     compiled : bool, optional
         Run the compiled kernel (kernel.py) or step the arrays in Python (the
         reference it is tested against). Default: compiled when every EM controller
-        of the batch has a kernel form (strategies.KernelController).
+        of the batch has a kernel form (strategies.KernelController) and the
+        vehicle has no lash: the kernel does not record the lash's contact events
+        (``Trace.contacts``, the reversal metrics), the Python path does.
 
     Returns
     -------
@@ -349,8 +351,8 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     prop = _Propagators(plant, h)
     x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
     forms = commands.tapped_forms()
-    if compiled is None:
-        compiled = forms is not None
+    if compiled is None:                 # the kernel records no lash contacts: lash runs in Python
+        compiled = forms is not None and plant.lash_coupling is None
     if compiled:
         if forms is None:
             raise ValueError("a controller of this batch has no kernel form; simulate with compiled=False")

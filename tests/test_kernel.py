@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from ajcli import strategies
+from ajcli.reversal import REVERSAL_NAMES
 from ajcli.simulation import Case, _Commands, simulate, trace_metrics
 from ajcli.structure import gear_structure
 
@@ -31,8 +32,9 @@ def all_cases(vehicle) -> list[Case]:
                   (0.0, 0.0, None, None),
                   (e.measurement_dead_time + 4 * t0, e.actuator_dead_time, e.measurement_dead_time,
                    e.actuator_dead_time)]                         # designed for other dead times (sweep --mode fixed)
+    # lash_aware has no kernel form where it crosses a lash (its switched observer runs in Python)
     return [Case(g, s, m, a, vehicle.controller.feedback_gain, dm, da)
-            for g in vehicle.gears for s in strategies.names() for m, a, dm, da in dead_times]
+            for g in vehicle.gears for s in strategies.names() if s != "lash_aware" for m, a, dm, da in dead_times]
 
 
 def assert_same_runs(v, cases, scenarios, tolerance: float = TOLERANCE) -> None:
@@ -56,6 +58,8 @@ def assert_same_runs(v, cases, scenarios, tolerance: float = TOLERANCE) -> None:
             b = trace_metrics(v, scenario, compiled, i).to_dict()
             assert a.keys() == b.keys()
             for key in a:
+                if key in REVERSAL_NAMES:           # the kernel records no lash contacts (simulate's docstring)
+                    continue
                 if isinstance(a[key], float):
                     assert b[key] == pytest.approx(a[key], rel=tolerance, abs=1e-12), (key, cases[i])
                 else:

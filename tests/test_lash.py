@@ -204,15 +204,21 @@ def test_lash_aware_is_compensated_where_nothing_reverses(suv, sedan):
 
 
 def test_lash_aware_crosses_softly(suv):
-    """Against compensated on the SUV (1st and 7th gear): smaller impact, less oscillation."""
+    """Against compensated on the SUV (1st and 7th gear): smaller impact, less oscillation.
+
+    The oscillation is compared after each strategy's own transition (the gear's shared
+    window starts after lash_aware's longer plan, when compensated has settled too).
+    """
     models = _models(suv, (1, 7))
     cases = [Case(g, s, 0.012, 0.010, 60.0) for g in (1, 7) for s in ("compensated", "lash_aware")]
     trace = simulate(suv, cases, TIP_OUT, models)
     m = [trace_metrics(suv, TIP_OUT, trace, r) for r in range(4)]
-    for comp, lash in ((m[0], m[1]), (m[2], m[3])):
+    for row in (0, 2):
+        comp, lash = m[row], m[row + 1]
         assert lash.stable
         assert lash.impact_speed <= 0.5 * comp.impact_speed
-        assert lash.oscillation <= 0.5 * comp.oscillation
+        own = [np.ptp(trace.y[r, trace.t >= TIP_OUT.start + trace.transition_time[r]]) for r in (row, row + 1)]
+        assert own[1] <= 0.5 * own[0]
         assert lash.overshoot <= 0.05
 
 

@@ -124,7 +124,7 @@ def test_unknown_strategy():
 
 def test_one_oscillation_window_per_gear_and_scenario(suv):
     """Every strategy of a gear is judged in one window, from start + the longest planned transition."""
-    scenario = Scenario("tip-out", (250.0, -40.0), 0.1, 0.9)     # the ICE rate limit lengthens the transition
+    scenario = Scenario("tip-out", (250.0, -40.0), 0.1, 1.3)     # the ICE rate limit lengthens the transition
     models = models_of(suv, (1, 2))
     k = suv.controller.feedback_gain
     cases = [Case(g, s, 0.012, 0.010, k) for g in (1, 2) for s in strategies.names()]

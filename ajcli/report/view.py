@@ -250,6 +250,10 @@ def _load_table(gear: GearDesign, observed: dict[str, float]) -> dict:
     return _with_reversal_columns({"headers": _LOAD_HEADERS, "rows": rows}, shown)
 
 
+#: Strategies that are another one by definition where their own case does not arise.
+_REDUCES_TO = {"lash_aware": "compensated"}
+
+
 def _identical_note(gear: GearDesign) -> str | None:
     """Which strategies the load table shows once because their results equal an earlier one's."""
     same = {}
@@ -264,14 +268,16 @@ def _identical_note(gear: GearDesign) -> str | None:
 
 
 def _identical_groups(gear: GearDesign, scenario: str) -> list[list[str]]:
-    """The scenario's strategies in registry order, those with identical results in one row.
+    """The scenario's strategies in registry order; a strategy that reduces to another one by
+    its definition shares that one's row when their results are identical.
 
     ``lash_aware`` is ``compensated`` where nothing reverses the lash torque: one row then.
     """
     per, comfort = gear.scenarios[scenario], gear.comfort[scenario]
     groups: list[list[str]] = []
     for n in (n for n in registry.names() if n in per):
-        same = next((g for g in groups if per[g[0]] == per[n] and comfort[g[0]] == comfort[n]), None)
+        same = next((g for g in groups if _REDUCES_TO.get(n) == g[0] and per[g[0]] == per[n]
+                     and comfort[g[0]] == comfort[n]), None)
         if same is None:
             groups.append([n])
         else:
