@@ -39,7 +39,7 @@ from .reduction import ThreeMassModel
 from .vehicle import Controller, Scenario, Vehicle
 
 __all__ = ["LashModel", "ReversalPlan", "steady_lash_torque", "reverses", "plan_reversal",
-           "lash_model", "CONTACT_SPEED", "EM_SHARE"]
+           "lash_model", "hermite", "CONTACT_SPEED", "EM_SHARE", "OPEN_TORQUE_SHARE"]
 
 #: Planned relative speed across the lash at contact (rad/s at the lash's coupling).
 CONTACT_SPEED = 0.1

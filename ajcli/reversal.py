@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["REVERSAL_NAMES", "ContactEvents", "ReversalMetrics", "reversal_metrics", "REVERSAL_DEFINITIONS", "contact_events"]
+__all__ = ["REVERSAL_NAMES", "REVERSAL_DEFINITIONS", "ContactEvents", "ReversalMetrics", "reversal_metrics",
+           "contact_events", "LashRecorder"]
 
 #: The reversal metrics' names (fields of metrics.LoadChangeMetrics and sweep rows).
 REVERSAL_NAMES = ("impact_speed", "lash_crossings", "gap_time")
