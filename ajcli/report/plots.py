@@ -26,7 +26,7 @@ from ..simulation import Case, Trace
 from ..vehicle import INERTIA_NAMES
 
 __all__ = ["LoadChangePanel", "mode_shapes", "bode", "bode_range_hz", "margin_over_gain", "load_changes",
-           "overview_margins", "overview_ratings", "sweep_map", "sweep_comfort", "sweep_overview", "log_ticks"]
+           "crosses_lash", "lash_panel", "overview_margins", "overview_ratings", "sweep_map", "sweep_comfort", "sweep_overview", "log_ticks"]
 
 # text.parse_math off: a scenario named "$\\foo$" is a label, not a formula matplotlib must parse (no
 # plot uses mathtext on purpose; the legend's star is the plain "*" marker)
