@@ -287,7 +287,7 @@ def test_a_sweep_too_large_is_refused_before_it_starts(run, short_sedan, spec):
 def test_max_cases_can_be_raised(run, short_sedan):
     small = run("sweep", short_sedan, "--tau-ms", "0,5,10", "--max-cases", "5")
     assert small.exit_code == 2 and "more than --max-cases 5" in small.output
-    assert run("sweep", short_sedan, "--tau-ms", "0,5,10", "--max-cases", "12", "--jobs", "1").exit_code == 0
+    assert run("sweep", short_sedan, "--tau-ms", "0,5,10", "--max-cases", "20", "--jobs", "1").exit_code == 0
 
 
 def test_check_dev_zero(run):
