@@ -340,8 +340,8 @@ def lash_panel(panels: Sequence[LoadChangePanel], gear: int) -> str:
     contact is made. Time: the panel's window; the scale: the controlled strategies (the
     uncontrolled baseline may be clipped).
     """
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(2, len(panels), figsize=(6.9, 3.6), squeeze=False, sharex="col")
+    with matplotlib.rc_context(_RC):
+        fig, axes = _subplots(2, len(panels), figsize=(6.9, 3.6), squeeze=False, sharex="col")
         handles = {}
         for col, panel in enumerate(panels):
             trace = panel.trace
