@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .discretize import whole_and_fraction, zoh
-from .feedback import CompensatedFeedback
+from .discretize import propagate, whole_and_fraction
+from .feedback import CompensatedFeedback, CompensatedFeedbackBatch
 from .lash import LashModel, ReversalPlan, lash_model, plan_reversal, reverses
 from .plant import Plant
 from .strategies import CompensatedBatch, Plan, StrategyContext, feedforward_plan
@@ -126,7 +126,7 @@ class _GapAwareBank:
         self.reference = np.array([p.reference for p in plans])
         ecus = [c.design_ecu(t0) for c in cases]
         models = [context.models[c.gear] for c in cases]
-        self.bank = CompensatedFeedback.stack([
+        self.bank = CompensatedFeedbackBatch.of([
             CompensatedFeedback(m, ecu, c.gain, ctrl.observer_bandwidth, ctrl.em_torque_limit)
             for m, c, ecu in zip(models, cases, ecus)])
         self.bank.reset(self.ice[:, 0])
@@ -147,7 +147,7 @@ class _GapAwareBank:
         self.gamma_l = np.empty((len(cases), 4))
         for i, (m, lm) in enumerate(zip(models, lashes)):
             coupling = np.array([0.0, 0.0, 1.0 / (m.J2 * m.ig), -m.a2])       # a unit c2 torque in x'
-            ad, bd = zoh(m.A, np.column_stack([m.B, coupling, lm.load_vector * lm.load]), t0)
+            ad, bd = propagate(m.A, np.column_stack([m.B, coupling, lm.load_vector * lm.load]), t0)
             self.ad[i], self.bd[i], self.gamma_w[i], self.gamma_l[i] = ad, bd[:, :2], bd[:, 2], bd[:, 3]
         self.half_gap = np.array([lm.half_gap for lm in lashes])
         self.c2 = np.array([m.c2 for m in models])
@@ -175,7 +175,7 @@ class _GapAwareBank:
         w = _dead_zone_torque(x, self.half_gap, self.c2, self.d2)
         return w[:, None] * self.gamma_w + self.gamma_l
 
-    def _prediction_offset(self, bank: CompensatedFeedback, plan: np.ndarray) -> np.ndarray:
+    def _prediction_offset(self, bank: CompensatedFeedbackBatch, plan: np.ndarray) -> np.ndarray:
         """Switched minus linear prediction over the dead times, sample by sample from the observer's state."""
         rows = np.arange(self.horizon.size)
         g = bank.xi[:, 1]
@@ -219,8 +219,8 @@ class _GapAwareBank:
         return u
 
 
-def _copy_bank(bank: CompensatedFeedback) -> CompensatedFeedback:
-    """A second stacked controller with the same design and state."""
-    other = CompensatedFeedback.__new__(CompensatedFeedback)
+def _copy_bank(bank: CompensatedFeedbackBatch) -> CompensatedFeedbackBatch:
+    """A second batch controller with the same design and state."""
+    other = CompensatedFeedbackBatch.__new__(CompensatedFeedbackBatch)
     other.__dict__.update({k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in bank.__dict__.items()})
     return other
