@@ -27,6 +27,7 @@ from ajcli.structure import gear_structure
 from ajcli.uncertainty import (DEFAULT_UNCERTAINTY, MIN_FACTOR, Uncertainty, draw, parameters, perturbed,
                                unit_draws)
 from ajcli.vehicle import load_vehicle, parse_vehicle
+from ajcli.reversal import REVERSAL_NAMES
 
 from references import ROOT
 
@@ -154,7 +155,8 @@ def test_zero_spreads_give_the_nominal_design_exactly(coupe):
     nominal = design(coupe, gears=[2], jobs=1).gears[0].scenarios
     assert result.draws.parameters == ()
     for s in result.summaries:
-        expected = nominal[s.scenario][s.strategy].to_dict()
+        expected = {k: v for k, v in nominal[s.scenario][s.strategy].to_dict().items()
+                    if k not in REVERSAL_NAMES}                    # robust summarises the load-change metrics
         assert s.nominal == expected
         assert {k: v for k, v in s.worst.items() if k in expected} == expected
         for name, q in s.percentiles.items():
