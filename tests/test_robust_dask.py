@@ -68,6 +68,7 @@ def cluster():
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
+                p.wait(timeout=10)    # reaped, or Popen.__del__ warns that it still runs
 
 
 @pytest.fixture(scope="module")
