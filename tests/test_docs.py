@@ -198,6 +198,11 @@ def test_documented_lower_bounds_are_enforced(key):
         f"{key} = {bad} is refused by the documented constraint '{bound}' but the reader accepts it")
 
 
+#: The design notes' folder beside the repository, which users of the package do not have
+#: (spelled in parts so that this test does not cite it itself).
+FOLDER_OUTSIDE_THE_PACKAGE = "/".join(("shared", ""))
+
+
 def test_no_file_of_the_project_cites_the_shared_folder():
     offenders = []
     for path in ROOT.rglob("*"):
@@ -206,7 +211,7 @@ def test_no_file_of_the_project_cites_the_shared_folder():
             continue
         if path.is_file() and path.suffix in (".py", ".md", ".j2", ".toml", ".css", ".html", ""):
             text = path.read_text(encoding="utf-8", errors="replace")
-            if "shared/" in text and path != Path(__file__):
+            if FOLDER_OUTSIDE_THE_PACKAGE in text:
                 offenders.append(str(path.relative_to(ROOT)))
     assert offenders == []
 
