@@ -611,7 +611,7 @@ def robust_command(file: str, samples: int, seed: int, gears: tuple[int, ...], s
             html = robust_report_html(result)
             outputs = {"robust.json": dumps(result.to_dict()) + "\n", "robust.html": html,
                        "robust.pdf": html_to_pdf(html)}
-            write_folder_atomic(Path(out_dir), outputs)
+            _write_folder(Path(out_dir), outputs)
     if fmt == "json":
         click.echo(dumps(result.to_dict()))
     elif fmt == "table":
