@@ -62,6 +62,14 @@ def _domain_errors(func: Callable) -> Callable:
             raise click.ClickException(f"{where}{err.strerror or err}") from err
         except KeyboardInterrupt as err:
             _interrupted(err)
+        except RuntimeError as err:                 # BrokenProcessPool is one; imported only when raised
+            from concurrent.futures.process import BrokenProcessPool
+
+            if not isinstance(err, BrokenProcessPool):
+                raise
+            # a worker killed (out of memory, a signal) or unable to start (an incomplete install)
+            raise click.ClickException(f"a worker process ended abruptly ({err}); rerun with --jobs 1 "
+                                       "to see the cause in this process") from err
     return wrapper
 
 
@@ -526,17 +534,13 @@ def export_command(file: str, gears: tuple[int, ...], out_dir: str, formats: tup
     from .export.c import check_prefix
     from .export.cost import cost_table, target_costs
     from .export.files import export_files
-    from .output import write_folder_atomic
     from .pipeline import select_gears
 
     check_prefix(prefix)
     vehicle = load_vehicle(file)
     exp = build_export(vehicle, select_gears(vehicle, gears))
     outputs = export_files(exp, formats, prefix, precision)
-    try:
-        written = write_folder_atomic(Path(out_dir), outputs)
-    except OSError as err:
-        raise click.ClickException(f"{out_dir}: cannot write the export: {err.strerror or err}") from err
+    written = _write_folder(Path(out_dir), outputs)
     click.echo(f"{file}: wrote {', '.join(str(p) for p in written)}")
     headers, rows = cost_table(target_costs(exp, precision))
     click.echo(f"cost of the C step on the target ({precision}; sizes for this machine's ABI):")

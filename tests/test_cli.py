@@ -177,6 +177,20 @@ def test_sweep_json(run):
     assert sorted({r["measurement_dead_time"] for r in data["rows"]}) == [0.0, 0.005, 0.01]
 
 
+def _worker_dies(job):
+    """A sweep chunk whose worker process is killed (as by the out-of-memory killer)."""
+    import os
+    os._exit(9)
+
+
+def test_a_worker_that_dies_is_an_error_not_a_traceback(run, monkeypatch, tmp_path):
+    # the pool forks after the patch, so its workers run the patched chunk function
+    monkeypatch.setattr("ajcli.sweeps._simulate_chunk", _worker_dies)
+    result = run("sweep", SEDAN, "--tau-ms", "0:10:5", "--gear", "2", "--jobs", "2", "--out", tmp_path / "out")
+    assert_clean_error(result, "worker process ended abruptly", "--jobs 1")
+    assert not (tmp_path / "out").exists()
+
+
 def test_sweep_table_and_out(run, tmp_path):
     result = run("sweep", SEDAN, "--tau-ms", "5ms,0.01s", "--tau-act", "2", "--gain", "30", "--gear", "8",
                  "--out", tmp_path)
