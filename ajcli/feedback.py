@@ -21,6 +21,8 @@ observer's, whatever the dead times (the compensation's defining property).
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -31,13 +33,17 @@ from .discretize import DelayedInput, delayed_input, propagate, whole_and_fracti
 from .reduction import ThreeMassModel
 from .vehicle import Ecu
 
-__all__ = ["OBSERVER_DAMPING", "observer_poles", "observer_gain", "MeasuredTimeModel", "CompensatorDesign",
-           "CompensatedFeedback", "CompensatedFeedbackBatch"]
+__all__ = ["OBSERVER_DAMPING", "DESIGN_CACHE", "observer_poles", "observer_gain", "MeasuredTimeModel",
+           "CompensatorDesign", "CompensatedFeedback", "CompensatedFeedbackBatch"]
 
 #: The observer damps each mode to at least this ratio.
 OBSERVER_DAMPING = 0.7
 #: ... and at most this one, so that an oscillatory pair stays two distinct poles.
 OBSERVER_MAX_DAMPING = 0.95
+#: Designs kept per process (:func:`_shared_design`): a sweep's cases share the design of their
+#: gear and design dead times whatever their gain, and ``lash_aware`` is ``compensated`` where
+#: nothing reverses. A design is a few KB (histories of up to ~100 samples).
+DESIGN_CACHE = 1024
 
 
 def observer_poles(model: ThreeMassModel, bandwidth: float, sample_time: float) -> np.ndarray:
@@ -367,9 +373,11 @@ class CompensatedFeedback(CompensatedFeedbackBatch):
     def __init__(self, model: ThreeMassModel, ecu: Ecu, gain: float, observer_bandwidth: float = 60.0,
                  em_limit: float | None = None):
         self.model, self.ecu = model, ecu
-        self.poles = observer_poles(model, observer_bandwidth, ecu.sample_time)
-        self.bd = propagate(model.A, model.B, ecu.sample_time)[1]
-        super().__init__(_design(model, ecu, float(gain), self.poles, em_limit), model.equilibrium(1.0))
+        shared = _shared_design(model, ecu, float(observer_bandwidth))
+        self.poles, self.bd = shared.poles, shared.bd
+        design = dataclasses.replace(shared.design, gain=np.array(float(gain)),
+                                     em_limit=np.array(np.inf if em_limit is None else float(em_limit)))
+        super().__init__(design, shared.unit_equilibrium)
 
     def state_feedback_eigenvalues(self) -> np.ndarray:
         """eig(Ad - Bd_EM K C): the loop as if there were no dead time."""
@@ -414,6 +422,33 @@ class CompensatedFeedback(CompensatedFeedbackBatch):
             phi[:, j] = np.concatenate([xi_p_next, self.xi, em_hist])
         self.xi, self.window, self.ice_hist, self.em_hist = saved
         return phi
+
+
+@dataclass(frozen=True)
+class _SharedDesign:
+    """What a compensated design is for any gain and EM limit: its arrays (``gain`` and
+    ``em_limit`` placeholders), the observer poles, ``Bd`` and the unit equilibrium. Read-only."""
+
+    design: CompensatorDesign
+    poles: np.ndarray
+    bd: np.ndarray
+    unit_equilibrium: np.ndarray
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE)
+def _shared_design(model: ThreeMassModel, ecu: Ecu, observer_bandwidth: float) -> _SharedDesign:
+    """The gain-independent design of ``model`` for ``ecu``, computed once per process.
+
+    Keyed by value (both are frozen dataclasses of floats), so equal models and
+    dead times share the same arrays; they are made read-only because they are shared.
+    """
+    poles = observer_poles(model, observer_bandwidth, ecu.sample_time)
+    shared = _SharedDesign(_design(model, ecu, np.nan, poles, None), poles,
+                           propagate(model.A, model.B, ecu.sample_time)[1], model.equilibrium(1.0))
+    arrays = [getattr(shared.design, f) for f in CompensatorDesign.__dataclass_fields__]
+    for arr in arrays + [shared.poles, shared.bd, shared.unit_equilibrium]:
+        arr.flags.writeable = False
+    return shared
 
 
 def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from . import strategies
 from .discretize import whole_and_fraction
@@ -218,10 +219,22 @@ def rate_limited(u: np.ndarray, rate: float | None, sample_time: float) -> np.nd
     if rate is None:
         return u
     out = np.array(u, dtype=float)
-    step = rate * sample_time
-    for k in range(1, out.shape[-1]):
-        out[..., k] = out[..., k - 1] + np.clip(out[..., k] - out[..., k - 1], -step, step)
+    if out.size:
+        _limit_steps(out.reshape(-1, out.shape[-1]), rate * sample_time)
     return out
+
+
+@njit(cache=True)
+def _limit_steps(out: np.ndarray, step: float) -> None:
+    """``out[:, k] = out[:, k-1] + clip(out[:, k] - out[:, k-1], -step, step)`` in place, sample after sample."""
+    for i in range(out.shape[0]):
+        for k in range(1, out.shape[1]):
+            change = out[i, k] - out[i, k - 1]
+            if change < -step:
+                change = -step
+            elif change > step:
+                change = step
+            out[i, k] = out[i, k - 1] + change
 
 
 def _step_schedule(t0: float, tau_ms: np.ndarray, tau_act: np.ndarray, steps: int

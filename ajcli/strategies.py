@@ -36,6 +36,7 @@ state of its own and reads the vehicle (lash, gear ratios) from the context.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -122,15 +123,51 @@ class StrategyContext:
         return self.t >= self.scenario.start - 1e-12
 
     def feedforward(self, gear: int) -> tuple[Feedforward, Plan]:
-        """The flatness feedforward of ``gear`` and its plan (method.md section 4), computed once."""
+        """The flatness feedforward of ``gear`` and its plan (method.md section 4), computed once.
+
+        Once per process, in fact: every chunk of a sweep has its own context, and the plan
+        depends only on the model, the scenario, the controller's transition and the time grid.
+        """
         if gear not in self._feedforwards:
-            ctrl = self.vehicle.controller
-            u0, u1 = self.scenario.ice_torque
-            ff = fit_transition(self.models[gear], u0, u1, self.scenario.start, ctrl.transition_time,
-                                ctrl.ice_torque_rate_limit)
-            held = np.where(self.known, ff.interval_means(self.t, self.sample_time), u0)
-            self._feedforwards[gear] = (ff, Plan(held, ff.evaluate(self.t).r, ff.duration))
+            self._feedforwards[gear] = _flat_plan(*self._feedforward_key(gear))
         return self._feedforwards[gear]
+
+    def reference_ahead(self, gear: int, horizon: float) -> np.ndarray:
+        """r(t_k + ``horizon``) of the feedforward of ``gear`` at every sample (read-only, computed once)."""
+        return _reference_ahead(self._feedforward_key(gear), float(horizon))
+
+    def _feedforward_key(self, gear: int) -> tuple:
+        ctrl = self.vehicle.controller
+        u0, u1 = self.scenario.ice_torque
+        return (self.models[gear], float(u0), float(u1), float(self.scenario.start), float(ctrl.transition_time),
+                ctrl.ice_torque_rate_limit, float(self.sample_time),
+                np.ascontiguousarray(self.t, dtype=float).tobytes())
+
+
+#: Feedforward plans kept per process: one per model, scenario and time grid (a few 10 KB each).
+FEEDFORWARD_CACHE = 128
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+@functools.lru_cache(maxsize=FEEDFORWARD_CACHE)
+def _flat_plan(model: ThreeMassModel, u0: float, u1: float, start: float, duration: float,
+               rate_limit: float | None, sample_time: float, grid: bytes) -> tuple[Feedforward, Plan]:
+    """:meth:`StrategyContext.feedforward` for the time grid ``grid`` (the bytes of ``t``)."""
+    t = np.frombuffer(grid)
+    known = t >= start - 1e-12                # StrategyContext.known
+    ff = fit_transition(model, u0, u1, start, duration, rate_limit)
+    held = np.where(known, ff.interval_means(t, sample_time), u0)
+    return ff, Plan(_read_only(held), _read_only(ff.evaluate(t).r), ff.duration)
+
+
+@functools.lru_cache(maxsize=4 * FEEDFORWARD_CACHE)
+def _reference_ahead(key: tuple, horizon: float) -> np.ndarray:
+    t = np.frombuffer(key[-1])
+    return _read_only(_flat_plan(*key)[0].evaluate(t + horizon).r)
 
 
 @dataclass(frozen=True)
@@ -241,13 +278,9 @@ class CompensatedBatch:
             for c, ecu in zip(cases, ecus)])
         self.bank.reset(self.ice[:, 0])
         samples = t.size
-        ahead: dict[tuple[int, float], np.ndarray] = {}          # r(t + tau_act) per gear and horizon
         self.reference_ahead = np.empty((len(cases), samples))
         for row, (c, ecu) in enumerate(zip(cases, ecus)):
-            key = (c.gear, float(ecu.actuator_dead_time))
-            if key not in ahead:
-                ahead[key] = context.feedforward(c.gear)[0].evaluate(t + ecu.actuator_dead_time).r
-            self.reference_ahead[row] = ahead[key]
+            self.reference_ahead[row] = context.reference_ahead(c.gear, ecu.actuator_dead_time)
         length = self.bank.plan_length
         padded = np.concatenate([self.ice, np.repeat(self.ice[:, -1:], length, 1)], 1)
         self.ice_plan = np.lib.stride_tricks.sliding_window_view(padded, length, axis=1)[:, :samples]

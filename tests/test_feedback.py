@@ -177,3 +177,23 @@ def test_observer_of_a_mode_far_above_nyquist(sedan3):
     cf = CompensatedFeedback(model, Ecu(0.001, 0.010, 0.008), gain=30.0)
     assert np.min(np.abs(cf.poles)) > 1e-6
     assert_allclose(np.sort_complex(_observer_error_eigenvalues(cf)), np.sort_complex(cf.poles), atol=1e-6)
+
+
+def test_designs_are_shared_across_gains_and_equal_an_uncached_design(sedan3):
+    """The per-process design cache: one gain-independent design per model and dead times.
+
+    Every array equals a design computed afresh (bit for bit), the gain and the EM
+    limit are each instance's own, and the shared arrays are read-only.
+    """
+    from ajcli.feedback import _design
+
+    model, ecu = sedan3.three_mass, Ecu(0.001, 0.0123, 0.0071)
+    a = CompensatedFeedback(model, ecu, gain=30.0, em_limit=40.0)
+    b = CompensatedFeedback(dataclasses.replace(model), Ecu(0.001, 0.0123, 0.0071), gain=100.0)
+    fresh = _design(model, ecu, 100.0, observer_poles(model, 60.0, 0.001), None)
+    for name in fresh.__dataclass_fields__:
+        assert np.array_equal(getattr(b.design, name), getattr(fresh, name)), name
+    assert a.design.ad is b.design.ad and not a.design.ad.flags.writeable
+    assert (float(a.gain), float(a.design.em_limit), float(b.gain), float(b.design.em_limit)) == (30.0, 40.0, 100.0, np.inf)
+    other = CompensatedFeedback(model, Ecu(0.001, 0.0124, 0.0071), gain=30.0)
+    assert other.design.e_horizon is not a.design.e_horizon

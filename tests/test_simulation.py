@@ -117,6 +117,22 @@ def test_rate_limit():
     assert_allclose(out, [[0.0, 50.0, 100.0, 100.0, 50.0]])
 
 
+def test_rate_limit_equals_the_sample_by_sample_clip():
+    """The compiled limiter against the numpy loop it replaced, bit for bit, on any leading shape."""
+    def reference(u, rate, t0):
+        out = np.array(u, dtype=float)
+        for k in range(1, out.shape[-1]):
+            out[..., k] = out[..., k - 1] + np.clip(out[..., k] - out[..., k - 1], -rate * t0, rate * t0)
+        return out
+
+    rng = np.random.default_rng(7)
+    for shape in [(6, 400), (400,), (2, 3, 40), (3, 1)]:
+        u = 100.0 * rng.standard_normal(shape)
+        for rate in (2000.0, 1e-3, 0.0, 1e9):
+            assert np.array_equal(rate_limited(u, rate, 0.001), reference(u, rate, 0.001))
+    assert rate_limited(u, None, 0.001) is u
+
+
 def test_unknown_strategy():
     with pytest.raises(ValueError, match="unknown strategy"):
         Case(1, "magic", 0.0, 0.0, 1.0)

@@ -136,3 +136,24 @@ def test_a_controller_receives_the_rate_limited_plan_and_steps_once_per_sample(s
     np.testing.assert_array_equal(trace.u_ice[0], trace.u_ice[1])
     assert seen["controller"].inner.k == trace.t.size                  # one step per ECU sample
     np.testing.assert_array_equal(trace.u_em[0], 0.0)
+
+
+def test_the_feedforward_plan_is_computed_once_per_process_and_equals_a_fresh_fit(sedan):
+    """Every context (a sweep's chunks) shares the plan of a gear; its values are the direct computation's."""
+    from ajcli.feedforward import fit_transition
+
+    scenario, models = sedan.scenarios[0], {2: gear_structure(sedan, 2).three_mass}
+    t = np.arange(2001) * sedan.ecu.sample_time
+    first, second = (strategies.StrategyContext(sedan, scenario, models, t.copy()) for _ in range(2))
+    ff, plan = first.feedforward(2)
+    assert second.feedforward(2)[1] is plan and not plan.reference.flags.writeable
+    ctrl = sedan.controller
+    fresh = fit_transition(models[2], *scenario.ice_torque, scenario.start, ctrl.transition_time,
+                           ctrl.ice_torque_rate_limit)
+    assert fresh == ff
+    held = np.where(t >= scenario.start - 1e-12, fresh.interval_means(t, sedan.ecu.sample_time), scenario.ice_torque[0])
+    np.testing.assert_array_equal(plan.ice_torque, held)
+    np.testing.assert_array_equal(plan.reference, fresh.evaluate(t).r)
+    np.testing.assert_array_equal(second.reference_ahead(2, 0.008), fresh.evaluate(t + 0.008).r)
+    shorter = strategies.StrategyContext(sedan, scenario, models, t[:1000])
+    assert shorter.feedforward(2)[1].reference.size == 1000
