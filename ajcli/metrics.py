@@ -173,8 +173,9 @@ def is_settling(t: np.ndarray, y: np.ndarray, scale: float | None = None) -> boo
         return True
     if scale is None:
         scale = float(np.max(np.abs(y - y[-1])))
-    r = _detrended(y)
-    tail = np.abs(r[-max(y.size // 4, 2):]).max()
+    # the last quarter's swing about its own trend: a trend fitted to the whole window would
+    # bend around the transient at its start and leave a residual in a tail that is flat
+    tail = np.abs(_detrended(y[-max(y.size // 4, 2):])).max()
     if tail <= NEGLIGIBLE * max(scale, 1e-300):
         return True
     rate = decay_rate(t, y, NEGLIGIBLE * scale)

@@ -248,7 +248,9 @@ def test_an_untuned_van_with_two_lashes_in_series():
     van = load_vehicle(Path(__file__).parent / "data" / "p2-van-6at-lash.toml")
     lm = lash_model(van, 3, gear_structure(van, 3).three_mass, INITIAL_SPEED)
     assert_allclose(lm.half_gap, 0.5 * (0.04 + 0.01))           # both at the wheel side of the final drive
-    for scenario, gear in ((van.scenarios[0], 3), (van.scenarios[1], 4)):
+    # tip-out in 5th: settles after a few irregular half-waves (judged unstable before the stability
+    # verdict measured the window's tail about its own trend, metrics.is_settling)
+    for scenario, gear in ((van.scenarios[0], 3), (van.scenarios[1], 4), (van.scenarios[0], 5)):
         models = _models(van, (gear,))
         cases = [Case(gear, s, van.ecu.measurement_dead_time, van.ecu.actuator_dead_time, van.controller.feedback_gain)
                  for s in ("p_feedback", "compensated", "lash_aware")]

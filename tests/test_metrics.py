@@ -69,6 +69,20 @@ def test_slow_drift_is_not_an_oscillation():
     assert is_settling(T[T >= 1.0], y[T >= 1.0], scale=1e-3)
 
 
+def test_a_flat_tail_after_a_few_irregular_half_waves_is_settled():
+    """The shape of a lash reversal (the untuned van's 5th gear tip-out, tests/data): five irregular
+    turns in the window's first 0.25 s, flat from 0.4 s to 2 s. A trend fitted to the whole window
+    bends around the transient and leaves a residual of 3 % of the swing in the flat tail, which
+    made the few swings' decay fit (+0.6 1/s) the verdict: unstable."""
+    t = np.arange(0.0, 2.0, 2.5e-3)
+    knots_t = [0.0, 0.0225, 0.04, 0.0525, 0.1425, 0.2325, 0.3, 0.4]
+    knots_y = [0.0118, -0.0462, -0.0265, -0.0302, 0.0082, -0.0014, -0.0002, 0.0]
+    y = np.interp(t, knots_t, knots_y)
+    assert is_settling(t, y, scale=1.18)
+    # the same start followed by an oscillation that does not die out is not settled
+    assert not is_settling(t, y + 0.01 * np.sin(2 * np.pi * 5.5 * t) * (t > 0.3), scale=1.18)
+
+
 def test_oscillation_window():
     y = np.where((T > START) & (T < 1.5), 1.0, 0.0) + 0.01 * np.sin(40 * T) * np.exp(-T)
     m = load_change_metrics(T, y, y, START, 1.5, final=0.0)
