@@ -31,13 +31,16 @@ import numpy as np
 from numba import njit
 
 __all__ = ["TappedController", "ChainLaws", "GroupInputs", "GroupOutputs", "run_group", "U_TAPS", "ICE_TAPS",
-           "ENERGY_TERMS"]
+           "ENERGY_TERMS", "EVENT_CAPACITY"]
 
 N_TWIST, N_STATE = 7, 15
 #: Taps of the tapped linear form on the controller's own commands and on the ICE torque.
 U_TAPS, ICE_TAPS = 2, 3
 #: Energy balance terms accumulated per case (J), in this order.
 ENERGY_TERMS = ("work_ice", "work_em", "damping", "road", "friction")
+#: Lash contact events each lane holds at first; a lane with more makes :func:`run_group` run
+#: the group again with room for the most any lane recorded (the count is kept past the end).
+EVENT_CAPACITY = 64
 
 
 @dataclass(frozen=True)
@@ -138,6 +141,11 @@ class GroupInputs:
     chain parameters of the group's gear: ``inertias`` (8), ``ratios``,
     ``stiffness``, ``damping`` (7), ``total_ratio``, ``em_index``; ``u_ice``
     (lanes, samples); ``x0`` (lanes, 15); ``em_limit``.
+
+    The lash's contact events (reversal.LashRecorder) are recorded on coupling
+    ``lash_coupling`` (-1: none), with each lane's own sub-step lengths
+    ``lane_steps`` and their starts ``step_starts`` after t_k (lanes, steps), and
+    ``sample_times`` t_k (samples).
     """
 
     propagators: np.ndarray
@@ -158,11 +166,20 @@ class GroupInputs:
     em_limit: float
     laws: ChainLaws
     controller: TappedController
+    lash_coupling: int = -1
+    sample_times: np.ndarray | None = None
+    lane_steps: np.ndarray | None = None
+    step_starts: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
 class GroupOutputs:
-    """Per lane: traces (lanes, samples) and the final state, friction and energy terms."""
+    """Per lane: traces (lanes, samples) and the final state, friction and energy terms.
+
+    With a lash: its coupling's twist and torque per sample, and the contact events
+    ``event_time``, ``event_speed``, ``event_made`` (lanes, capacity), of which the
+    first ``event_count`` of each lane are filled.
+    """
 
     acceleration: np.ndarray
     y: np.ndarray
@@ -172,16 +189,44 @@ class GroupOutputs:
     x: np.ndarray
     friction: np.ndarray
     energy: np.ndarray | None
+    lash_twist: np.ndarray | None = None
+    lash_torque: np.ndarray | None = None
+    event_time: np.ndarray | None = None
+    event_speed: np.ndarray | None = None
+    event_made: np.ndarray | None = None
+    event_count: np.ndarray | None = None
 
 
-def run_group(g: GroupInputs, track_energy: bool = False) -> GroupOutputs:
-    """Simulate one group of cases (see :class:`GroupInputs`)."""
+def run_group(g: GroupInputs, track_energy: bool = False, event_capacity: int | None = None) -> GroupOutputs:
+    """Simulate one group of cases (see :class:`GroupInputs`).
+
+    ``event_capacity``: lash contact events per lane to make room for (default
+    EVENT_CAPACITY). If a lane records more, the group runs again with room for
+    them all, so no event is ever dropped.
+    """
+    capacity = EVENT_CAPACITY if event_capacity is None else int(event_capacity)
+    while True:
+        result = _run_group_once(g, track_energy, max(capacity, 1))
+        if result.event_count is None or int(result.event_count.max(initial=0)) <= capacity:
+            return result
+        capacity = int(result.event_count.max())
+
+
+def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupOutputs:
     lanes, samples = g.u_ice.shape
     c, laws = g.controller, g.laws
-    out = np.empty((5, lanes, samples))
+    lash = g.lash_coupling >= 0
+    out = np.empty((7 if lash else 5, lanes, samples))
     x = np.ascontiguousarray(g.x0.T)
     friction = np.zeros((N_TWIST, lanes))
     energy = np.zeros((len(ENERGY_TERMS), lanes))
+    if lash:
+        times, starts, widths = g.sample_times, g.step_starts, g.lane_steps
+        events = np.empty((2, lanes, capacity)), np.zeros((lanes, capacity), np.bool_)
+    else:
+        times, starts, widths = np.zeros(samples), np.zeros((lanes, 1)), np.zeros((lanes, 1))
+        events = np.empty((2, lanes, 1)), np.zeros((lanes, 1), np.bool_)
+    count = np.zeros(lanes, np.int64)
     t = np.ascontiguousarray
     _loop(t(g.propagators), g.step_lengths, t(g.after_switch.T), t(g.record.T), g.n_ms.astype(np.int64),
           g.n_act.astype(np.int64), g.fractional_act.astype(np.bool_),
@@ -192,9 +237,13 @@ def run_group(g: GroupInputs, track_energy: bool = False) -> GroupOutputs:
           t(c.gain), t(c.reference), t(c.dy), t(c.limit), t(np.transpose(c.a, (1, 2, 0))), t(c.by.T), t(c.bu.T),
           t(c.c.T), t(c.q0.T), t(c.u_lags.T.astype(np.int64)), t(np.transpose(c.u_taps, (1, 2, 0))),
           t(c.ice_lags.T.astype(np.int64)), t(np.transpose(c.ice_taps, (1, 2, 0))),
-          x, friction, out, bool(track_energy), energy)
-    return GroupOutputs(out[0], out[1], out[2], out[3], out[4], x.T.copy(), friction.T.copy(),
-                        energy if track_energy else None)
+          x, friction, out, bool(track_energy), energy,
+          int(g.lash_coupling), t(times, dtype=float), t(starts.T, dtype=float), t(widths.T, dtype=float),
+          events[0], events[1], count)
+    traces = (out[0], out[1], out[2], out[3], out[4], x.T.copy(), friction.T.copy(), energy if track_energy else None)
+    if not lash:
+        return GroupOutputs(*traces)
+    return GroupOutputs(*traces, out[5], out[6], events[0][0], events[0][1], events[1], count)
 
 
 # ------------------------------------------------------------------------------------ the laws
@@ -331,10 +380,31 @@ def _powers(x, u_ice, u_em, acc, sign, inertias, ratios, damping, em_index, law_
 
 
 @njit(cache=True, error_model="numpy")
+def _contacts(x0, x1, k, half, ratios, t_k, starts, widths, events, made, count):
+    """reversal.LashRecorder.step: the edge crossings of coupling k over one step, interpolated."""
+    capacity = made.shape[1]
+    for lane in range(x0.shape[1]):
+        s0 = abs(x0[k, lane]) - half
+        s1 = abs(x1[k, lane]) - half
+        if (s0 > 0) == (s1 > 0):
+            continue
+        n = count[lane]
+        count[lane] = n + 1
+        if n >= capacity:              # counted, not stored: run_group runs the group again
+            continue
+        f = s0 / (s0 - s1)
+        r0 = x0[N_TWIST + k, lane] / ratios[k] - x0[N_TWIST + k + 1, lane]
+        r1 = x1[N_TWIST + k, lane] / ratios[k] - x1[N_TWIST + k + 1, lane]
+        events[0, lane, n] = (t_k + starts[lane]) + f * widths[lane]
+        events[1, lane, n] = r0 + f * (r1 - r0)
+        made[lane, n] = s1 > 0
+
+
+@njit(cache=True, error_model="numpy")
 def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, ratios, stiffness, damping,
           total_ratio, em_index, nonlinear, law_k, law_d, size, tx, ty, hysteresis, stick, half, width, road,
           u_ice, em_limit, cgain, cref, cdy, climit, ca, cby, cbu, cc, q, u_lags, u_taps, ice_lags, ice_taps,
-          x, friction, out, track_energy, energy):
+          x, friction, out, track_energy, energy, lash_k, times, starts, widths, events, made, count):
     lanes, samples = u_ice.shape
     steps = mats.shape[0]
     nq = q.shape[0]
@@ -397,6 +467,12 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             acc_k = (shaft - _road_torque(x[14, lane], road)) / inertias[7] * road[4]
             acc[lane, k] = acc_k
             y_out[lane, k] = x[N_TWIST + em_index, lane] / total_ratio - x[14, lane]
+            if lash_k >= 0:            # reversal.LashRecorder.sample
+                delta = x[lash_k, lane]
+                rate = x[N_TWIST + lash_k, lane] / ratios[lash_k] - x[N_TWIST + lash_k + 1, lane]
+                out[5, lane, k] = delta
+                out[6, lane, k] = _law_torque(delta, rate, friction[lash_k, lane], lash_k, law_k, law_d, size, tx,
+                                              ty, hysteresis, half, width)
         if k == samples - 1:
             break
         # ---------------------------------------------------------------- the plant over [t_k, t_k+1]
@@ -455,6 +531,8 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
                         energy[4, lane] += friction[kk, lane] * travel
                     friction[kk, lane] = min(max(friction[kk, lane] + stick[kk] * travel, -hysteresis[kk]),
                                              hysteresis[kk])
+            if lash_k >= 0:
+                _contacts(x, new, lash_k, half[lash_k], ratios, times[k], starts[j], widths[j], events, made, count)
             for i in range(N_STATE):
                 for lane in range(lanes):
                     x[i, lane] = new[i, lane]

@@ -33,7 +33,7 @@ from .metrics import LoadChangeMetrics, load_change_metrics
 from .modal import undamped_modes
 from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
-from .reversal import LashRecorder, reversal_metrics
+from .reversal import LashRecorder, contact_events, reversal_metrics
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
 __all__ = ["INITIAL_SPEED", "MAX_STEP", "CHUNK_CASES", "kernel_chunks", "Case", "Trace", "trace_metrics", "rate_limited", "simulate",
@@ -334,9 +334,8 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     compiled : bool, optional
         Run the compiled kernel (kernel.py) or step the arrays in Python (the
         reference it is tested against). Default: compiled when every EM controller
-        of the batch has a kernel form (strategies.KernelController) and the
-        vehicle has no lash: the kernel does not record the lash's contact events
-        (``Trace.contacts``, the reversal metrics), the Python path does.
+        of the batch has a kernel form (strategies.KernelController). Both record
+        the lash's contact events and traces (``Trace.contacts``, reversal.py).
 
     Returns
     -------
@@ -364,12 +363,12 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     prop = _Propagators(plant, h)
     x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
     forms = commands.tapped_forms()
-    if compiled is None:                 # the kernel records no lash contacts: lash runs in Python
-        compiled = forms is not None and plant.lash_coupling is None
+    if compiled is None:
+        compiled = forms is not None
     if compiled:
         if forms is None:
             raise ValueError("a controller of this batch has no kernel form; simulate with compiled=False")
-        return _run_compiled(plant, commands, forms, prop, after_switch, record, n_ms, n_act, mu_act, x, t,
+        return _run_compiled(plant, commands, forms, prop, h, after_switch, record, n_ms, n_act, mu_act, x, t,
                              track_energy)
     friction = np.zeros((n, N_TWIST))
     y0 = plant.y(x)
@@ -490,14 +489,18 @@ class _Commands:
 
 
 
-def _run_compiled(plant: Plant, commands: _Commands, forms, prop: _Propagators, after_switch: np.ndarray,
-                  record: np.ndarray, n_ms: np.ndarray, n_act: np.ndarray, mu_act: np.ndarray, x0: np.ndarray,
-                  t: np.ndarray, track_energy: bool) -> Trace:
+def _run_compiled(plant: Plant, commands: _Commands, forms, prop: _Propagators, h: np.ndarray,
+                  after_switch: np.ndarray, record: np.ndarray, n_ms: np.ndarray, n_act: np.ndarray,
+                  mu_act: np.ndarray, x0: np.ndarray, t: np.ndarray, track_energy: bool) -> Trace:
     """:func:`simulate` on the compiled kernel, one group of cases (gear and sub-steps) at a time."""
     from .kernel import ENERGY_TERMS, GroupInputs, run_group
 
     n, samples = commands.u_ice.shape
-    names = ("acceleration", "y", "u_em", "y_measured", "em_command")
+    lash = plant.lash_coupling
+    names = ("acceleration", "y", "u_em", "y_measured", "em_command") + (() if lash is None else
+                                                                          ("lash_twist", "lash_torque"))
+    contacts = [None] * n
+    step_starts = np.cumsum(h, axis=1) - h          # as the Python loop's LashRecorder is given them
     out = {name: np.empty((n, samples)) for name in names}
     x_end, friction_end = np.empty_like(x0), np.zeros((n, N_TWIST))
     energy = {k: np.zeros(n) for k in ENERGY_TERMS} if track_energy else None
@@ -510,10 +513,15 @@ def _run_compiled(plant: Plant, commands: _Commands, forms, prop: _Propagators, 
             prop.matrices[u], np.array(schedule), after_switch[rows], record[rows], n_ms[rows], n_act[rows],
             mu_act[rows] > 0, plant.inertias[first], plant.ratios[first], plant.stiffness[first],
             plant.damping[first], float(plant.total_ratio[first]), EM_INDEX, commands.u_ice[rows], x0[rows], limit,
-            laws, forms.take(rows))
+            laws, forms.take(rows), -1 if lash is None else lash, t, h[rows], step_starts[rows])
         result = run_group(group, track_energy)
         for name in names:
             out[name][rows] = getattr(result, name)
+        if lash is not None:
+            for i, row in enumerate(rows):
+                m = result.event_count[i]
+                contacts[row] = contact_events(result.event_time[i, :m], result.event_speed[i, :m],
+                                               result.event_made[i, :m])
         x_end[rows], friction_end[rows] = result.x, result.friction
         if track_energy:
             for i, name in enumerate(ENERGY_TERMS):
@@ -521,8 +529,11 @@ def _run_compiled(plant: Plant, commands: _Commands, forms, prop: _Propagators, 
     final = plant.rigid_acceleration(x_end, np.stack([commands.u_ice[:, -1], out["u_em"][:, -1]], axis=1))
     if track_energy:
         energy["stored_change"] = plant.stored_energy(x_end, friction_end) - plant.stored_energy(x0, np.zeros((n, N_TWIST)))
+    extra = ({} if lash is None else
+             {"lash_twist": out["lash_twist"], "lash_torque": out["lash_torque"],
+              "lash_width": plant.laws[lash].backlash, "contacts": tuple(contacts)})
     return Trace(t, out["acceleration"], out["y"], commands.u_ice.copy(), out["u_em"], commands.transition_time,
-                 commands.window_start, final, out["y_measured"], out["em_command"], energy)
+                 commands.window_start, final, out["y_measured"], out["em_command"], energy, **extra)
 
 
 def _chain_laws(plant: Plant):

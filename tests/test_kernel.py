@@ -8,19 +8,26 @@ the larger) for the EM torques. A command is K times the measured y, and y
 (omega_em / i_g - omega_wheel, a difference of speeds near 30 rad/s) carries
 rounding of ~1e-13 of those speeds; on the EM command's own peak, where it
 hardly acts (0.04 N m), that is ~1e-9 and says nothing about the kernel.
+The lash's contact events (reversal.py) must be the same events: as many, at the
+same times and relative speeds to 1e-9 (s, rad/s), made or lost alike, and so the
+same reversal metrics.
 The independent checks (solve_ivp, the energy balance, step halving) run on the
 kernel in test_simulation.py and test_plant.py, since it is simulate's default.
 """
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from ajcli import strategies
-from ajcli.reversal import REVERSAL_NAMES
+from ajcli import kernel, strategies
 from ajcli.simulation import Case, _Commands, simulate, trace_metrics
 from ajcli.structure import gear_structure
+from ajcli.vehicle import load_vehicle
 
 TOLERANCE = 1e-9
+#: An untuned vehicle of this test's own: lash on the gearbox coupling (not the drive shaft), fractional dead times.
+GEARBOX_LASH = Path(__file__).parent / "data" / "p2-pickup-6at-gearbox-lash.toml"
 
 
 def all_cases(vehicle) -> list[Case]:
@@ -32,44 +39,101 @@ def all_cases(vehicle) -> list[Case]:
                   (0.0, 0.0, None, None),
                   (e.measurement_dead_time + 4 * t0, e.actuator_dead_time, e.measurement_dead_time,
                    e.actuator_dead_time)]                         # designed for other dead times (sweep --mode fixed)
-    # lash_aware has no kernel form where it crosses a lash (its switched observer runs in Python)
     return [Case(g, s, m, a, vehicle.controller.feedback_gain, dm, da)
-            for g in vehicle.gears for s in strategies.names() if s != "lash_aware" for m, a, dm, da in dead_times]
+            for g in vehicle.gears for s in strategies.names() for m, a, dm, da in dead_times]
+
+
+def with_kernel_form(v, cases, scenario, models) -> list[Case]:
+    """``cases`` less those whose controller has no kernel form in ``scenario``: lash_aware in a gear where it
+    crosses the lash (lash_control.reversal_plan, per gear; its switched observer runs in Python)."""
+    t = np.arange(2) * v.ecu.sample_time
+    python = set()
+    for gear in {c.gear for c in cases}:
+        aware = [c for c in cases if c.gear == gear and c.strategy == "lash_aware"]
+        if aware and _Commands(v, aware, scenario, models, t).tapped_forms() is None:
+            python.update(aware)
+    return [c for c in cases if c not in python]
 
 
 def assert_same_runs(v, cases, scenarios, tolerance: float = TOLERANCE) -> None:
-    """simulate on the kernel and on the Python loop: traces and metrics to ``tolerance`` of their scales."""
+    """simulate on the kernel and on the Python loop: traces, lash events and metrics to ``tolerance``."""
     models = {g: gear_structure(v, g).three_mass for g in {c.gear for c in cases}}
     for scenario in scenarios:
-        reference = simulate(v, cases, scenario, models, compiled=False)
-        compiled = simulate(v, cases, scenario, models, compiled=True)
-        step = abs(scenario.ice_torque[1] - scenario.ice_torque[0])
-        for name in ("acceleration", "y", "y_measured", "u_em", "em_command", "final_acceleration"):
-            ref, new = np.atleast_2d(getattr(reference, name).T).T, np.atleast_2d(getattr(compiled, name).T).T
-            scale = np.max(np.abs(ref), axis=1)
-            if name in ("u_em", "em_command"):
-                scale = np.maximum(scale, step)
-            error = np.max(np.abs(new - ref), axis=1) / np.where(scale > 0, scale, 1.0)
-            worst = int(np.argmax(error))
-            assert error[worst] <= tolerance, (name, scenario.name, cases[worst], error[worst])
-        assert np.array_equal(compiled.u_ice, reference.u_ice)
-        for i in range(len(cases)):
+        cases_here = with_kernel_form(v, cases, scenario, models)
+        reference = simulate(v, cases_here, scenario, models, compiled=False)
+        compiled = simulate(v, cases_here, scenario, models, compiled=True)
+        assert_same_traces(cases_here, scenario, reference, compiled, tolerance)
+        for i in range(len(cases_here)):
             a = trace_metrics(v, scenario, reference, i).to_dict()
             b = trace_metrics(v, scenario, compiled, i).to_dict()
             assert a.keys() == b.keys()
             for key in a:
-                if key in REVERSAL_NAMES:           # the kernel records no lash contacts (simulate's docstring)
-                    continue
                 if isinstance(a[key], float):
-                    assert b[key] == pytest.approx(a[key], rel=tolerance, abs=1e-12), (key, cases[i])
+                    assert b[key] == pytest.approx(a[key], rel=tolerance, abs=1e-12), (key, cases_here[i])
                 else:
-                    assert a[key] == b[key], (key, cases[i])
+                    assert a[key] == b[key], (key, cases_here[i])
+
+
+def assert_same_traces(cases, scenario, reference, compiled, tolerance: float = TOLERANCE) -> None:
+    """Every trace to ``tolerance`` of its scale, the same lash contact events (module docstring)."""
+    step = abs(scenario.ice_torque[1] - scenario.ice_torque[0])
+    lash = ("lash_twist", "lash_torque") if reference.contacts is not None else ()
+    for name in ("acceleration", "y", "y_measured", "u_em", "em_command", "final_acceleration") + lash:
+        ref, new = np.atleast_2d(getattr(reference, name).T).T, np.atleast_2d(getattr(compiled, name).T).T
+        scale = np.max(np.abs(ref), axis=1)
+        if name in ("u_em", "em_command"):
+            scale = np.maximum(scale, step)
+        error = np.max(np.abs(new - ref), axis=1) / np.where(scale > 0, scale, 1.0)
+        worst = int(np.argmax(error))
+        assert error[worst] <= tolerance, (name, scenario.name, cases[worst], error[worst])
+    assert np.array_equal(compiled.u_ice, reference.u_ice)
+    assert (compiled.contacts is None) == (reference.contacts is None)
+    if reference.contacts is None:
+        return
+    assert compiled.lash_width == reference.lash_width
+    for case, ref, new in zip(cases, reference.contacts, compiled.contacts):
+        assert new.time.size == ref.time.size, (scenario.name, case)
+        assert np.array_equal(new.made, ref.made), (scenario.name, case)
+        np.testing.assert_allclose(new.time, ref.time, rtol=0, atol=1e-9, err_msg=str(case))
+        np.testing.assert_allclose(new.speed, ref.speed, rtol=0, atol=1e-9, err_msg=str(case))
 
 
 @pytest.mark.parametrize("vehicle", ["sedan", "suv"])
 def test_kernel_equals_the_python_loop_on_every_case(vehicle, request):
     v = request.getfixturevalue(vehicle)
     assert_same_runs(v, all_cases(v), v.scenarios)
+
+
+def test_kernel_records_the_lash_on_another_coupling():
+    """Lash on the gearbox coupling of a vehicle nobody tuned: the lash crossed in both scenarios, events equal."""
+    v = load_vehicle(GEARBOX_LASH)
+    cases = [c for c in all_cases(v) if c.gear == 2]
+    models = {2: gear_structure(v, 2).three_mass}
+    crossed = []
+    for scenario in v.scenarios:
+        here = with_kernel_form(v, cases, scenario, models)
+        compiled = simulate(v, here, scenario, models, compiled=True)
+        crossed.append(sum(trace_metrics(v, scenario, compiled, i).lash_crossings is not None
+                           for i in range(len(here))))
+    assert min(crossed) > 0                 # the events compared below are not all empty
+    assert_same_runs(v, cases, v.scenarios)
+
+
+def test_a_lane_with_more_events_than_room_runs_again(suv, monkeypatch):
+    """A lane that records more contact events than the kernel made room for loses none: the group runs again."""
+    models = {1: gear_structure(suv, 1).three_mass}
+    scenario = next(s for s in suv.scenarios if s.name == "tip-out")
+    cases = [Case(1, s, 0.012, 0.010, suv.controller.feedback_gain) for s in ("none", "p_feedback")]
+    wide = simulate(suv, cases, scenario, models, compiled=True)
+    assert max(e.time.size for e in wide.contacts) > 2
+    runs = []
+    original = kernel._run_group_once
+    monkeypatch.setattr(kernel, "_run_group_once", lambda *a: runs.append(a[-1]) or original(*a))
+    monkeypatch.setattr(kernel, "EVENT_CAPACITY", 1)
+    narrow = simulate(suv, cases, scenario, models, compiled=True)
+    assert runs[0] == 1 and len(runs) == 2 and runs[1] == max(e.time.size for e in wide.contacts)
+    for a, b in zip(wide.contacts, narrow.contacts):
+        assert np.array_equal(a.time, b.time) and np.array_equal(a.speed, b.speed) and np.array_equal(a.made, b.made)
 
 
 def test_kernel_equals_the_python_loop_with_laws_on_any_coupling(suv, with_couplings):
