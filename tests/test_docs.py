@@ -217,9 +217,67 @@ def test_no_file_of_the_project_cites_the_shared_folder():
 
 
 def test_method_doc_has_the_sections_the_code_cites():
+    """Every "method.md section N" of the code, the README and the other docs names a heading of it."""
     text = (ROOT / "docs" / "method.md").read_text(encoding="utf-8")
     headings = {int(m) for m in re.findall(r"^## (\d+)\.", text, re.M)}
     cited = set()
-    for path in (ROOT / "ajcli").rglob("*.py"):
-        cited |= {int(m) for m in re.findall(r"method\.md section (\d+)", path.read_text(encoding="utf-8"))}
+    citing = [*(ROOT / "ajcli").rglob("*.py"), ROOT / "README.md", *(ROOT / "docs").glob("*.md")]
+    for path in citing:
+        cited |= {int(m) for m in re.findall(r"method\.md\)? section (\d+)", path.read_text(encoding="utf-8"))}
     assert cited and cited <= headings
+    assert {9, 10, 11} <= cited            # the README points to the sections beyond the paper
+
+
+#: A constant and its value as docs/method.md states them: "`NAME` = 0.5 s", "`module.NAME` = 2 %",
+#: "`NAME = "text"`". A unit of ms or % scales the number; other units are SI already.
+_STATED_NUMBER = re.compile(r"`((?:[a-z_]+\.)*)([A-Z][A-Z0-9_]*)`\s+=\s+(-?\d+(?:\.\d+)?(?:e[-+]?\d+)?)(\s+(?:%|ms\b))?")
+_STATED_TEXT = re.compile(r"`((?:[a-z_]+\.)*)([A-Z][A-Z0-9_]*) = \"(\w+)\"`")
+
+
+def _module_constants() -> dict[str, dict[str, object]]:
+    """Literal module-level constants of every ajcli module, by dotted module name (no import)."""
+    import ast
+
+    out: dict[str, dict[str, object]] = {}
+    for path in (ROOT / "ajcli").rglob("*.py"):
+        module = ".".join(path.relative_to(ROOT / "ajcli").with_suffix("").parts)
+        values: dict[str, object] = {}
+        for node in ast.parse(path.read_text(encoding="utf-8")).body:
+            target = node.target if isinstance(node, ast.AnnAssign) else (
+                node.targets[0] if isinstance(node, ast.Assign) and len(node.targets) == 1 else None)
+            if target is None or node.value is None:
+                continue
+            try:
+                value = ast.literal_eval(node.value)
+            except ValueError:
+                continue
+            if isinstance(target, ast.Name):
+                values[target.id] = value
+            elif isinstance(target, ast.Tuple) and isinstance(value, tuple) and len(value) == len(target.elts):
+                values.update({t.id: v for t, v in zip(target.elts, value) if isinstance(t, ast.Name)})
+        out[module] = values
+    return out
+
+
+def test_constants_stated_in_the_method_doc_are_the_code_s():
+    """Every "`NAME` = value" of docs/method.md equals the constant of that name in the code.
+
+    A qualified name (`couplings.LASH_ROUNDING`) must be in that module, a bare one in every
+    module that defines it (at least one).
+    """
+    text = (ROOT / "docs" / "method.md").read_text(encoding="utf-8")
+    constants = _module_constants()
+    stated = [(m.group(1), m.group(2), float(m.group(3)) * {"%": 0.01, "ms": 1e-3}.get((m.group(4) or "").strip(), 1.0))
+              for m in _STATED_NUMBER.finditer(text)]
+    stated += [(m.group(1), m.group(2), m.group(3)) for m in _STATED_TEXT.finditer(text)]
+    wrong = []
+    for prefix, name, value in stated:
+        modules = [prefix.rstrip(".")] if prefix else [m for m, values in constants.items() if name in values]
+        actual = [constants.get(m, {}).get(name, "undefined") for m in modules] or ["undefined"]
+        for a in actual:
+            same = a == value if isinstance(value, str) else (
+                isinstance(a, (int, float)) and not isinstance(a, bool) and abs(a - value) <= 1e-12 * abs(value))
+            if not same:
+                wrong.append(f"{prefix}{name}: docs say {value!r}, the code has {a!r}")
+    assert len(stated) >= 15, stated
+    assert wrong == []
