@@ -333,9 +333,11 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
         damping + road + friction`` (J) per case.
     compiled : bool, optional
         Run the compiled kernel (kernel.py) or step the arrays in Python (the
-        reference it is tested against). Default: compiled when every EM controller
-        of the batch has a kernel form (strategies.KernelController). Both record
-        the lash's contact events and traces (``Trace.contacts``, reversal.py).
+        reference it is tested against). Default: the kernel for the cases whose
+        EM controller has a kernel form (strategies.KernelController), the numpy
+        loop for the others (lash_aware crossing a lash), merged in case order.
+        True: every case on the kernel (ValueError if a controller has no form).
+        Both record the lash's contact events and traces (``Trace.contacts``).
 
     Returns
     -------
@@ -362,20 +364,32 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
     prop = _Propagators(plant, h)
     x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
-    forms = commands.tapped_forms()
-    if compiled is None:
-        compiled = forms is not None
-    if compiled:
-        if forms is None:
-            raise ValueError("a controller of this batch has no kernel form; simulate with compiled=False")
-        return _run_compiled(plant, commands, forms, prop, h, after_switch, record, n_ms, n_act, mu_act, x, t,
-                             track_energy)
+    kernel = commands.kernel_rows() if compiled is not False else np.zeros(n, dtype=bool)
+    if compiled and not kernel.all():
+        raise ValueError("a controller of this batch has no kernel form; simulate with compiled=False or None")
+    schedule = (h, after_switch, record, n_ms, n_act, mu_act)
+    parts = []
+    for rows, run in ((np.nonzero(kernel)[0], _run_compiled), (np.nonzero(~kernel)[0], _run_python)):
+        if rows.size == n:
+            parts.append((rows, run(plant, commands, prop, *schedule, x, t, track_energy)))
+        elif rows.size:                  # a mixed batch: each part on its own plant, commands and propagators
+            part = Plant.build(vehicle, plant.gears[rows])
+            parts.append((rows, run(part, commands.take(rows), _Propagators(part, h[rows]),
+                                    *(a[rows] for a in schedule), x[rows], t, track_energy)))
+    return parts[0][1] if len(parts) == 1 else _merged(parts, n)
+
+
+def _run_python(plant: Plant, commands: _Commands, prop: _Propagators, h: np.ndarray, after_switch: np.ndarray,
+                record: np.ndarray, n_ms: np.ndarray, n_act: np.ndarray, mu_act: np.ndarray, x: np.ndarray,
+                t: np.ndarray, track_energy: bool) -> Trace:
+    """:func:`simulate`'s time loop in numpy: every case of the batch at once (the kernel's reference)."""
+    n, samples, steps = h.shape[0], t.size - 1, h.shape[1]
     friction = np.zeros((n, N_TWIST))
     y0 = plant.y(x)
     em_cmd = np.zeros((n, samples + 1))
     y_rec = np.zeros((n, samples + 1))
     y_seen = np.empty((n, samples + 1))
-    limit = vehicle.controller.em_torque_limit or np.inf
+    limit = plant.vehicle.controller.em_torque_limit or np.inf
     out = {name: np.empty((n, samples + 1)) for name in ("acceleration", "y", "u_ice", "u_em")}
     energy = {k: np.zeros(n) for k in ("work_ice", "work_em", "damping", "road", "friction")} if track_energy else None
     e0 = plant.stored_energy(x, friction) if track_energy else None
@@ -461,6 +475,29 @@ class _Commands:
                 self.controllers.append((rows, entry.controller(context, [cases[i] for i in rows],
                                                                 [plans[i] for i in rows])))
 
+    def kernel_rows(self) -> np.ndarray:
+        """Whether each case's EM controller has a kernel form (True where the case has none)."""
+        rows = np.ones(self.u_ice.shape[0], dtype=bool)
+        for r, controller in self.controllers:
+            rows[r] = hasattr(controller, "tapped_form")
+        return rows
+
+    def take(self, rows: np.ndarray) -> _Commands:
+        """The commands of cases ``rows`` (in that order): whole controllers only, none shared with other rows."""
+        position = np.full(self.u_ice.shape[0], -1)
+        position[rows] = np.arange(rows.size)
+        part = object.__new__(_Commands)
+        part.u_ice, part.transition_time = self.u_ice[rows], self.transition_time[rows]
+        part.window_start = self.window_start[rows]
+        part.controllers = []
+        for r, controller in self.controllers:
+            inside = position[r] >= 0
+            if inside.any():
+                if not inside.all():
+                    raise ValueError("a batch controller cannot be split between parts of a batch")
+                part.controllers.append((position[r], controller))
+        return part
+
     def tapped_forms(self):
         """Every case's controller in the kernel's form (no EM torque where none), or None if one has none."""
         from .kernel import TappedController
@@ -489,13 +526,14 @@ class _Commands:
 
 
 
-def _run_compiled(plant: Plant, commands: _Commands, forms, prop: _Propagators, h: np.ndarray,
-                  after_switch: np.ndarray, record: np.ndarray, n_ms: np.ndarray, n_act: np.ndarray,
-                  mu_act: np.ndarray, x0: np.ndarray, t: np.ndarray, track_energy: bool) -> Trace:
+def _run_compiled(plant: Plant, commands: _Commands, prop: _Propagators, h: np.ndarray, after_switch: np.ndarray,
+                  record: np.ndarray, n_ms: np.ndarray, n_act: np.ndarray, mu_act: np.ndarray, x0: np.ndarray,
+                  t: np.ndarray, track_energy: bool) -> Trace:
     """:func:`simulate` on the compiled kernel, one group of cases (gear and sub-steps) at a time."""
     from .kernel import ENERGY_TERMS, GroupInputs, run_group
 
     n, samples = commands.u_ice.shape
+    forms = commands.tapped_forms()
     lash = plant.lash_coupling
     names = ("acceleration", "y", "u_em", "y_measured", "em_command") + (() if lash is None else
                                                                           ("lash_twist", "lash_torque"))
@@ -534,6 +572,34 @@ def _run_compiled(plant: Plant, commands: _Commands, forms, prop: _Propagators, 
               "lash_width": plant.laws[lash].backlash, "contacts": tuple(contacts)})
     return Trace(t, out["acceleration"], out["y"], commands.u_ice.copy(), out["u_em"], commands.transition_time,
                  commands.window_start, final, out["y_measured"], out["em_command"], energy, **extra)
+
+
+def _merged(parts: list[tuple[np.ndarray, Trace]], n: int) -> Trace:
+    """One Trace of ``n`` cases from the Traces of its parts (their rows of the batch)."""
+    first = parts[0][1]
+
+    def rows_of(get):
+        out = np.empty((n,) + np.shape(get(first))[1:])
+        for rows, trace in parts:
+            out[rows] = get(trace)
+        return out
+
+    fields = {}
+    for f in dataclasses.fields(Trace):
+        value = getattr(first, f.name)
+        if f.name in ("t", "lash_width") or value is None:
+            fields[f.name] = value
+        elif f.name == "energy":
+            fields[f.name] = {key: rows_of(lambda trace, key=key: trace.energy[key]) for key in value}
+        elif f.name == "contacts":
+            contacts = [None] * n
+            for rows, trace in parts:
+                for row, events in zip(rows, trace.contacts):
+                    contacts[row] = events
+            fields[f.name] = tuple(contacts)
+        else:
+            fields[f.name] = rows_of(lambda trace, name=f.name: getattr(trace, name))
+    return Trace(**fields)
 
 
 def _chain_laws(plant: Plant):

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ajcli import kernel, strategies
+from ajcli import kernel, simulation, strategies
 from ajcli.simulation import Case, _Commands, simulate, trace_metrics
 from ajcli.structure import gear_structure
 from ajcli.vehicle import load_vehicle
@@ -43,35 +43,23 @@ def all_cases(vehicle) -> list[Case]:
             for g in vehicle.gears for s in strategies.names() for m, a, dm, da in dead_times]
 
 
-def with_kernel_form(v, cases, scenario, models) -> list[Case]:
-    """``cases`` less those whose controller has no kernel form in ``scenario``: lash_aware in a gear where it
-    crosses the lash (lash_control.reversal_plan, per gear; its switched observer runs in Python)."""
-    t = np.arange(2) * v.ecu.sample_time
-    python = set()
-    for gear in {c.gear for c in cases}:
-        aware = [c for c in cases if c.gear == gear and c.strategy == "lash_aware"]
-        if aware and _Commands(v, aware, scenario, models, t).tapped_forms() is None:
-            python.update(aware)
-    return [c for c in cases if c not in python]
-
-
 def assert_same_runs(v, cases, scenarios, tolerance: float = TOLERANCE) -> None:
-    """simulate on the kernel and on the Python loop: traces, lash events and metrics to ``tolerance``."""
+    """simulate as by default (the kernel where a case's controller has a kernel form, the Python loop for the
+    rest: lash_aware where it crosses a lash) against the Python loop alone: traces, lash events and metrics."""
     models = {g: gear_structure(v, g).three_mass for g in {c.gear for c in cases}}
     for scenario in scenarios:
-        cases_here = with_kernel_form(v, cases, scenario, models)
-        reference = simulate(v, cases_here, scenario, models, compiled=False)
-        compiled = simulate(v, cases_here, scenario, models, compiled=True)
-        assert_same_traces(cases_here, scenario, reference, compiled, tolerance)
-        for i in range(len(cases_here)):
+        reference = simulate(v, cases, scenario, models, compiled=False)
+        compiled = simulate(v, cases, scenario, models)
+        assert_same_traces(cases, scenario, reference, compiled, tolerance)
+        for i in range(len(cases)):
             a = trace_metrics(v, scenario, reference, i).to_dict()
             b = trace_metrics(v, scenario, compiled, i).to_dict()
             assert a.keys() == b.keys()
             for key in a:
                 if isinstance(a[key], float):
-                    assert b[key] == pytest.approx(a[key], rel=tolerance, abs=1e-12), (key, cases_here[i])
+                    assert b[key] == pytest.approx(a[key], rel=tolerance, abs=1e-12), (key, cases[i])
                 else:
-                    assert a[key] == b[key], (key, cases_here[i])
+                    assert a[key] == b[key], (key, cases[i])
 
 
 def assert_same_traces(cases, scenario, reference, compiled, tolerance: float = TOLERANCE) -> None:
@@ -111,10 +99,9 @@ def test_kernel_records_the_lash_on_another_coupling():
     models = {2: gear_structure(v, 2).three_mass}
     crossed = []
     for scenario in v.scenarios:
-        here = with_kernel_form(v, cases, scenario, models)
-        compiled = simulate(v, here, scenario, models, compiled=True)
+        compiled = simulate(v, cases, scenario, models)
         crossed.append(sum(trace_metrics(v, scenario, compiled, i).lash_crossings is not None
-                           for i in range(len(here))))
+                           for i in range(len(cases))))
     assert min(crossed) > 0                 # the events compared below are not all empty
     assert_same_runs(v, cases, v.scenarios)
 
@@ -160,6 +147,28 @@ def test_kernel_equals_the_python_loop_with_laws_on_any_coupling(suv, with_coupl
         spread = np.max(np.abs(getattr(ulp, name) - ref), axis=1)
         error = np.max(np.abs(getattr(compiled, name) - ref), axis=1)
         assert np.all(error <= np.maximum(TOLERANCE * scale, 10 * spread)), name
+
+
+def test_a_mixed_batch_runs_on_the_kernel_but_the_cases_without_a_kernel_form(suv, monkeypatch):
+    """lash_aware crossing the lash (its switched observer) runs in Python, the rest of its batch on the kernel,
+    merged in case order (the equality of such batches to the Python loop: the tests above)."""
+    models = {g: gear_structure(suv, g).three_mass for g in (1, 2)}
+    scenario = next(s for s in suv.scenarios if s.name == "tip-out")
+    cases = [Case(g, s, 0.012, 0.010, suv.controller.feedback_gain) for s in ("lash_aware", "p_feedback", "none")
+             for g in (1, 2)]
+    python, lanes = [], []
+    run_python, run_group = simulation._run_python, kernel.run_group
+    monkeypatch.setattr(simulation, "_run_python", lambda p, c, *a: python.append(c) or run_python(p, c, *a))
+    monkeypatch.setattr(kernel, "run_group", lambda g, *a: lanes.append(g.u_ice.shape[0]) or run_group(g, *a))
+    mixed = simulate(suv, cases, scenario, models)
+    assert len(python) == 1 and python[0].u_ice.shape[0] == 2 and sum(lanes) == 4
+    assert [type(c).__name__ for _, c in python[0].controllers] == ["LashAwareBatch"]
+    assert not hasattr(python[0].controllers[0][1], "tapped_form")
+    alone = simulate(suv, cases[:2], scenario, models, compiled=False)      # the lash_aware cases in Python
+    assert np.allclose(mixed.acceleration[:2], alone.acceleration, rtol=0, atol=1e-9 * np.abs(alone.acceleration).max())
+    assert all(a.time.size == b.time.size for a, b in zip(mixed.contacts[:2], alone.contacts))
+    with pytest.raises(ValueError, match="no kernel form"):
+        simulate(suv, cases, scenario, models, compiled=True)
 
 
 def test_every_registered_strategy_runs_compiled(sedan):
