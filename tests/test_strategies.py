@@ -48,6 +48,18 @@ def sixth(monkeypatch):
     monkeypatch.setitem(strategies.REGISTRY, GAIN_ONLY.name, GAIN_ONLY)
 
 
+def assert_same_metrics(a: dict, b: dict) -> None:
+    """Metrics of results.json equal, numbers to 1e-9 relative (p_copy in numpy, p_feedback on the kernel)."""
+    assert a.keys() == b.keys()
+    for key in a:
+        if isinstance(a[key], float):
+            assert b[key] == pytest.approx(a[key], rel=1e-9, abs=1e-12), key
+        elif isinstance(a[key], dict):
+            assert_same_metrics(a[key], b[key])
+        else:
+            assert a[key] == b[key], key
+
+
 def test_the_registry_defines_the_five_strategies():
     assert strategies.names() == ("none", "feedforward", "p_feedback", "compensated", "lash_aware")
     assert strategies.baseline().name == "none" and strategies.p_loop_strategy().name == "p_feedback"
@@ -83,8 +95,10 @@ def test_a_sixth_strategy_through_design_results_json_and_the_report(sixth, tmp_
     for by_strategy in data["gears"][0]["scenarios"].values():
         assert list(by_strategy) == ["none", "feedforward", "p_feedback", "compensated", "lash_aware", "p_copy",
                                    "gain_only"]
-        # the new path (own factory and controller class) reproduces p_feedback exactly
-        assert by_strategy["p_copy"] == by_strategy["p_feedback"] == by_strategy["gain_only"]
+        # the new path (own factory and controller class) reproduces p_feedback: exactly where both run in the
+        # numpy loop, to the kernel's 1e-9 (test_kernel.py) where p_feedback runs on the kernel (it has a form)
+        assert by_strategy["p_copy"] == by_strategy["gain_only"]
+        assert_same_metrics(by_strategy["p_copy"], by_strategy["p_feedback"])
     html = (out / SEDAN.stem / "report.html").read_text()
     assert SIXTH.definition in html
     assert html.count("<td class=\"\">p_copy</td>") == len(data["gears"][0]["scenarios"])   # a metrics row each
@@ -103,7 +117,8 @@ def test_a_sixth_strategy_in_the_sweep(sixth, sedan):
     for m in taus:
         for k in gains:
             p, copy = rows[("p_feedback", m, k)], rows[("p_copy", m, k)]
-            assert (copy.stable, copy.oscillation, copy.peak_jerk) == (p.stable, p.oscillation, p.peak_jerk)
+            assert_same_metrics({"stable": copy.stable, "oscillation": copy.oscillation, "peak_jerk": copy.peak_jerk},
+                                {"stable": p.stable, "oscillation": p.oscillation, "peak_jerk": p.peak_jerk})
             assert copy.analysis_stable is None and p.analysis_stable is not None
             assert rows[("gain_only", m, k)].to_dict() | {"measurement_dead_time": 0, "total_dead_time": 0} == \
                 rows[("gain_only", taus[0], k)].to_dict() | {"measurement_dead_time": 0, "total_dead_time": 0}
