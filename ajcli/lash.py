@@ -7,19 +7,21 @@ three-mass model with a dead zone of the lash's width in c2 and the road load as
 constant torque on the vehicle (:class:`LashModel`):
 
 1. *unload*: a flat transition of the ICE torque (method.md section 4) from the
-   start equilibrium to the equilibrium whose lash torque is zero, i.e. the
-   chain rests at the edge of the gap;
-2. *cross*: the EM (fast, on the gearbox side of the damper) moves the gap
-   position ``g`` (the c2 twist) along a degree-7 polynomial from one edge to
-   the other, at rest at the start and with the relative speed ``contact_speed``
-   at contact, the ICE held; the EM torque follows from the gap model exactly
+   start equilibrium to the equilibrium whose lash torque is OPEN_TORQUE_SHARE of
+   the start's: the chain stays in contact, lightly loaded;
+2. *cross*: the EM (fast, on the gearbox side of the damper) opens the gap and
+   moves the gap position ``g`` (the c2 twist) along a degree-7 polynomial to the
+   other edge, at rest at the start and with the relative speed ``contact_speed``
+   at contact, while the ICE steps smoothly (degree 9) to the torque that holds the
+   chain without lash torque; the EM torque follows from the gap model exactly
    (its zero dynamics, the ICE swinging on the damper, are integrated);
 3. *re-load*: a flat transition of the ICE torque from the contact state (not an
    equilibrium: it moves at the contact speed) to the target equilibrium, a
    degree-9 polynomial of the flat output that matches the state, the ICE torque
    and the target (no residual oscillation on the model).
 
-Each phase is as short as the ICE rate limit and a share of the EM limit allow.
+Each phase is as short as the ICE rate limit (on every phase's ICE torque) and
+EM_SHARE of the EM limit allow.
 """
 
 from __future__ import annotations
@@ -434,11 +436,13 @@ def plan_reversal(lm: LashModel, u0: float, u1: float, start: float, controller:
     t_open = unload.start + unload.duration
 
     def cross_ok(c: _CrossPhase) -> bool:
-        # once open, the gap stays open until the planned contact; within the EM's share
+        # once open, the gap stays open until the planned contact; within the EM's share, and the
+        # ICE's step from u_a to u_zero within its rate limit
         near = side * c.g(c.t[1:-1]) / lm.half_gap
         opened = np.nonzero(near < 1.0)[0]
-        return bool(np.max(np.abs(c.u_em)) <= em_cap and opened.size and np.all(near > -1.0 - 1e-9)
-                    and np.all(near[opened[0]:] <= 1.0 + 1e-9))
+        ice_rate = abs(c.u_ice[1] - c.u_ice[0]) * float(np.max(transition(grid, 1)[1])) / c.duration
+        return bool(np.max(np.abs(c.u_em)) <= em_cap and ice_rate <= rate and opened.size
+                    and np.all(near > -1.0 - 1e-9) and np.all(near[opened[0]:] <= 1.0 + 1e-9))
 
     cross = _shortest(lambda d: _cross_phase(lm, x_a, (u_a, u_zero), side, contact_speed, t_open, d), MIN_CROSSING,
                       1.5 * 2 * lm.half_gap / contact_speed, cross_ok)

@@ -59,7 +59,7 @@ def reversal_plan(context: StrategyContext, gear: int) -> ReversalPlan | None:
     key = ("reversal", gear)
     if key not in context.shared:
         plan = None
-        vehicle, scenario = context.vehicle, context.scenario
+        vehicle, scenario = context.design, context.scenario
         if reverses(Plant.build(vehicle, [gear]), scenario, PLAN_SPEED)[0]:
             lm = lash_model(vehicle, gear, context.models[gear], PLAN_SPEED)
             if lm is not None:
@@ -119,7 +119,7 @@ class _GapAwareBank:
     """Compensated feedback with the switched (dead-zone) observer and predictor, for reversal cases."""
 
     def __init__(self, context: StrategyContext, cases: Sequence, plans: Sequence[ReversalSamples], variant: str):
-        ctrl, t0, t = context.vehicle.controller, context.sample_time, context.t
+        ctrl, t0, t = context.design.controller, context.sample_time, context.t
         self.variant = variant
         self.known = context.known
         self.ice = np.array([p.ice_torque for p in plans])

@@ -102,7 +102,7 @@ def run_one_sample(plan: _Plan, values: dict[str, float]) -> np.ndarray:
                   c.measurement_dead_time, c.actuator_dead_time) for c in plan.cases]
     out = []
     for scenario in plan.scenarios:
-        trace = simulate(plant, cases, scenario, plan.models)
+        trace = simulate(plant, cases, scenario, plan.models, design_vehicle=plan.vehicle)
         out += [_metric_row(trace_metrics(plant, scenario, trace, i)) for i in range(len(cases))]
     return np.array(out)
 

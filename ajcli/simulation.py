@@ -205,7 +205,7 @@ def window_start(context: strategies.StrategyContext, gear: int) -> float:
     rate limit needs it, for the bundled strategies. It depends neither on which
     strategies nor on which dead times a batch simulates.
     """
-    v = context.vehicle
+    v = context.design
     longest = v.controller.transition_time
     for entry in strategies.strategies():
         case = Case(gear, entry.name, v.ecu.measurement_dead_time, v.ecu.actuator_dead_time,
@@ -314,7 +314,8 @@ class _Propagators:
 
 def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
              models: dict[int, ThreeMassModel], max_step: float = MAX_STEP,
-             track_energy: bool = False, compiled: bool | None = None) -> Trace:
+             track_energy: bool = False, compiled: bool | None = None,
+             design_vehicle: Vehicle | None = None) -> Trace:
     """Simulate every case of one scenario on the detailed nonlinear plant.
 
     Parameters
@@ -338,6 +339,9 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
         loop for the others (lash_aware crossing a lash), merged in case order.
         True: every case on the kernel (ValueError if a controller has no form).
         Both record the lash's contact events and traces (``Trace.contacts``).
+    design_vehicle : Vehicle, optional
+        The file the controllers and plans are designed on, when the simulated
+        ``vehicle`` differs from it (a Monte Carlo sample, robust.py); default ``vehicle``.
 
     Returns
     -------
@@ -354,7 +358,7 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     n_act = np.array([whole_and_fraction(x, t0)[0] for x in tau_act])
     mu_act = np.array([whole_and_fraction(x, t0)[1] for x in tau_act])
 
-    commands = _Commands(vehicle, cases, scenario, models, t)
+    commands = _Commands(vehicle, cases, scenario, models, t, design_vehicle)
     cuts = max(int(whole_and_fraction(m, t0)[1] > 0) + int(whole_and_fraction(a, t0)[1] > 0)
                for m, a in zip(tau_ms, tau_act))
     stick = plant.stick_frequency()
@@ -459,8 +463,8 @@ class _Commands:
     """ICE torques and EM controllers of every case, from the strategies' registry entries."""
 
     def __init__(self, vehicle: Vehicle, cases: list[Case], scenario: Scenario,
-                 models: dict[int, ThreeMassModel], t: np.ndarray):
-        context = strategies.StrategyContext(vehicle, scenario, models, t)
+                 models: dict[int, ThreeMassModel], t: np.ndarray, design_vehicle: Vehicle | None = None):
+        context = strategies.StrategyContext(vehicle, scenario, models, t, design_vehicle)
         plans = [strategies.get(c.strategy).plan(context, c) for c in cases]
         rate, t0 = vehicle.controller.ice_torque_rate_limit, vehicle.ecu.sample_time
         self.u_ice = rate_limited(np.array([p.ice_torque for p in plans], dtype=float), rate, t0)

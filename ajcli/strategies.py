@@ -103,16 +103,25 @@ class StrategyContext:
     ``t`` are the ECU sample instants (s); ``known`` marks the samples at which the
     ECU knows the load change (from its start on); ``models`` the identified
     three-mass model (the controllers' design model) of every simulated gear.
-    Work shared by strategies (the feedforward of a gear) is done once per context.
+    ``vehicle`` is the simulated plant; ``design_vehicle`` the file the controllers
+    and plans are designed on (default the same; robust.py's samples perturb only
+    the plant). Work shared by strategies (the feedforward of a gear) is done once
+    per context.
     """
 
     vehicle: Vehicle
     scenario: Scenario
     models: Mapping[int, ThreeMassModel]
     t: np.ndarray
+    design_vehicle: Vehicle | None = None
     _feedforwards: dict = field(default_factory=dict, repr=False)
     #: Work a strategy's factories share across its cases (keyed by the strategy's own tuples).
     shared: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def design(self) -> Vehicle:
+        """The vehicle the controllers and plans are designed on (never a Monte Carlo sample)."""
+        return self.vehicle if self.design_vehicle is None else self.design_vehicle
 
     @property
     def sample_time(self) -> float:
@@ -137,7 +146,7 @@ class StrategyContext:
         return _reference_ahead(self._feedforward_key(gear), float(horizon))
 
     def _feedforward_key(self, gear: int) -> tuple:
-        ctrl = self.vehicle.controller
+        ctrl = self.design.controller
         u0, u1 = self.scenario.ice_torque
         return (self.models[gear], float(u0), float(u1), float(self.scenario.start), float(ctrl.transition_time),
                 ctrl.ice_torque_rate_limit, float(self.sample_time),
@@ -268,7 +277,7 @@ class CompensatedBatch:
     """
 
     def __init__(self, context: StrategyContext, cases: Sequence[Case], plans: Sequence[Plan]):
-        ctrl, t0, t = context.vehicle.controller, context.sample_time, context.t
+        ctrl, t0, t = context.design.controller, context.sample_time, context.t
         self.known = context.known
         self.ice = np.array([p.ice_torque for p in plans])
         self.reference = np.array([p.reference for p in plans])

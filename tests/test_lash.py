@@ -179,13 +179,17 @@ def test_plan_replayed_open_loop_on_the_plant(suv):
         assert_allclose(m.impact_speed, 0.1, rtol=0.15)
 
 
-def test_plan_respects_the_limits(suv):
+@pytest.mark.parametrize("rate", [None, 600.0])
+def test_plan_respects_the_limits(suv, rate):
+    # 600 N m/s: the crossing's own ICE step (from the unload's end to the torque without lash
+    # torque) exceeded it by up to 52 % in 7th gear before the crossing was checked against it
+    controller = suv.controller if rate is None else dataclasses.replace(suv.controller, ice_torque_rate_limit=rate)
     for gear in suv.gears:
         lm = lash_model(suv, gear, gear_structure(suv, gear).three_mass, INITIAL_SPEED)
-        plan = plan_reversal(lm, *TIP_OUT.ice_torque, TIP_OUT.start, suv.controller)
-        t = np.linspace(plan.start, plan.end, 4001)
+        plan = plan_reversal(lm, *TIP_OUT.ice_torque, TIP_OUT.start, controller)
+        t = np.linspace(plan.start, plan.end, 8001)
         u_ice, u_em, _ = plan.evaluate(t)
-        assert np.max(np.abs(np.diff(u_ice) / np.diff(t))) <= 1.01 * suv.controller.ice_torque_rate_limit
+        assert np.max(np.abs(np.diff(u_ice) / np.diff(t))) <= 1.001 * controller.ice_torque_rate_limit
         assert np.max(np.abs(u_em)) <= 0.5 * suv.controller.em_torque_limit * 1.001
         assert_allclose(u_ice[[0, -1]], TIP_OUT.ice_torque, atol=1e-6)
         assert abs(u_em[-1]) < 1e-6

@@ -313,3 +313,25 @@ def test_cli_unreachable_scheduler_fails_within_ten_seconds(run, tmp_path):
     assert time.monotonic() - start < 10
     assert_clean_error(result, "cannot reach the Dask scheduler at tcp://127.0.0.1:9")
     assert not any((tmp_path / "out").glob("*"))
+
+
+def test_lash_aware_plans_on_the_file_not_on_the_sample(suv):
+    """A sample doubles the lash and raises the mass: the reversal plan stays the nominal one."""
+    from ajcli import strategies
+    from ajcli.simulation import Case, run_length
+
+    tip_out, gear = suv.scenarios[1], 3
+    sample = perturbed(suv, {"lash": 2.0, "mass": 1.2})
+    models = {gear: gear_structure(suv, gear).three_mass}
+    t = np.arange(int(round(run_length(suv, tip_out) / suv.ecu.sample_time)) + 1) * suv.ecu.sample_time
+    case = Case(gear, "lash_aware", suv.ecu.measurement_dead_time, suv.ecu.actuator_dead_time,
+                suv.controller.feedback_gain)
+    entry = strategies.get("lash_aware")
+
+    def plan(vehicle, design=None):
+        return entry.plan(strategies.StrategyContext(vehicle, tip_out, models, t, design), case)
+
+    nominal, seen, designed = plan(suv), plan(sample), plan(sample, suv)
+    assert seen.transition_time != nominal.transition_time           # the sample's lash would change it
+    assert designed.transition_time == nominal.transition_time
+    np.testing.assert_array_equal(designed.ice_torque, nominal.ice_torque)
