@@ -335,3 +335,18 @@ def test_lash_aware_plans_on_the_file_not_on_the_sample(suv):
     assert seen.transition_time != nominal.transition_time           # the sample's lash would change it
     assert designed.transition_time == nominal.transition_time
     np.testing.assert_array_equal(designed.ice_torque, nominal.ice_torque)
+
+
+def test_every_sample_is_simulated_against_the_nominal_design(coupe, monkeypatch):
+    import ajcli.robust as robust_module
+    seen = []
+    real = robust_module.simulate
+
+    def spy(vehicle, cases, scenario, models, *args, **kwargs):
+        seen.append((vehicle, kwargs.get("design_vehicle")))
+        return real(vehicle, cases, scenario, models, *args, **kwargs)
+
+    monkeypatch.setattr(robust_module, "simulate", spy)
+    robust(coupe, 2, jobs=1, gears=[coupe.gears[0]])
+    assert seen and all(design == coupe for _, design in seen)
+    assert any(vehicle != coupe for vehicle, _ in seen)             # the samples themselves differ
