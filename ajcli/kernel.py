@@ -3,7 +3,12 @@
 This is the loop of :func:`ajcli.simulation.simulate` with the same arithmetic,
 for a *group* of cases that share a gear and a sub-step schedule (so they share
 the matrix exponentials). The cases of a group are the lanes of every inner
-loop (``array[..., lane]``), which the compiler turns into SIMD instructions.
+loop (``array[..., lane]``), which the compiler turns into SIMD instructions
+(AVX2 ``ymm`` arithmetic in the generated code; the 15-term sums of e^{Ah} x are
+unrolled and kept in registers). The products with h phi1, h phi2 skip the speed
+rows on which the explicit forces are exactly zero, and the coupling laws take
+their parameters as scalars fetched outside the loops over lanes. Every sum keeps
+the order of terms it had before them, so they change no bit of its results.
 Compiled once per install: ``cache=True`` keeps the machine code next to this
 file, or in numba's user-wide cache (or ``NUMBA_CACHE_DIR``) where that is not
 writable.
@@ -289,67 +294,79 @@ def _contact(delta: float, half: float, width: float) -> float:
     return 0.5 * (1.0 + _tanh(0.5 * gap))
 
 
+# The laws take their coupling's parameters as scalars and its table as 1-D rows, fetched once
+# outside the loops over lanes: indexing the per-coupling arrays inside them cost ~40x more.
 @njit(cache=True, inline="always", error_model="numpy")
-def _spring(e: float, k: int, stiffness: np.ndarray, size: np.ndarray, tx: np.ndarray, ty: np.ndarray) -> float:
-    """S(e): the piecewise-linear characteristic (outer segments extended) or the nominal spring."""
-    n = size[k]
+def _spring(e: float, stiffness: float, n: int, tx: np.ndarray, ty: np.ndarray) -> float:
+    """S(e): the piecewise-linear characteristic (``n`` knots, outer segments extended) or the nominal spring."""
     if n == 0:
-        return stiffness[k] * e
-    if e < tx[k, 0]:
-        return ty[k, 0] + (e - tx[k, 0]) * (ty[k, 1] - ty[k, 0]) / (tx[k, 1] - tx[k, 0])
-    if e > tx[k, n - 1]:
-        return ty[k, n - 1] + (e - tx[k, n - 1]) * (ty[k, n - 1] - ty[k, n - 2]) / (tx[k, n - 1] - tx[k, n - 2])
-    if e == tx[k, n - 1]:
-        return ty[k, n - 1]
+        return stiffness * e
+    if e < tx[0]:
+        return ty[0] + (e - tx[0]) * (ty[1] - ty[0]) / (tx[1] - tx[0])
+    if e > tx[n - 1]:
+        return ty[n - 1] + (e - tx[n - 1]) * (ty[n - 1] - ty[n - 2]) / (tx[n - 1] - tx[n - 2])
+    if e == tx[n - 1]:
+        return ty[n - 1]
     i = 0
-    while i < n - 2 and tx[k, i + 1] <= e:
+    while i < n - 2 and tx[i + 1] <= e:
         i += 1
-    slope = (ty[k, i + 1] - ty[k, i]) / (tx[k, i + 1] - tx[k, i])
-    return slope * (e - tx[k, i]) + ty[k, i]
+    slope = (ty[i + 1] - ty[i]) / (tx[i + 1] - tx[i])
+    return slope * (e - tx[i]) + ty[i]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _law_torque(delta: float, rate: float, friction: float, k: int, stiffness: np.ndarray, damping: np.ndarray,
-                size: np.ndarray, tx: np.ndarray, ty: np.ndarray, hysteresis: np.ndarray, half: np.ndarray,
-                width: np.ndarray) -> float:
-    """Torque of coupling k's law: S(e) + g (d rate + F) (couplings.py)."""
-    if half[k] <= 0.0:
-        torque = _spring(delta, k, stiffness, size, tx, ty) + damping[k] * rate
-        return torque + friction if hysteresis[k] > 0.0 else torque
-    g = _contact(delta, half[k], width[k])
-    torque = _spring(_lash_twist(delta, half[k], width[k]), k, stiffness, size, tx, ty) + damping[k] * g * rate
-    return torque + g * friction if hysteresis[k] > 0.0 else torque
+def _law_torque(delta: float, rate: float, friction: float, stiffness: float, damping: float, n: int,
+                tx: np.ndarray, ty: np.ndarray, hysteresis: float, half: float, width: float) -> float:
+    """Torque of a coupling's law: S(e) + g (d rate + F) (couplings.py)."""
+    if half <= 0.0:
+        torque = _spring(delta, stiffness, n, tx, ty) + damping * rate
+        return torque + friction if hysteresis > 0.0 else torque
+    g = _contact(delta, half, width)
+    torque = _spring(_lash_twist(delta, half, width), stiffness, n, tx, ty) + damping * g * rate
+    return torque + g * friction if hysteresis > 0.0 else torque
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _road_torque(omega: float, road: np.ndarray) -> float:
-    speed = omega * road[4]
-    force = road[0] * _tanh(speed / road[3]) + road[1] + road[2] * speed * abs(speed)
-    return force * road[4]
+def _coupling_torque(delta, rate, friction, k, law_k, law_d, size, tx, ty, hysteresis, half, width):
+    """_law_torque of coupling k (for use outside the loops over lanes)."""
+    return _law_torque(delta, rate, friction, law_k[k], law_d[k], size[k], tx[k], ty[k], hysteresis[k], half[k],
+                       width[k])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
+def _road_torque(omega: float, road0: float, road1: float, road2: float, road3: float, road4: float) -> float:
+    """Road load torque at the wheel: road0..4 are ChainLaws.road."""
+    speed = omega * road4
+    force = road0 * _tanh(speed / road3) + road1 + road2 * speed * abs(speed)
+    return force * road4
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, nonlinear, law_k, law_d, size,
                       tx, ty, hysteresis, half, width, road):
     """What the nonlinear parts add to the speed rows of A x (8, lanes): laws and road load."""
     lanes = x.shape[1]
-    for lane in range(lanes):
-        for i in range(8):
+    r0, r1, r2, r3, r4, j_last = road[0], road[1], road[2], road[3], road[4], inertias[7]
+    for i in range(8):
+        for lane in range(lanes):
             out[i, lane] = 0.0
-        out[7, lane] = -_road_torque(x[14, lane], road) / inertias[7]
+    for lane in range(lanes):
+        out[7, lane] = -_road_torque(x[14, lane], r0, r1, r2, r3, r4) / j_last
     for k in range(N_TWIST):
         if not nonlinear[k]:
             continue
+        c, d, n, txk, tyk, hy, hk, wk = law_k[k], law_d[k], size[k], tx[k], ty[k], hysteresis[k], half[k], width[k]
+        ratio, c_nominal, d_nominal, j_in, j_out = ratios[k], stiffness[k], damping[k], inertias[k], inertias[k + 1]
         for lane in range(lanes):
             delta = x[k, lane]
-            rate = x[N_TWIST + k, lane] / ratios[k] - x[N_TWIST + k + 1, lane]
-            extra = (_law_torque(delta, rate, friction[k, lane], k, law_k, law_d, size, tx, ty, hysteresis, half,
-                                 width) - (stiffness[k] * delta + damping[k] * rate))
-            out[k, lane] -= extra / (ratios[k] * inertias[k])
-            out[k + 1, lane] += extra / inertias[k + 1]
+            rate = x[N_TWIST + k, lane] / ratio - x[N_TWIST + k + 1, lane]
+            extra = (_law_torque(delta, rate, friction[k, lane], c, d, n, txk, tyk, hy, hk, wk)
+                     - (c_nominal * delta + d_nominal * rate))
+            out[k, lane] -= extra / (ratio * j_in)
+            out[k + 1, lane] += extra / j_out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def _forces(x, friction, out, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, nonlinear, law_k,
             law_d, size, tx, ty, hysteresis, half, width, road):
     """B u + the nonlinear parts, on the speed rows (8, lanes): the explicit part of an ETD2 stage."""
@@ -364,6 +381,7 @@ def _forces(x, friction, out, bu_ice, bu_em, em_index, inertias, ratios, stiffne
 def _powers(x, u_ice, u_em, acc, sign, inertias, ratios, damping, em_index, law_d, half, width, road):
     """Add ``sign`` x (ICE power, EM power, damping power, road power) at state x to acc (4, lanes)."""
     lanes = x.shape[1]
+    r0, r1, r2, r3, r4 = road[0], road[1], road[2], road[3], road[4]
     for lane in range(lanes):
         acc[0, lane] += sign * u_ice[lane] * x[N_TWIST, lane]
         acc[1, lane] += sign * u_em[lane] * x[N_TWIST + em_index, lane]
@@ -376,10 +394,10 @@ def _powers(x, u_ice, u_em, acc, sign, inertias, ratios, damping, em_index, law_
                 p = damping[k] * rate ** 2
             power += p
         acc[2, lane] += sign * power
-        acc[3, lane] += sign * _road_torque(x[14, lane], road) * x[14, lane]
+        acc[3, lane] += sign * _road_torque(x[14, lane], r0, r1, r2, r3, r4) * x[14, lane]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def _contacts(x0, x1, k, half, ratios, t_k, starts, widths, events, made, count):
     """reversal.LashRecorder.step: the edge crossings of coupling k over one step, interpolated."""
     capacity = made.shape[1]
@@ -423,35 +441,56 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
     em_before = np.empty(lanes)
     em_after = np.empty(lanes)
     u_step = np.empty(lanes)
+    y_meas = np.empty(lanes)
+    output = np.empty(lanes)
+    u_k = np.empty(lanes)
     p0 = np.zeros((4, lanes))
+    # the speed rows on which the explicit forces can be nonzero (ICE, EM, road load, both inertias of each
+    # nonlinear coupling), ascending: the products with h phi1, h phi2 skip the others' exact zeros
+    active = np.zeros(8, np.bool_)
+    active[0] = active[em_index] = active[7] = True
+    for kk in range(N_TWIST):
+        if nonlinear[kk]:
+            active[kk] = active[kk + 1] = True
+    cols = np.nonzero(active)[0]
     acc, y_out, uem_out, yseen_out, cmd_out = out[0], out[1], out[2], out[3], out[4]
     for k in range(samples):
         # ---------------------------------------------------------------- the ECU task
+        # lanes innermost, as in the plant's products; each sum in the order of the tapped form
         for lane in range(lanes):
             i = k - n_ms[lane] - 1
             ym = y_rec[lane, i] if i >= 0 else y0[lane]
             yseen_out[lane, k] = ym
-            output = 0.0
-            for m in range(nq):
-                output += cc[m, lane] * q[m, lane]
-            u = cgain[lane] * (cref[lane, k] - (output + cdy[lane] * ym))
+            y_meas[lane] = ym
+            output[lane] = 0.0
+        for m in range(nq):
+            for lane in range(lanes):
+                output[lane] += cc[m, lane] * q[m, lane]
+        for lane in range(lanes):
+            u = cgain[lane] * (cref[lane, k] - (output[lane] + cdy[lane] * y_meas[lane]))
             u = min(max(u, -climit[lane]), climit[lane])
+            u_k[lane] = u
             u_own[lane, k] = u
             cmd_out[lane, k] = min(max(u, -em_limit), em_limit)
-            for r in range(nq):
-                v = cby[r, lane] * ym + cbu[r, lane] * u
-                for m in range(nq):
-                    v += ca[r, m, lane] * q[m, lane]
-                for tap in range(u_lags.shape[0]):
+        for r in range(nq):
+            for lane in range(lanes):
+                q_new[r, lane] = cby[r, lane] * y_meas[lane] + cbu[r, lane] * u_k[lane]
+            for m in range(nq):
+                for lane in range(lanes):
+                    q_new[r, lane] += ca[r, m, lane] * q[m, lane]
+            for tap in range(u_lags.shape[0]):
+                for lane in range(lanes):
                     j = k - u_lags[tap, lane]
                     if j >= 0:
-                        v += u_taps[tap, r, lane] * u_own[lane, j]
-                for tap in range(ice_lags.shape[0]):
+                        q_new[r, lane] += u_taps[tap, r, lane] * u_own[lane, j]
+            for tap in range(ice_lags.shape[0]):
+                for lane in range(lanes):
                     j = max(k - ice_lags[tap, lane], 0)
-                    v += ice_taps[tap, r, lane] * u_ice[lane, j]
-                q_new[r, lane] = v
-            for r in range(nq):
+                    q_new[r, lane] += ice_taps[tap, r, lane] * u_ice[lane, j]
+        for r in range(nq):
+            for lane in range(lanes):
                 q[r, lane] = q_new[r, lane]
+        for lane in range(lanes):
             i = k - n_act[lane] - 1
             em_before[lane] = cmd_out[lane, i] if i >= 0 else 0.0
             em_after[lane] = cmd_out[lane, i + 1] if i + 1 >= 0 else 0.0
@@ -460,19 +499,20 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             delta = x[6, lane]
             rate = x[13, lane] / ratios[6] - x[14, lane]
             if nonlinear[6]:
-                shaft = _law_torque(delta, rate, friction[6, lane], 6, law_k, law_d, size, tx, ty, hysteresis,
-                                    half, width)
+                shaft = _coupling_torque(delta, rate, friction[6, lane], 6, law_k, law_d, size, tx, ty, hysteresis,
+                                         half, width)
             else:
                 shaft = stiffness[6] * delta + damping[6] * rate
-            acc_k = (shaft - _road_torque(x[14, lane], road)) / inertias[7] * road[4]
+            acc_k = (shaft - _road_torque(x[14, lane], road[0], road[1], road[2], road[3], road[4])) / inertias[7] \
+                * road[4]
             acc[lane, k] = acc_k
             y_out[lane, k] = x[N_TWIST + em_index, lane] / total_ratio - x[14, lane]
             if lash_k >= 0:            # reversal.LashRecorder.sample
                 delta = x[lash_k, lane]
                 rate = x[N_TWIST + lash_k, lane] / ratios[lash_k] - x[N_TWIST + lash_k + 1, lane]
                 out[5, lane, k] = delta
-                out[6, lane, k] = _law_torque(delta, rate, friction[lash_k, lane], lash_k, law_k, law_d, size, tx,
-                                              ty, hysteresis, half, width)
+                out[6, lane, k] = _coupling_torque(delta, rate, friction[lash_k, lane], lash_k, law_k, law_d, size,
+                                                   tx, ty, hysteresis, half, width)
         if k == samples - 1:
             break
         # ---------------------------------------------------------------- the plant over [t_k, t_k+1]
@@ -487,26 +527,25 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
                     law_d, size, tx, ty, hysteresis, half, width, road)
             # mid = e^{Ah} x + h phi1 f0 (f0 acts on the speed rows only)
             for i in range(N_STATE):
-                for lane in range(lanes):
-                    mid[i, lane] = 0.0
-                for m in range(N_STATE):
-                    a_im = e_mat[i, m]
-                    for lane in range(lanes):
-                        mid[i, lane] += a_im * x[m, lane]
-                for m in range(8):
+                for lane in range(lanes):      # the sum over m in registers (a fixed 15 terms, unrolled)
+                    v = 0.0
+                    for m in range(N_STATE):
+                        v += e_mat[i, m] * x[m, lane]
+                    mid[i, lane] = v
+                for m in cols:
                     b_im = p1[i, N_TWIST + m]
                     for lane in range(lanes):
                         mid[i, lane] += b_im * f0[m, lane]
             _forces(mid, friction, f1, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, nonlinear,
                     law_k, law_d, size, tx, ty, hysteresis, half, width, road)
             # new = mid + h phi2 (f1 - f0)
-            for i in range(8):
+            for i in cols:
                 for lane in range(lanes):
                     f1[i, lane] -= f0[i, lane]
             for i in range(N_STATE):
                 for lane in range(lanes):
                     new[i, lane] = mid[i, lane]
-                for m in range(8):
+                for m in cols:
                     c_im = p2[i, N_TWIST + m]
                     for lane in range(lanes):
                         new[i, lane] += c_im * f1[m, lane]
@@ -521,16 +560,15 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             for kk in range(N_TWIST):
                 if hysteresis[kk] <= 0.0:
                     continue
+                hk, wk, limit_k, stick_k = half[kk], width[kk], hysteresis[kk], stick[kk]
                 for lane in range(lanes):
-                    if half[kk] > 0.0:
-                        travel = (_lash_twist(new[kk, lane], half[kk], width[kk])
-                                  - _lash_twist(x[kk, lane], half[kk], width[kk]))
+                    if hk > 0.0:
+                        travel = _lash_twist(new[kk, lane], hk, wk) - _lash_twist(x[kk, lane], hk, wk)
                     else:
                         travel = new[kk, lane] - x[kk, lane]
                     if track_energy:
                         energy[4, lane] += friction[kk, lane] * travel
-                    friction[kk, lane] = min(max(friction[kk, lane] + stick[kk] * travel, -hysteresis[kk]),
-                                             hysteresis[kk])
+                    friction[kk, lane] = min(max(friction[kk, lane] + stick_k * travel, -limit_k), limit_k)
             if lash_k >= 0:
                 _contacts(x, new, lash_k, half[lash_k], ratios, times[k], starts[j], widths[j], events, made, count)
             for i in range(N_STATE):
