@@ -33,7 +33,7 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import scipy.signal
+import scipy.linalg
 from numba import njit
 
 __all__ = ["WD_PARAMETERS", "MTVV_WINDOW", "JERK_LOWPASS_HZ", "DELAY_LEVEL", "COMFORT_DEFINITIONS",
@@ -108,11 +108,25 @@ def wd_weighting(frequency_hz: np.ndarray | float) -> np.ndarray:
     return np.abs(np.polyval(num, s) / np.polyval(den, s))
 
 
+def _canonical(num: list[float], den: list[float]) -> tuple[np.ndarray, ...]:
+    """Controller canonical form (A, B, C, D) of ``num / den``, ``den`` monic of degree >= ``len(num) - 1``.
+
+    The realisation scipy.signal.tf2ss gives, with the same arithmetic.
+    """
+    den_ = np.asarray(den, dtype=float)
+    num_ = np.concatenate([np.zeros(den_.size - len(num)), np.asarray(num, dtype=float)])
+    order = den_.size - 1
+    a = np.vstack([-den_[None, 1:], np.eye(order - 1, order)])
+    b = np.eye(order, 1)
+    c = (num_[1:] - num_[0] * den_[1:])[None, :]
+    return a, b, c, np.array([[num_[0]]])
+
+
 def _series(sections: list[tuple[list[float], list[float]]]) -> tuple[np.ndarray, ...]:
     """A state space of the sections in series (each realised on its own: well conditioned)."""
     a, b, c, d = (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1)))
     for num, den in sections:
-        a2, b2, c2, d2 = scipy.signal.tf2ss(num, den)
+        a2, b2, c2, d2 = _canonical(num, den)
         n, m = a.shape[0], a2.shape[0]
         a = np.block([[a, np.zeros((n, m))], [b2 @ c, a2]])
         b = np.vstack([b, b2 @ d])
@@ -121,13 +135,28 @@ def _series(sections: list[tuple[list[float], list[float]]]) -> tuple[np.ndarray
     return a, b, c, d
 
 
+def _first_order_hold(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dt: float
+                      ) -> tuple[np.ndarray, ...]:
+    """(Ad, Bd, Cd, Dd) of the first-order-hold discretisation (Franklin, Powell and Workman,
+    Digital Control of Dynamic Systems, 3rd ed., pp. 204-206), from one matrix exponential of
+    [[A dt, B dt, 0], [0, 0, I], [0, 0, 0]]: Ad = M11, Bd = M12 - M13 + M11 M13, Dd = D + C M13.
+    """
+    n, m = b.shape
+    em = np.zeros((n + 2 * m, n + 2 * m))
+    em[:n, :n + m] = np.hstack([a, b]) * dt
+    em[n:n + m, n + m:] = np.eye(m)
+    ms = scipy.linalg.expm(em)
+    ms11, ms12, ms13 = ms[:n, :n], ms[:n, n:n + m], ms[:n, n + m:]
+    return ms11, ms12 - ms13 + ms11 @ ms13, c, d + c @ ms13
+
+
 def _filtered(sections: list[tuple[list[float], list[float]]], t: np.ndarray, u: np.ndarray) -> np.ndarray:
     """The response of the sections in series (at rest) to ``u`` sampled uniformly at ``t``.
 
     First-order hold: exact for the linearly interpolated input.
     """
     dt = float(t[1] - t[0])
-    ad, bd, cd, dd, _ = scipy.signal.cont2discrete(_series(sections), dt, method="foh")
+    ad, bd, cd, dd = _first_order_hold(*_series(sections), dt)
     return _state_space_response(np.ascontiguousarray(ad), np.ascontiguousarray(bd[:, 0]),
                                  np.ascontiguousarray(cd[0]), float(dd[0, 0]), np.ascontiguousarray(u, dtype=float))
 

@@ -35,7 +35,7 @@ from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, perturbe
 from .vehicle import Scenario, Vehicle
 
 __all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "wilson_interval", "rank_correlation",
-           "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS", "PERCENTILES", "VALUE_METRICS", "csv_header",
+           "average_ranks", "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS", "PERCENTILES", "VALUE_METRICS", "csv_header",
            "make_plan", "one_sample"]
 
 DEFAULT_STRATEGIES = ("p_feedback", "compensated")
@@ -63,13 +63,25 @@ def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float,
     return lo, hi
 
 
-def rank_correlation(x: np.ndarray, y: np.ndarray) -> float | None:
-    """Spearman's rank correlation (ties averaged); None when either side is constant or too short."""
-    from scipy.stats import rankdata
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """1-based ranks of the finite values ``x``, ties given the mean of their ranks (scipy.stats.rankdata's
+    ``average``, with the same arithmetic)."""
+    order = np.argsort(x, kind="stable")
+    ordered = x[order]
+    first = np.concatenate(([True], ordered[1:] != ordered[:-1]))    # a new value starts here
+    starts = np.flatnonzero(first)
+    ends = np.append(starts[1:], x.size)                           # one past each run of ties
+    ranks = np.empty(x.size)
+    ranks[order] = (0.5 * (starts + ends + 1))[np.cumsum(first) - 1]
+    return ranks
 
+
+def rank_correlation(x: np.ndarray, y: np.ndarray) -> float | None:
+    """Spearman's rank correlation of finite ``x`` and ``y`` (ties averaged); None when either side is
+    constant or too short."""
     if x.size < 3:
         return None
-    rx, ry = rankdata(x), rankdata(y)
+    rx, ry = average_ranks(x), average_ranks(y)
     rx, ry = rx - rx.mean(), ry - ry.mean()
     norm = math.sqrt(float(rx @ rx) * float(ry @ ry))
     return float(rx @ ry) / norm if norm > 0 else None

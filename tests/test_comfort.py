@@ -139,3 +139,33 @@ def test_residual_mtvv_of_a_decaying_sine_after_settling_is_its_weighted_rms_bou
     value = residual_mtvv(t, 2.0 + 0.2 * np.sin(2 * math.pi * 3.0 * t), 2.0)
     steady = 0.2 * wd_weighting(3.0) / math.sqrt(2)
     assert steady * 0.999 < value < steady * 1.1
+
+
+def _scipy_signal_response(sections, t, u):
+    """The reference the filters were first written with: scipy.signal's tf2ss and first-order hold."""
+    import scipy.signal
+
+    a, b, c, d = (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1)))
+    for num, den in sections:
+        a2, b2, c2, d2 = scipy.signal.tf2ss(num, den)
+        n, m = a.shape[0], a2.shape[0]
+        a = np.block([[a, np.zeros((n, m))], [b2 @ c, a2]])
+        b, c, d = np.vstack([b, b2 @ d]), np.hstack([d2 @ c, c2]), d2 @ d
+    ad, bd, cd, dd, _ = scipy.signal.cont2discrete((a, b, c, d), float(t[1] - t[0]), method="foh")
+    x, out = np.zeros(ad.shape[0]), np.empty(u.size)
+    for k in range(u.size):
+        out[k] = cd[0] @ x + dd[0, 0] * u[k]
+        x = ad @ x + bd[:, 0] * u[k]
+    return out
+
+
+@pytest.mark.parametrize("dt", [2e-4, 1e-3, 2e-3])
+def test_filters_equal_scipy_signal_realisation_and_first_order_hold(dt):
+    from ajcli import comfort
+
+    t = np.arange(0.0, 3.0, dt)
+    u = np.sin(2 * math.pi * 1.3 * t) + 0.3 * np.sign(np.sin(2 * math.pi * 7.0 * t)) + (t > 0.5)
+    w = 2 * math.pi * JERK_LOWPASS_HZ
+    for sections in (comfort._sections(), [([w ** 2], [1.0, math.sqrt(2) * w, w ** 2])]):
+        expected = _scipy_signal_response(sections, t, u)
+        assert np.max(np.abs(comfort._filtered(sections, t, u) - expected)) <= 1e-12 * np.max(np.abs(expected))

@@ -145,6 +145,22 @@ def test_wilson_interval_and_rank_correlation():
     assert rank_correlation(x, np.ones(10)) is None
 
 
+def test_rank_correlation_equals_scipy_spearman_with_ties():
+    from scipy.stats import rankdata, spearmanr
+
+    from ajcli.robust import average_ranks
+
+    rng = np.random.default_rng(7)
+    for size in (3, 4, 16, 101):
+        for levels in (2, 3, size):                       # heavy ties, some ties, (almost) none
+            x = rng.integers(0, levels, size).astype(float) * 0.37
+            y = rng.integers(0, 3, size).astype(float) + 0.1 * x
+            assert np.array_equal(average_ranks(x), rankdata(x))
+            if np.ptp(x) > 0 and np.ptp(y) > 0:
+                assert rank_correlation(x, y) == pytest.approx(spearmanr(x, y).statistic, rel=1e-12, abs=1e-15)
+    assert rank_correlation(np.array([1.0, 1.0, 1.0]), np.array([1.0, 2.0, 3.0])) is None
+
+
 # ------------------------------------------------------------------ the Monte Carlo
 
 def test_zero_spreads_give_the_nominal_design_exactly(coupe):
