@@ -40,9 +40,8 @@ def split_input(a: np.ndarray, b: np.ndarray, t: float, switch: float) -> tuple[
     Returns ``(before, after)``: ``x(t) = e^{A t} x(0) + before u_old + after u_new``
     with ``u_old`` on ``[0, switch)`` and ``u_new`` on ``[switch, t)``.
     """
-    e_rest, _ = propagate(a, b, t - switch)
+    e_rest, g_rest = propagate(a, b, t - switch)
     _, g_switch = propagate(a, b, switch)
-    _, g_rest = propagate(a, b, t - switch)
     return e_rest @ g_switch, g_rest
 
 
@@ -65,10 +64,14 @@ def whole_and_fraction(tau: float, t: float) -> tuple[int, float]:
     return n, (0.0 if abs(mu) < 1e-9 else float(mu))
 
 
-def delayed_input(a: np.ndarray, b: np.ndarray, t: float, tau: float) -> DelayedInput:
-    """The modified z-transform of the plant ``(a, b)`` with the input delayed by ``tau``."""
+def delayed_input(a: np.ndarray, b: np.ndarray, t: float, tau: float,
+                  zoh: tuple[np.ndarray, np.ndarray] | None = None) -> DelayedInput:
+    """The modified z-transform of the plant ``(a, b)`` with the input delayed by ``tau``.
+
+    ``zoh``: ``propagate(a, b, t)`` if already known (it does not depend on ``tau``).
+    """
     n, mu = whole_and_fraction(tau, t)
-    ad, bd = propagate(a, b, t)
+    ad, bd = propagate(a, b, t) if zoh is None else zoh
     if mu == 0.0:
         return DelayedInput(n, 0.0, ad, np.zeros_like(bd), bd)
     before, after = split_input(a, b, t, mu * t)
@@ -76,13 +79,13 @@ def delayed_input(a: np.ndarray, b: np.ndarray, t: float, tau: float) -> Delayed
 
 
 def p_loop_closed(a: np.ndarray, b: np.ndarray, c: np.ndarray, t: float, tau: float,
-                  gain: float) -> np.ndarray:
+                  gain: float, zoh: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Closed-loop matrix of sampled P feedback ``u[k] = -gain * y[k]`` with the input delayed by ``tau``.
 
     State ``[x; u[k-1]; ...; u[k-n-1]]``. Measurement and actuator dead times of
-    a SISO loop add up, so ``tau`` is their sum.
+    a SISO loop add up, so ``tau`` is their sum. ``zoh`` as in :func:`delayed_input`.
     """
-    d = delayed_input(a, np.ravel(b), t, tau)
+    d = delayed_input(a, np.ravel(b), t, tau, zoh)
     nx = a.shape[0]
     c = np.ravel(c)
     size = nx + d.n + 1

@@ -10,7 +10,8 @@ result: the tasks are pure and their order is kept.
 
 Backends:
 
-- ``jobs=1``: in this process;
+- ``jobs=1``, or a local batch whose work is small (``work`` below
+  ``PROCESS_MIN_SECONDS``, see :func:`open_executor`): in this process;
 - ``jobs=N``: N local processes (fork where available);
 - ``scheduler="local"`` or ``"local:N"``: a ``dask.distributed`` LocalCluster of
   N single-threaded worker processes on 127.0.0.1 (default: the cores);
@@ -27,6 +28,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor as _FuturesExecutor
 from concurrent.futures import ProcessPoolExecutor
@@ -36,7 +38,7 @@ from .errors import AjcliError
 from .interrupts import deferred, worker_init
 
 __all__ = ["Executor", "SchedulerError", "default_jobs", "open_executor", "parallel_map", "parse_scheduler",
-           "split", "CONNECT_TIMEOUT", "DASK_EXTRA"]
+           "split", "worth_processes", "CONNECT_TIMEOUT", "DASK_EXTRA", "PROCESS_MIN_SECONDS"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -47,6 +49,11 @@ CONNECT_TIMEOUT = 5.0
 TASK_RETRIES = 2
 #: The extra that brings Dask: ``pip install "ajcli[dask]"``.
 DASK_EXTRA = "ajcli[dask]"
+#: Local processes are started only for a batch estimated to take at least this long in this
+#: process (s). Below it the start-up (fork, the pool's threads, sending tasks and results back,
+#: a worker's first touch of numba's cache where the parent had not loaded it) costs about as much
+#: as the second core saves: a few hundred load changes, or a design's 8 gears, run here.
+PROCESS_MIN_SECONDS = 1.0
 
 
 class SchedulerError(AjcliError, RuntimeError):
@@ -195,8 +202,17 @@ def _dask_client(kind: str, target: Any) -> Iterator[_Dask]:
         yield _Dask(client, describe)
 
 
+def worth_processes(work: float | None, jobs: int) -> bool:
+    """Whether a local batch of ``work`` seconds (serial estimate; None: unknown) should use ``jobs`` processes.
+
+    The rule: more than one job, and the work unknown or at least PROCESS_MIN_SECONDS.
+    """
+    return jobs > 1 and (work is None or work >= PROCESS_MIN_SECONDS)
+
+
 @contextlib.contextmanager
-def open_executor(jobs: int | None = None, scheduler: str | None = None) -> Iterator[Executor]:
+def open_executor(jobs: int | None = None, scheduler: str | None = None,
+                  work: float | None = None) -> Iterator[Executor]:
     """An executor for a batch of tasks, closed (workers stopped) on leaving the block.
 
     Parameters
@@ -206,6 +222,10 @@ def open_executor(jobs: int | None = None, scheduler: str | None = None) -> Iter
         Ignored with ``scheduler``.
     scheduler : str, optional
         ``local``, ``local:N`` or ``tcp://HOST:PORT`` (see :func:`parse_scheduler`).
+    work : float, optional
+        The batch's estimated time in this process (s). A local batch below
+        PROCESS_MIN_SECONDS runs in this process (:func:`worth_processes`); a
+        scheduler is always used when asked for. The results are the same either way.
 
     Raises
     ------
@@ -217,7 +237,7 @@ def open_executor(jobs: int | None = None, scheduler: str | None = None) -> Iter
             yield executor
         return
     jobs = jobs or default_jobs()
-    if jobs <= 1:
+    if not worth_processes(work, jobs):
         yield Executor()
         return
     methods = multiprocessing.get_all_start_methods()
@@ -258,8 +278,22 @@ def _worker_start(parent: int | None = None) -> None:
     threadpool_limits(limits=1)
 
 
-def parallel_map(func: Callable[[T], R], items: Iterable[T], jobs: int | None = None) -> Iterator[R]:
-    """``map(func, items)`` in order over up to ``jobs`` local processes (1: in this process)."""
+def parallel_map(func: Callable[[T], R], items: Iterable[T], jobs: int | None = None,
+                 work: float | None = None) -> Iterator[R]:
+    """``map(func, items)`` in order over up to ``jobs`` local processes (1: in this process).
+
+    ``work``: the batch's estimated time in this process (s), which decides whether processes
+    are started (:func:`open_executor`). Without it, when there are more items than jobs, the
+    first item runs here and is timed, and the others go to processes only if that many more
+    of it would take PROCESS_MIN_SECONDS or longer; the workers are then forked from a process
+    that has loaded what the tasks need.
+    """
     items = list(items)
-    with open_executor(min(jobs or default_jobs(), max(len(items), 1))) as executor:
+    jobs = min(jobs or default_jobs(), max(len(items), 1))
+    if work is None and len(items) > jobs > 1:
+        started = time.perf_counter()
+        yield func(items[0])
+        work = (time.perf_counter() - started) * (len(items) - 1)
+        items = items[1:]
+    with open_executor(jobs, work=work) as executor:
         yield from executor.map(func, items)

@@ -15,12 +15,12 @@ import numpy as np
 
 from .freqresp import siso_response
 from .structure import GearStructure
-from .discretize import p_loop_closed, spectral_radius
+from .discretize import p_loop_closed, propagate, spectral_radius
 from .margins import DelayMargin, GainFamily, state_space_delay_margin
 from .vehicle import Ecu
 
 __all__ = ["SCAN_FACTOR", "SCAN_MIN", "SCAN_POINTS", "BOUNDARY_TOLERANCE", "em_loop", "three_mass_margin",
-           "detailed_margin", "SampledVerdict", "PLoopAnalysis", "sampled_radius", "sampled_verdict",
+           "detailed_margin", "SampledVerdict", "PLoopAnalysis", "sampled_radius", "sampled_plant", "sampled_verdict",
            "analyse_p_loop", "MarginCurve", "margin_curve", "default_gain_grid", "affordable_gain",
            "LoopResponse", "loop_response"]
 
@@ -107,10 +107,20 @@ class PLoopAnalysis:
         }
 
 
-def sampled_radius(structure: GearStructure, gain: float, sample_time: float, dead_time: float) -> float:
-    """Spectral radius of the sampled detailed P loop with ``dead_time`` = tau_ms + tau_act."""
+def sampled_radius(structure: GearStructure, gain: float, sample_time: float, dead_time: float,
+                   zoh: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """Spectral radius of the sampled detailed P loop with ``dead_time`` = tau_ms + tau_act.
+
+    ``zoh``: the loop's :func:`sampled_plant` where several dead times are evaluated.
+    """
     a, b, c = structure.driveline.relative_state_space()
-    return spectral_radius(p_loop_closed(a, b[:, 1], c, sample_time, dead_time, gain))
+    return spectral_radius(p_loop_closed(a, b[:, 1], c, sample_time, dead_time, gain, zoh))
+
+
+def sampled_plant(structure: GearStructure, sample_time: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order hold ``(Ad, Bd_EM)`` of the detailed chain: what every dead time's sampled loop shares."""
+    a, b, _ = structure.driveline.relative_state_space()
+    return propagate(a, b[:, 1], sample_time)
 
 
 def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
@@ -122,9 +132,10 @@ def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
     and bisects each change of stability to BOUNDARY_TOLERANCE of a sample.
     """
     t0 = ecu.sample_time
+    zoh = sampled_plant(structure, t0)
 
     def radius(d: float) -> float:
-        return sampled_radius(structure, gain, t0, d)
+        return sampled_radius(structure, gain, t0, d, zoh)
 
     rho = radius(ecu.dead_time)
     limit = scan_to if scan_to is not None else max(SCAN_FACTOR * ecu.dead_time, SCAN_MIN)

@@ -15,6 +15,7 @@ parameter with the oscillation and with instability.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -263,10 +264,15 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
     uncertainty = vehicle.uncertainty or DEFAULT_UNCERTAINTY
     draws = draw(vehicle, uncertainty, samples, seed)
     labels = _labels(plan)
-    with open_executor(jobs, scheduler) as executor:          # first: an unreachable cluster fails fast
+    with contextlib.ExitStack() as stack:
+        # a cluster first, so that an unreachable one fails fast; local processes after the timed
+        # nominal run: only if the work pays for them, forked from a process that has run a sample
+        executor = stack.enter_context(open_executor(scheduler=scheduler)) if scheduler else None
         started = time.perf_counter()
         nominal = run_one_sample(plan, {})
         per_sample = max(time.perf_counter() - started, 1e-3)
+        if executor is None:
+            executor = stack.enter_context(open_executor(jobs, work=per_sample * samples))
         if csv_out is not None:
             csv_out.write(",".join(csv_header(draws)) + "\n")
         results = np.empty((samples,) + nominal.shape)

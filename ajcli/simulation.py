@@ -17,6 +17,7 @@ of one vehicle and scenario advance together as arrays. Per ECU sample T0:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -268,6 +269,25 @@ def _step_schedule(t0: float, tau_ms: np.ndarray, tau_act: np.ndarray, steps: in
     return h, after_switch, record
 
 
+#: Sub-step propagators kept per process (5.4 KB each): the scenarios of one plant (a design, a
+#: robustness sample) and the equal sub-steps of one interval share theirs.
+PROPAGATOR_CACHE = 512
+
+
+@functools.lru_cache(maxsize=PROPAGATOR_CACHE)
+def _step_propagators(a: bytes, h: float) -> np.ndarray:
+    """e^{A h}, h phi1(A h), h phi2(A h) (3, 15, 15) of the chain matrix A (its bytes), read-only."""
+    eye = np.eye(N_STATE)
+    aug = np.zeros((3 * N_STATE, 3 * N_STATE))
+    aug[:N_STATE, :N_STATE] = np.frombuffer(a).reshape(N_STATE, N_STATE) * h
+    aug[:N_STATE, N_STATE:2 * N_STATE] = eye
+    aug[N_STATE:2 * N_STATE, 2 * N_STATE:] = eye
+    big = scipy.linalg.expm(aug)
+    out = np.stack([big[:N_STATE, :N_STATE], h * big[:N_STATE, N_STATE:2 * N_STATE], h * big[:N_STATE, 2 * N_STATE:]])
+    out.flags.writeable = False
+    return out
+
+
 class _Propagators:
     """e^{A h}, h phi1(A h), h phi2(A h) of every case and step, applied as batched products.
 
@@ -283,17 +303,10 @@ class _Propagators:
         self.group = np.array([index[k] for k in keys])
         steps = h.shape[1]
         mats = np.empty((len(unique), steps, 3, N_STATE, N_STATE))
-        eye = np.eye(N_STATE)
         for u, (gear, row) in enumerate(unique):
-            a = plant.a[keys.index((gear, row))]
+            a = np.ascontiguousarray(plant.a[keys.index((gear, row))], dtype=float).tobytes()
             for j, hj in enumerate(row):
-                aug = np.zeros((3 * N_STATE, 3 * N_STATE))
-                aug[:N_STATE, :N_STATE] = a * hj
-                aug[:N_STATE, N_STATE:2 * N_STATE] = eye
-                aug[N_STATE:2 * N_STATE, 2 * N_STATE:] = eye
-                big = scipy.linalg.expm(aug)
-                mats[u, j] = (big[:N_STATE, :N_STATE], hj * big[:N_STATE, N_STATE:2 * N_STATE],
-                              hj * big[:N_STATE, 2 * N_STATE:])
+                mats[u, j] = _step_propagators(a, float(hj))
         self.matrices, self.schedules = mats, [row for _, row in unique]
         self.grouped = len(unique) * 16 <= plant.size      # dense products pay off for large groups only
         if self.grouped:

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from ajcli.executor import (CONNECT_TIMEOUT, SchedulerError, open_executor, parallel_map, parse_scheduler,
-                            split)
+from ajcli.executor import (CONNECT_TIMEOUT, PROCESS_MIN_SECONDS, SchedulerError, open_executor, parallel_map,
+                            parse_scheduler, split, worth_processes)
 
 
 def square_and_pid(x: int) -> tuple[int, int]:
@@ -43,6 +43,24 @@ def test_local_backends_keep_task_order(jobs):
 
 def test_parallel_map_equals_map():
     assert list(parallel_map(slow_first, range(6), 2)) == list(range(6))
+
+
+def sleep_and_pid(seconds: float) -> int:
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def test_processes_only_for_work_that_pays_for_them():
+    assert not worth_processes(0.99 * PROCESS_MIN_SECONDS, 2) and worth_processes(PROCESS_MIN_SECONDS, 2)
+    assert worth_processes(None, 2) and not worth_processes(100.0, 1)
+    with open_executor(2, work=0.1 * PROCESS_MIN_SECONDS) as ex:          # small: here
+        assert ex.workers == 1 and set(ex.map(square_and_pid, range(4))) == {(x * x, os.getpid()) for x in range(4)}
+    with open_executor(2, work=PROCESS_MIN_SECONDS) as ex:
+        assert ex.workers == 2 and os.getpid() not in {p for _, p in ex.map(square_and_pid, range(4))}
+    # parallel_map times its first item: 5 more of 1 ms stay here, 5 more of a fifth of the threshold do not
+    assert set(parallel_map(sleep_and_pid, [0.001] * 6, 2)) == {os.getpid()}
+    pids = list(parallel_map(sleep_and_pid, [0.2 * PROCESS_MIN_SECONDS] * 6, 2))
+    assert pids[0] == os.getpid() and os.getpid() not in pids[1:]
 
 
 def test_map_streams_with_a_bounded_window():

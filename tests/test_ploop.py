@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from ajcli.ploop import (affordable_gain, analyse_p_loop, default_gain_grid, detailed_margin, margin_curve,
-                         sampled_radius, sampled_verdict, three_mass_margin)
+                         sampled_plant, sampled_radius, sampled_verdict, three_mass_margin)
 from ajcli.structure import gear_structure
 from ajcli.vehicle import Ecu
 
@@ -22,6 +22,15 @@ def test_stability_returns_after_an_unstable_band(sedan):
         eps = 2e-6
         assert sampled_radius(s, 300.0, ecu.sample_time, d + inside * eps) < 1.0
         assert sampled_radius(s, 300.0, ecu.sample_time, d - inside * eps) > 1.0
+
+
+def test_shared_zero_order_hold_gives_the_same_radius(sedan):
+    """sampled_verdict hands every dead time the one (Ad, Bd) of the gear: the same bits as computing it each time."""
+    for gear in (1, 8):
+        s = gear_structure(sedan, gear)
+        zoh = sampled_plant(s, 0.001)
+        for dead in (0.0, 0.004, 0.0187, 0.0225, 0.05):          # whole samples and fractions
+            assert sampled_radius(s, 300.0, 0.001, dead, zoh) == sampled_radius(s, 300.0, 0.001, dead)
 
 
 def test_verdict_is_evaluated_at_the_dead_time(sedan):

@@ -174,3 +174,21 @@ def test_scenario_duration_is_honoured_and_the_default_shows_the_slowest_shuffle
     assert expected == pytest.approx(3.2)
     assert run_length(v, free) == pytest.approx(expected)
     assert simulate(v, [Case(8, "none", 0.0, 0.0, 30.0)], free, models).t[-1] == pytest.approx(expected)
+
+
+def test_step_propagators_satisfy_their_defining_identities(sedan):
+    """E = e^{Ah}, P1 = h phi1(Ah), P2 = h phi2(Ah): A P1 = E - I and A P2 = P1 / h - I (phi_k's recursion),
+    E against a separate matrix exponential; a second call returns the cached arrays."""
+    import scipy.linalg
+
+    from ajcli.simulation import _step_propagators
+
+    a = Plant.build(sedan, [1]).a[0]
+    eye = np.eye(a.shape[0])
+    for h in (1e-4, 2.5e-4, 5e-4):
+        e, p1, p2 = _step_propagators(np.ascontiguousarray(a).tobytes(), h)
+        assert_allclose(e, scipy.linalg.expm(a * h), rtol=0, atol=1e-12 * np.abs(e).max())
+        assert_allclose(a @ p1, e - eye, rtol=0, atol=1e-10 * np.abs(e).max())
+        assert_allclose(a @ p2, p1 / h - eye, rtol=0, atol=1e-10 * np.abs(p1 / h).max())
+        assert _step_propagators(np.ascontiguousarray(a).tobytes(), h) is _step_propagators(
+            np.ascontiguousarray(a).tobytes(), h)
