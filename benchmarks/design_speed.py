@@ -4,7 +4,7 @@ Run: python benchmarks/design_speed.py [--repeat N] [--reports]
 Prints the wall time of whole commands (a fresh process each time, as a user or CI
 runs them): `ajcli --help`, `ajcli check`, `ajcli design --format json` (and with
 --reports the HTML and PDF report too, about 40 s more), then the stages of a
-design inside one process.
+design inside one process (the analysis, the simulation, the report's robustness section).
 """
 
 from __future__ import annotations
@@ -41,16 +41,23 @@ def main() -> None:
               f"median {sorted(times)[len(times) // 2]:.2f} s over {len(times)} runs (fresh process each)")
 
     from ajcli import default_vehicle_path, load_vehicle
+    from ajcli.cli import ROBUST_SAMPLES
     from ajcli.pipeline import design
+    from ajcli.robust import robust
     vehicle = load_vehicle(default_vehicle_path())
     for jobs in (1, 2):
         stages = []
         start = time.perf_counter()
-        design(vehicle, jobs=jobs, progress=lambda label: stages.append((label, time.perf_counter() - start)))
+        result = design(vehicle, jobs=jobs, progress=lambda label: stages.append((label, time.perf_counter() - start)))
         gears = [t for label, t in stages if label.startswith("gear")][-1]
         total = stages[-1][1]
-        print(f"  in-process, jobs={jobs}: analysis of 8 gears {gears:.2f} s, "
-              f"simulation of {len(vehicle.scenarios)} scenarios x 32 cases {total - gears:.2f} s, total {total:.2f} s")
+        started = time.perf_counter()
+        robust(vehicle, ROBUST_SAMPLES, jobs=jobs)
+        section = time.perf_counter() - started
+        cases = len(result.traces[vehicle.scenarios[0].name][0])
+        print(f"  in-process, jobs={jobs}: analysis of {len(vehicle.gears)} gears {gears:.2f} s, "
+              f"simulation of {len(vehicle.scenarios)} scenarios x {cases} cases {total - gears:.2f} s, "
+              f"robustness section ({ROBUST_SAMPLES} samples) {section:.2f} s, total {total + section:.2f} s")
 
 
 if __name__ == "__main__":
