@@ -29,6 +29,7 @@ the linearly interpolated samples.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
 
@@ -150,15 +151,29 @@ def _first_order_hold(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray
     return ms11, ms12 - ms13 + ms11 @ ms13, c, d + c @ ms13
 
 
+@functools.lru_cache(maxsize=16)
+def _discretised(sections: tuple[tuple[tuple[float, ...], tuple[float, ...]], ...], dt: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(Ad, Bd, Cd, Dd) of the sections in series at the sample time ``dt``, computed once per process.
+
+    Every load change of a design or a Monte Carlo has the same filters and sample time, so
+    the hold's matrix exponential is computed once, not three times per load change.
+    """
+    ad, bd, cd, dd = _first_order_hold(*_series(list(sections)), dt)
+    out = (np.ascontiguousarray(ad), np.ascontiguousarray(bd[:, 0]), np.ascontiguousarray(cd[0]))
+    for arr in out:
+        arr.flags.writeable = False
+    return (*out, float(dd[0, 0]))
+
+
 def _filtered(sections: list[tuple[list[float], list[float]]], t: np.ndarray, u: np.ndarray) -> np.ndarray:
     """The response of the sections in series (at rest) to ``u`` sampled uniformly at ``t``.
 
     First-order hold: exact for the linearly interpolated input.
     """
-    dt = float(t[1] - t[0])
-    ad, bd, cd, dd = _first_order_hold(*_series(sections), dt)
-    return _state_space_response(np.ascontiguousarray(ad), np.ascontiguousarray(bd[:, 0]),
-                                 np.ascontiguousarray(cd[0]), float(dd[0, 0]), np.ascontiguousarray(u, dtype=float))
+    key = tuple((tuple(map(float, num)), tuple(map(float, den))) for num, den in sections)
+    ad, bd, cd, dd = _discretised(key, float(t[1] - t[0]))
+    return _state_space_response(ad, bd, cd, dd, np.ascontiguousarray(u, dtype=float))
 
 
 @njit(cache=True)

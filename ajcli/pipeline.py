@@ -18,7 +18,7 @@ from .jsonout import envelope
 from .export.cost import PRECISIONS, StepCost, step_cost
 from .rating import Rating, Recommendation, rate, recommend
 from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid,
-                    loop_response, margin_curve)
+                    loop_response, margin_curve, sampled_plant)
 from .reduction import ThreeMassModel
 from . import strategies
 from .simulation import Case, Trace, run_length, simulate, trace_metrics
@@ -92,10 +92,11 @@ def gear_control(vehicle: Vehicle, structure: GearStructure, gains: Iterable[flo
     """
     k = vehicle.controller.feedback_gain
     with design_step(f"gear {structure.gear}"):
+        zoh = sampled_plant(structure, vehicle.ecu.sample_time)          # shared by every gain's sampled loop
         return GearControl(
             structure=structure,
-            p_control=analyse_p_loop(structure, k, vehicle.ecu),
-            by_gain=tuple(analyse_p_loop(structure, g, vehicle.ecu, scan=scan_gains) for g in gains),
+            p_control=analyse_p_loop(structure, k, vehicle.ecu, zoh=zoh),
+            by_gain=tuple(analyse_p_loop(structure, g, vehicle.ecu, scan=scan_gains, zoh=zoh) for g in gains),
             affordable_gain=affordable_gain(structure, vehicle.ecu.total_dead_time, safety_factor),
             safety_factor=safety_factor,
             curve=margin_curve(structure, default_gain_grid(k)) if curve else None,

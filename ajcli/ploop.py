@@ -124,7 +124,7 @@ def sampled_plant(structure: GearStructure, sample_time: float) -> tuple[np.ndar
 
 
 def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
-                    scan_to: float | None = None) -> SampledVerdict:
+                    scan_to: float | None = None, zoh: tuple[np.ndarray, np.ndarray] | None = None) -> SampledVerdict:
     """Stability of the sampled detailed loop at the ECU's dead times and over a delay scan.
 
     The scan steps one sample at a time, or coarser when that would take more
@@ -132,7 +132,7 @@ def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
     and bisects each change of stability to BOUNDARY_TOLERANCE of a sample.
     """
     t0 = ecu.sample_time
-    zoh = sampled_plant(structure, t0)
+    zoh = sampled_plant(structure, t0) if zoh is None else zoh
 
     def radius(d: float) -> float:
         return sampled_radius(structure, gain, t0, d, zoh)
@@ -159,16 +159,18 @@ def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
     return SampledVerdict(bool(rho < 1.0), rho, intervals, float(grid[-1] + 0.5 * t0))
 
 
-def analyse_p_loop(structure: GearStructure, gain: float, ecu: Ecu, scan: bool = True) -> PLoopAnalysis:
+def analyse_p_loop(structure: GearStructure, gain: float, ecu: Ecu, scan: bool = True,
+                   zoh: tuple[np.ndarray, np.ndarray] | None = None) -> PLoopAnalysis:
     """Delay margins of P feedback on both models and the sampled verdict.
 
     ``scan=False`` evaluates the sampled loop at the ECU's dead times only (no
-    stable intervals), for the extra gains of the paper's Fig. 6.
+    stable intervals), for the extra gains of the paper's Fig. 6. ``zoh``: the
+    gear's :func:`sampled_plant` where several gains are analysed.
     """
     if scan:
-        sampled = sampled_verdict(structure, gain, ecu)
+        sampled = sampled_verdict(structure, gain, ecu, zoh=zoh)
     else:
-        rho = sampled_radius(structure, gain, ecu.sample_time, ecu.dead_time)
+        rho = sampled_radius(structure, gain, ecu.sample_time, ecu.dead_time, zoh)
         sampled = SampledVerdict(bool(rho < 1.0), rho, (), 0.0)
     return PLoopAnalysis(
         gain=gain,
