@@ -12,9 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 __all__ = ["propagate", "split_input", "DelayedInput", "whole_and_fraction", "delayed_input",
-           "p_loop_closed", "spectral_radius"]
+           "p_loop_closed", "spectral_radius", "ROOT_ITERATIONS", "MODAL_CONDITION", "SampledPLoop"]
 
 
 def propagate(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -106,3 +107,127 @@ def p_loop_closed(a: np.ndarray, b: np.ndarray, c: np.ndarray, t: float, tau: fl
 def spectral_radius(m: np.ndarray) -> float:
     """Largest eigenvalue magnitude."""
     return float(np.max(np.abs(np.linalg.eigvals(m))))
+
+
+#: Iterations of the simultaneous root iteration before the eigenvalue routine takes over.
+ROOT_ITERATIONS = 100
+#: Largest condition number of Ad's eigenvectors for the modal form of :class:`SampledPLoop`
+#: (the residues' relative error is about this times eps; the bundled chains have 3e3-6e3).
+MODAL_CONDITION = 1e7
+
+
+class SampledPLoop:
+    """The sampled P loop ``u[k] = -K y[k]`` of one plant with any input delay, by its characteristic roots.
+
+    The closed-loop matrix of :func:`p_loop_closed` (size nx + n + 1 for n whole samples of
+    delay) has the characteristic polynomial
+    ``p(z) = z^(n+1) det(zI - Ad) + K sum_j (r_j z + s_j) prod_(i != j) (z - lambda_i)``
+    with ``lambda`` the eigenvalues of Ad and ``r_j, s_j`` the residues of ``c (zI - Ad)^-1``
+    at them times the modal parts of the two input matrices (``after``, ``before``): the
+    delay chain is a shift, so its block contributes ``z^(n+1)`` (Schur complement).
+    Its roots are found together by the Ehrlich-Aberth iteration (compiled, O(N nx + N^2)
+    per sweep of the N roots instead of the O(N^3) of a dense eigenvalue routine), each
+    until p is zero to its rounding error. Where Ad has no well-conditioned modal form,
+    the iteration does not converge, or the roots' sum is not the closed loop's trace,
+    the eigenvalues of the full matrix are used instead. The modal form of Ad is
+    computed once per plant and sample time.
+    """
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, c: np.ndarray, sample_time: float,
+                 zoh: tuple[np.ndarray, np.ndarray] | None = None):
+        self.a, self.b, self.c = np.asarray(a, float), np.ravel(np.asarray(b, float)), np.ravel(np.asarray(c, float))
+        self.sample_time = float(sample_time)
+        self.zoh = propagate(self.a, self.b, self.sample_time) if zoh is None else zoh
+        ad = self.zoh[0]
+        lam, v = np.linalg.eig(ad)
+        self.modal = bool(np.all(np.isfinite(lam)) and np.linalg.cond(v) < MODAL_CONDITION)
+        self.eigenvalues = lam.astype(complex)
+        self.output = (self.c @ v).astype(complex)
+        self.inverse = np.linalg.inv(v).astype(complex) if self.modal else np.zeros_like(v, dtype=complex)
+        self.trace = float(np.trace(ad))
+
+    def closed(self, dead_time: float, gain: float) -> np.ndarray:
+        """:func:`p_loop_closed` of this plant."""
+        return p_loop_closed(self.a, self.b, self.c, self.sample_time, dead_time, gain, self.zoh)
+
+    def radius(self, dead_time: float, gain: float) -> float:
+        """Spectral radius of :meth:`closed` (within ~1e-13 of the dense eigenvalues')."""
+        if not self.modal:
+            return spectral_radius(self.closed(dead_time, gain))
+        d = delayed_input(self.a, self.b, self.sample_time, dead_time, self.zoh)
+        r = self.output * (self.inverse @ d.after)
+        s = self.output * (self.inverse @ d.before)
+        chain = d.n + 1
+        trace = self.trace - (gain * float(self.c @ d.after) if d.n == 0 else 0.0)
+        if not np.any(d.before):            # a whole-sample delay: z = 0 is a root, the rest has degree N - 1
+            r, s, chain = np.zeros_like(r), r, chain - 1
+        lam = self.eigenvalues
+        start = np.concatenate([lam * (1.0 + 1e-3) + 1e-3j,
+                                np.exp(2j * np.pi * (np.arange(chain) + 0.25) / max(chain, 1))])
+        z, converged = _aberth(lam, r, s, float(gain), chain, start, ROOT_ITERATIONS)
+        if converged and np.all(np.isfinite(z)) and abs(z.sum().real - trace) <= 1e-9 * (z.size + abs(trace)):
+            return float(np.max(np.abs(z)))
+        return spectral_radius(self.closed(dead_time, gain))
+
+
+@njit(cache=True)
+def _polynomial(z, lam, r, s, gain, chain):
+    """p(z), p'(z) of :class:`SampledPLoop` and a bound of |p|'s rounding error."""
+    nx = lam.size
+    pre = np.empty(nx + 1, np.complex128)
+    dpre = np.empty(nx + 1, np.complex128)
+    pre[0], dpre[0] = 1.0, 0.0
+    for i in range(nx):
+        f = z - lam[i]
+        pre[i + 1] = pre[i] * f
+        dpre[i + 1] = dpre[i] * f + pre[i]
+    suf, dsuf = 1.0 + 0.0j, 0.0j
+    acc, dacc, macc = 0.0j, 0.0j, 0.0
+    for j in range(nx - 1, -1, -1):
+        pj = pre[j] * suf
+        dpj = dpre[j] * suf + pre[j] * dsuf
+        w = r[j] * z + s[j]
+        acc += w * pj
+        dacc += r[j] * pj + w * dpj
+        macc += abs(w * pj)
+        f = z - lam[j]
+        dsuf = dsuf * f + suf
+        suf = suf * f
+    power = z ** chain
+    lower = chain * z ** (chain - 1) if chain > 0 else 0.0j
+    p = power * pre[nx] + gain * acc
+    dp = lower * pre[nx] + power * dpre[nx] + gain * dacc
+    return p, dp, abs(power * pre[nx]) + abs(gain) * macc
+
+
+@njit(cache=True)
+def _aberth(lam, r, s, gain, chain, z, iterations):
+    """The roots of :class:`SampledPLoop`'s polynomial from the guesses ``z`` (Ehrlich-Aberth, Gauss-Seidel)."""
+    z = z.copy()
+    n = z.size
+    done = np.zeros(n, np.bool_)
+    eps = 2.220446049250313e-16
+    for _ in range(iterations):
+        moving = 0
+        for i in range(n):
+            if done[i]:
+                continue
+            zi = z[i]
+            p, dp, bound = _polynomial(zi, lam, r, s, gain, chain)
+            if abs(p) <= 16.0 * (lam.size + 2) * eps * bound:
+                done[i] = True                 # p(z) is zero to its rounding error
+                continue
+            ratio = p / dp
+            repulsion = 0.0j
+            for j in range(n):
+                if j != i:
+                    repulsion += 1.0 / (zi - z[j])
+            step = ratio / (1.0 - ratio * repulsion)
+            z[i] = zi - step
+            if abs(step) <= 16.0 * eps * abs(z[i]):
+                done[i] = True
+            else:
+                moving += 1
+        if moving == 0:
+            return z, True
+    return z, False

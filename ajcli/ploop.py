@@ -15,12 +15,13 @@ import numpy as np
 
 from .freqresp import siso_response
 from .structure import GearStructure
-from .discretize import p_loop_closed, propagate, spectral_radius
+from .discretize import SampledPLoop, propagate
 from .margins import DelayMargin, GainFamily, state_space_delay_margin
 from .vehicle import Ecu
 
 __all__ = ["SCAN_FACTOR", "SCAN_MIN", "SCAN_POINTS", "BOUNDARY_TOLERANCE", "em_loop", "three_mass_margin",
-           "detailed_margin", "SampledVerdict", "PLoopAnalysis", "sampled_radius", "sampled_plant", "sampled_verdict",
+           "detailed_margin", "SampledVerdict", "PLoopAnalysis", "sampled_loop", "sampled_radius", "sampled_plant",
+           "sampled_verdict",
            "analyse_p_loop", "MarginCurve", "margin_curve", "default_gain_grid", "affordable_gain",
            "LoopResponse", "loop_response"]
 
@@ -107,14 +108,22 @@ class PLoopAnalysis:
         }
 
 
+def sampled_loop(structure: GearStructure, sample_time: float,
+                 zoh: tuple[np.ndarray, np.ndarray] | None = None) -> SampledPLoop:
+    """The sampled detailed P loop of a gear, for its spectral radius at any dead time and gain.
+
+    ``zoh``: the gear's :func:`sampled_plant` if already known.
+    """
+    return SampledPLoop(*_detailed_loop(structure), sample_time, zoh)
+
+
 def sampled_radius(structure: GearStructure, gain: float, sample_time: float, dead_time: float,
                    zoh: tuple[np.ndarray, np.ndarray] | None = None) -> float:
     """Spectral radius of the sampled detailed P loop with ``dead_time`` = tau_ms + tau_act.
 
     ``zoh``: the loop's :func:`sampled_plant` where several dead times are evaluated.
     """
-    a, b, c = structure.driveline.relative_state_space()
-    return spectral_radius(p_loop_closed(a, b[:, 1], c, sample_time, dead_time, gain, zoh))
+    return sampled_loop(structure, sample_time, zoh).radius(dead_time, gain)
 
 
 def sampled_plant(structure: GearStructure, sample_time: float) -> tuple[np.ndarray, np.ndarray]:
@@ -132,10 +141,10 @@ def sampled_verdict(structure: GearStructure, gain: float, ecu: Ecu,
     and bisects each change of stability to BOUNDARY_TOLERANCE of a sample.
     """
     t0 = ecu.sample_time
-    zoh = sampled_plant(structure, t0) if zoh is None else zoh
+    loop = sampled_loop(structure, t0, zoh)
 
     def radius(d: float) -> float:
-        return sampled_radius(structure, gain, t0, d, zoh)
+        return loop.radius(d, gain)
 
     rho = radius(ecu.dead_time)
     limit = scan_to if scan_to is not None else max(SCAN_FACTOR * ecu.dead_time, SCAN_MIN)

@@ -12,15 +12,16 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 from .errors import DesignError
 from .executor import open_executor, split
 from .jsonout import envelope
-from .metrics import METRIC_NAMES
+from .metrics import METRIC_NAMES, LoadChangeMetrics
 from .reversal import REVERSAL_NAMES
 from .pipeline import select_gears
-from .ploop import detailed_margin, sampled_radius
+from .discretize import SampledPLoop
+from .ploop import detailed_margin, sampled_loop
 from . import strategies
 from .simulation import Case, kernel_chunks, simulate, trace_metrics
 from .structure import gear_structure
@@ -93,16 +94,10 @@ def _simulate_chunk(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict]) -> li
     return [trace_metrics(vehicle, scenario, trace, i) for i in range(len(cases))]
 
 
-def _analyse_chunk(job: tuple[Vehicle, tuple[tuple[int, float, float], ...]]) -> list[float]:
+def _analyse_chunk(job: tuple[dict[int, SampledPLoop], tuple[tuple[int, float, float], ...]]) -> list[float]:
     """Spectral radius of the sampled detailed P loop for (gear, gain, dead time) triples."""
-    vehicle, triples = job
-    structures = {}
-    out = []
-    for gear, gain, dead in triples:
-        if gear not in structures:
-            structures[gear] = gear_structure(vehicle, gear)
-        out.append(sampled_radius(structures[gear], gain, vehicle.ecu.sample_time, dead))
-    return out
+    loops, triples = job
+    return [loops[gear].radius(dead, gain) for gear, gain, dead in triples]
 
 
 @dataclass(frozen=True)
@@ -212,18 +207,22 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
                 by_case[sc.name].update(zip(chunk, chunk_metrics))
                 if progress:
                     progress(len(chunk_metrics))
-        radii = [r for part in executor.map(_analyse_chunk, [(vehicle, c) for c in split(triples, executor.workers)])
+        loops = {g: sampled_loop(s, ecu.sample_time) for g, s in structures.items()}
+        radii = [r for part in executor.map(_analyse_chunk, [(loops, c) for c in split(triples, executor.workers)])
                  for r in part]
     rows = []
     margins = {(g, k): detailed_margin(structures[g], k).delay_margin for g in grid.gears for k in grid.gains}
+    names = [f.name for f in fields(LoadChangeMetrics)]
     for sc in chosen:
+        # the metrics are scalars: a flat dict per case (no deep copy per row)
+        metrics_of = {case: {f: getattr(m, f) for f in names} for case, m in by_case[sc.name].items()}
         for (g, m, a, k), rho in zip(points, radii):
             total = m + a + 0.5 * ecu.sample_time
             for entry in strategies.strategies():
                 analysis = dict(analysis_stable=bool(rho < 1.0), spectral_radius=rho,
                                 delay_margin_detailed=margins[(g, k)]) if entry.p_loop else {}
-                metrics_of = by_case[sc.name][grid.case(g, entry.name, m, a, k)].to_dict()
-                rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name, **metrics_of, **analysis))
+                rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name,
+                                     **metrics_of[grid.case(g, entry.name, m, a, k)], **analysis))
     return SweepResult(vehicle, mode, ", ".join(sc.name for sc in chosen), tuple(rows))
 
 

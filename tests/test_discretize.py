@@ -75,3 +75,46 @@ def test_sampled_p_loop_against_direct_iteration():
             states.append(np.abs(x).max())
         grows = states[-1] > states[0]
         assert grows == (spectral_radius(phi) > 1.0)
+
+
+@pytest.mark.parametrize("vehicle", ["sedan", "suv"])
+def test_sampled_p_loop_radius_equals_the_eigenvalues_of_the_full_matrix(vehicle, request):
+    """The characteristic-root radius against numpy's eigenvalues of p_loop_closed, to 1e-12 relative.
+
+    Every gear, gains from far below to far above the file's, whole and fractional dead times
+    up to 110 samples of delay; the dense eigenvalues are the reference the code did not produce.
+    """
+    from ajcli.discretize import SampledPLoop
+    from ajcli.structure import gear_structure
+
+    v = request.getfixturevalue(vehicle)
+    t0 = v.ecu.sample_time
+    dead_times = [0.0, t0, 0.0071, 0.0123, 0.018, 0.0305, 0.05, 0.11]
+    worst = 0.0
+    for gear in v.gears:
+        a, b, c = gear_structure(v, gear).driveline.relative_state_space()
+        loop = SampledPLoop(a, b[:, 1], c[0], t0)
+        assert loop.modal
+        for gain in (1.0, 30.0, 300.0, 3000.0):
+            for tau in dead_times[gear % 2::2]:
+                rho = spectral_radius(p_loop_closed(a, b[:, 1], c, t0, tau, gain))
+                worst = max(worst, abs(loop.radius(tau, gain) - rho) / rho)
+    assert worst < 1e-12
+
+
+def test_sampled_p_loop_radius_falls_back_to_the_eigenvalues():
+    """Without a usable modal form (a double integrator: Ad is a Jordan block), and at gain 0 (a multiple
+    root at 0 the iteration does not resolve), the radius is the dense eigenvalues' exactly."""
+    from ajcli.discretize import SampledPLoop
+
+    a, b, c = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([0.0, 1.0]), np.array([1.0, 0.3])
+    loop = SampledPLoop(a, b, c, 0.01)
+    assert not loop.modal
+    for tau in (0.0, 0.013, 0.05):
+        assert loop.radius(tau, 2.0) == spectral_radius(p_loop_closed(a, b, c, 0.01, tau, 2.0))
+    a = MODEL.A
+    loop = SampledPLoop(a, MODEL.B[:, 1], MODEL.C[0], 0.001)
+    assert loop.modal
+    assert loop.radius(0.02, 0.0) == spectral_radius(p_loop_closed(a, MODEL.B[:, 1], MODEL.C[0], 0.001, 0.02, 0.0))
+    assert abs(loop.radius(0.02, 30.0) / spectral_radius(p_loop_closed(a, MODEL.B[:, 1], MODEL.C[0], 0.001, 0.02,
+                                                                           30.0)) - 1.0) < 1e-12
