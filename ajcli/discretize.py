@@ -8,22 +8,38 @@ ever rounded to whole samples (docs/method.md section 5).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 from numba import njit
 
-__all__ = ["propagate", "split_input", "DelayedInput", "whole_and_fraction", "delayed_input",
+__all__ = ["PROPAGATE_CACHE", "propagate", "split_input", "DelayedInput", "whole_and_fraction", "delayed_input",
            "p_loop_closed", "spectral_radius", "ROOT_ITERATIONS", "MODAL_CONDITION", "SampledPLoop"]
+
+
+#: Results of :func:`propagate` kept per process: the designs of a sweep share most of theirs
+#: (the same gear and sample time, the fractions of their dead times).
+PROPAGATE_CACHE = 4096
 
 
 def propagate(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
     """``e^{A t}`` and ``int_0^t e^{A v} dv B`` from one matrix exponential.
 
-    At ``t = T0`` this is the zero-order-hold discretisation ``(Ad, Bd)``.
+    At ``t = T0`` this is the zero-order-hold discretisation ``(Ad, Bd)``. Computed once per
+    process for the same values of ``a``, ``b`` and ``t``; the arrays returned are read-only.
     """
-    b = np.asarray(b, dtype=float)
+    a = np.ascontiguousarray(a, dtype=float)
+    b = np.ascontiguousarray(b, dtype=float)
+    return _propagate(a.tobytes(), a.shape, b.tobytes(), b.shape, float(t))
+
+
+@functools.lru_cache(maxsize=PROPAGATE_CACHE)
+def _propagate(a_bytes: bytes, a_shape: tuple, b_bytes: bytes, b_shape: tuple, t: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    a = np.frombuffer(a_bytes).reshape(a_shape)
+    b = np.frombuffer(b_bytes).reshape(b_shape)
     vector = b.ndim == 1
     b2 = b[:, None] if vector else b
     n, m = b2.shape
@@ -32,7 +48,10 @@ def propagate(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.nd
     aug[:n, n:] = b2
     e = scipy.linalg.expm(aug * t)
     gamma = e[:n, n:]
-    return e[:n, :n], (gamma[:, 0] if vector else gamma)
+    out = e[:n, :n], (gamma[:, 0] if vector else gamma)
+    for arr in out:
+        arr.flags.writeable = False
+    return out
 
 
 def split_input(a: np.ndarray, b: np.ndarray, t: float, switch: float) -> tuple[np.ndarray, np.ndarray]:

@@ -451,6 +451,48 @@ def _shared_design(model: ThreeMassModel, ecu: Ecu, observer_bandwidth: float) -
     return shared
 
 
+class _SeenPowers:
+    """``seen(i) = e^{A first} Ad^i`` and ``full(i) = seen(i) @ int_0^T e^{A v} dv b`` of one input of a model,
+    multiplied out one power at a time (as a single design would) and kept for the longer windows."""
+
+    def __init__(self, model: ThreeMassModel, which: int, sample_time: float, first: float):
+        a, b = model.A, model.B
+        self.ad = propagate(a, b, sample_time)[0]
+        self.g_full = propagate(a, b[:, which], sample_time)[1]
+        self._seen = [propagate(a, b[:, which], first)[0]]
+        self._full: list[np.ndarray] = []
+
+    def seen(self, i: int) -> np.ndarray:
+        while len(self._seen) <= i:
+            self._seen.append(self._seen[-1] @ self.ad)
+        return self._seen[i]
+
+    def full(self, i: int) -> np.ndarray:
+        while len(self._full) <= i:
+            self._full.append(self.seen(len(self._full)) @ self.g_full)
+        return self._full[i]
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE)
+def _seen_powers(model: ThreeMassModel, which: int, sample_time: float, first: float) -> _SeenPowers:
+    return _SeenPowers(model, which, sample_time, first)
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE)
+def _observer(model: ThreeMassModel, sample_time: float, poles: bytes) -> np.ndarray:
+    """The observer gain of ``model`` sampled at ``sample_time`` for ``poles`` (complex, as bytes)."""
+    ad = propagate(model.A, model.B, sample_time)[0]
+    try:
+        gain_l = observer_gain(ad, np.ravel(model.C), np.frombuffer(poles, dtype=complex))
+    except np.linalg.LinAlgError as err:
+        raise DesignError("the observer cannot be designed: the measured output y does not observe "
+                          f"every mode of the three-mass model ({err})") from err
+    if not np.all(np.isfinite(gain_l)):
+        raise DesignError("the observer gain is not finite (the measured output hardly sees a mode)")
+    gain_l.flags.writeable = False
+    return gain_l
+
+
 def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
             em_limit: float | None) -> CompensatorDesign:
     """The arrays of :class:`CompensatorDesign` for one model and one pair of dead times."""
@@ -469,39 +511,32 @@ def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
         seen = ad @ seen
     cols = cols[::-1] + [g_mu]
 
-    def history(column: np.ndarray, length: int, offset: float) -> np.ndarray:
-        """Column i: effect at t_k + tau_act of the input of sample k-1-i inside the window.
+    def history(which: int, length: int, offset: float) -> np.ndarray:
+        """Column i: effect at t_k + tau_act of the input ``which`` of sample k-1-i inside the window.
 
         The input of sample k-1-i acts over [offset - (i+1) T, offset - i T) (relative
-        to t_k) and is seen (tau_act - offset + i T) after its end: powers of Ad.
+        to t_k) and is seen (tau_act - offset + i T) after its end: powers of Ad, shared
+        by every design of the model with the same tau_act (:class:`_SeenPowers`).
         """
         out = np.zeros((4, length))
-        e_seen, _ = propagate(a, column, tau_act - offset)
-        _, g_full = propagate(a, column, t)
+        powers = _seen_powers(model, which, t, tau_act - offset)
         for i in range(length):
             end = offset - i * t
             start = end - t
             if end <= -tau_ms + 1e-12 * t:
                 break
             if start >= -tau_ms:
-                out[:, i] = e_seen @ g_full
+                out[:, i] = powers.full(i)
             else:
-                out[:, i] = e_seen @ propagate(a, column, end + tau_ms)[1]
-            e_seen = e_seen @ ad
+                out[:, i] = powers.seen(i) @ propagate(a, b[:, which], end + tau_ms)[1]
         return out
 
     ice_length, em_length = plant.ice.n + 2, plant.em.n + 2
-    try:
-        gain_l = observer_gain(ad, c, poles)
-    except np.linalg.LinAlgError as err:
-        raise DesignError("the observer cannot be designed: the measured output y does not observe "
-                          f"every mode of the three-mass model ({err})") from err
-    if not np.all(np.isfinite(gain_l)):
-        raise DesignError("the observer gain is not finite (the measured output hardly sees a mode)")
+    gain_l = _observer(model, t, np.asarray(poles, dtype=complex).tobytes())
     return CompensatorDesign(
         ad=ad, c=c, observer_gain=gain_l,
         e_horizon=e_horizon, plan_matrix=np.column_stack(cols), ice_step=e_act @ bd[:, 0], em_step=bd[:, 1],
-        history_ice=history(b[:, 0], ice_length, 0.0), history_em=history(b[:, 1], em_length, tau_act),
+        history_ice=history(0, ice_length, 0.0), history_em=history(1, em_length, tau_act),
         ice_n=np.array(plant.ice.n), em_n=np.array(plant.em.n),
         ice_before=plant.ice.before, ice_after=plant.ice.after, em_before=plant.em.before, em_after=plant.em.after,
         gain=np.array(gain), em_limit=np.array(np.inf if em_limit is None else float(em_limit)),

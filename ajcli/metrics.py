@@ -98,10 +98,18 @@ class LoadChangeMetrics:
 
 
 def _detrended(y: np.ndarray) -> np.ndarray:
-    """``y`` less its straight-line trend (a slow drift is not an oscillation)."""
-    k = np.arange(y.size)
-    slope, offset = np.polyfit(k, y, 1)
-    return y - (slope * k + offset)
+    """``y`` less its straight-line trend (a slow drift is not an oscillation).
+
+    The least-squares line through (k, y_k), k = 0..n-1, in closed form about the means:
+    slope = sum (k - k_mean) (y - y_mean) / sum (k - k_mean)^2, the latter n (n^2 - 1) / 12.
+    """
+    n = y.size
+    centred_k = np.arange(n) - 0.5 * (n - 1)
+    centred_y = y - np.mean(y)
+    if n < 2:
+        return centred_y
+    slope = float(centred_k @ centred_y) / (n * (n * n - 1.0) / 12.0)
+    return centred_y - slope * centred_k
 
 
 #: Turning points closer than this fraction of the window's range are wiggles (a lash

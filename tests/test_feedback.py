@@ -180,17 +180,27 @@ def test_observer_of_a_mode_far_above_nyquist(sedan3):
 
 
 def test_designs_are_shared_across_gains_and_equal_an_uncached_design(sedan3):
-    """The per-process design cache: one gain-independent design per model and dead times.
+    """The per-process caches: one gain-independent design per model and dead times, built from
+    exponentials and powers of Ad shared with the model's other designs.
 
-    Every array equals a design computed afresh (bit for bit), the gain and the EM
-    limit are each instance's own, and the shared arrays are read-only.
+    A design made after others warmed the caches (shorter and longer windows, other
+    fractions) equals, bit for bit, the design computed with every cache empty; the gain
+    and the EM limit are each instance's own, and the shared arrays are read-only.
     """
-    from ajcli.feedback import _design
+    from ajcli import discretize, feedback
+
+    def clear():
+        for cached in (feedback._shared_design, feedback._seen_powers, feedback._observer, discretize._propagate):
+            cached.cache_clear()
 
     model, ecu = sedan3.three_mass, Ecu(0.001, 0.0123, 0.0071)
+    clear()
+    for tau_ms in (0.0, 0.005, 0.1, 0.0122):
+        CompensatedFeedback(model, Ecu(0.001, tau_ms, 0.0071), gain=30.0)
     a = CompensatedFeedback(model, ecu, gain=30.0, em_limit=40.0)
     b = CompensatedFeedback(dataclasses.replace(model), Ecu(0.001, 0.0123, 0.0071), gain=100.0)
-    fresh = _design(model, ecu, 100.0, observer_poles(model, 60.0, 0.001), None)
+    clear()
+    fresh = feedback._design(model, ecu, 100.0, observer_poles(model, 60.0, 0.001), None)
     for name in fresh.__dataclass_fields__:
         assert np.array_equal(getattr(b.design, name), getattr(fresh, name)), name
     assert a.design.ad is b.design.ad and not a.design.ad.flags.writeable

@@ -124,3 +124,18 @@ def test_turning_points_of_a_sampled_cosine():
     assert np.array_equal(turning_points(y, 0.5), np.arange(20, 381, 20))
     assert np.array_equal(turning_points(np.repeat(y, 2), 0.5), np.arange(40, 761, 40))   # plateaus of two
     assert turning_points(y, 2.5).size == 0 and turning_points(y[:1], 0.1).size == 0
+
+
+def test_detrending_equals_the_least_squares_line():
+    """The closed-form trend against numpy's polyfit (an SVD least squares) and an exact line."""
+    from ajcli.metrics import _detrended
+
+    rng = np.random.default_rng(3)
+    for n in (2, 9, 1001, 4000):
+        k = np.arange(n)
+        y = 3.0 + 1e-3 * k + np.sin(0.05 * k) + 0.1 * rng.standard_normal(n)
+        slope, offset = np.polyfit(k, y, 1)
+        reference = y - (slope * k + offset)
+        assert np.max(np.abs(_detrended(y) - reference)) <= 1e-12 * np.max(np.abs(y - y.mean()))
+        line = -2.0 + 0.25 * k
+        assert np.max(np.abs(_detrended(line))) <= 1e-12 * np.ptp(line)
