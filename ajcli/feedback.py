@@ -452,8 +452,8 @@ def _shared_design(model: ThreeMassModel, ecu: Ecu, observer_bandwidth: float) -
 
 
 class _SeenPowers:
-    """``seen(i) = e^{A first} Ad^i`` and ``full(i) = seen(i) @ int_0^T e^{A v} dv b`` of one input of a model,
-    multiplied out one power at a time (as a single design would) and kept for the longer windows."""
+    """``seen(i) = e^{A first} Ad^i`` and the columns ``seen(i) @ int_0^T e^{A v} dv b`` of one input of a
+    model, multiplied out one power at a time (as a single design would) and kept for the longer windows."""
 
     def __init__(self, model: ThreeMassModel, which: int, sample_time: float, first: float):
         a, b = model.A, model.B
@@ -461,16 +461,20 @@ class _SeenPowers:
         self.g_full = propagate(a, b[:, which], sample_time)[1]
         self._seen = [propagate(a, b[:, which], first)[0]]
         self._full: list[np.ndarray] = []
+        self._block = np.zeros((4, 0))
 
     def seen(self, i: int) -> np.ndarray:
         while len(self._seen) <= i:
             self._seen.append(self._seen[-1] @ self.ad)
         return self._seen[i]
 
-    def full(self, i: int) -> np.ndarray:
-        while len(self._full) <= i:
-            self._full.append(self.seen(len(self._full)) @ self.g_full)
-        return self._full[i]
+    def full(self, count: int) -> np.ndarray:
+        """Columns ``seen(i) @ g_full`` for i < ``count``, shape (4, count)."""
+        if len(self._full) < count:
+            while len(self._full) < count:
+                self._full.append(self.seen(len(self._full)) @ self.g_full)
+            self._block = np.column_stack(self._full)
+        return self._block[:, :count]
 
 
 @functools.lru_cache(maxsize=DESIGN_CACHE)
@@ -520,15 +524,19 @@ def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
         """
         out = np.zeros((4, length))
         powers = _seen_powers(model, which, t, tau_act - offset)
+        full, part = 0, None              # whole samples inside the window, then the one it cuts
         for i in range(length):
             end = offset - i * t
             start = end - t
             if end <= -tau_ms + 1e-12 * t:
                 break
             if start >= -tau_ms:
-                out[:, i] = powers.full(i)
+                full = i + 1
             else:
-                out[:, i] = powers.seen(i) @ propagate(a, b[:, which], end + tau_ms)[1]
+                part = (i, end)
+        out[:, :full] = powers.full(full)
+        if part is not None:
+            out[:, part[0]] = powers.seen(part[0]) @ propagate(a, b[:, which], part[1] + tau_ms)[1]
         return out
 
     ice_length, em_length = plant.ice.n + 2, plant.em.n + 2
