@@ -442,7 +442,7 @@ def _shared_design(model: ThreeMassModel, ecu: Ecu, observer_bandwidth: float) -
     Keyed by value (both are frozen dataclasses of floats), so equal models and
     dead times share the same arrays; they are made read-only because they are shared.
     """
-    poles = observer_poles(model, observer_bandwidth, ecu.sample_time)
+    poles = _observer_poles(model, observer_bandwidth, ecu.sample_time)
     shared = _SharedDesign(_design(model, ecu, np.nan, poles, None), poles,
                            propagate(model.A, model.B, ecu.sample_time)[1], model.equilibrium(1.0))
     arrays = [getattr(shared.design, f) for f in CompensatorDesign.__dataclass_fields__]
@@ -475,6 +475,14 @@ class _SeenPowers:
                 self._full.append(self.seen(len(self._full)) @ self.g_full)
             self._block = np.column_stack(self._full)
         return self._block[:, :count]
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE)
+def _observer_poles(model: ThreeMassModel, bandwidth: float, sample_time: float) -> np.ndarray:
+    """:func:`observer_poles`, once per model, bandwidth and sample time (read-only)."""
+    poles = observer_poles(model, bandwidth, sample_time)
+    poles.flags.writeable = False
+    return poles
 
 
 @functools.lru_cache(maxsize=DESIGN_CACHE)

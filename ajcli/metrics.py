@@ -252,16 +252,48 @@ def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, 
     change = final - a0
     size = abs(change)
     if size == 0:
-        return LoadChangeMetrics(True, 0.0, 0.0, 0.0, float(np.max(np.abs(np.gradient(a, ta)))),
+        return LoadChangeMetrics(True, 0.0, 0.0, 0.0, _peak_rate(a, ta),
                                  float(np.ptp(y[window])), settled=True)
     direction = np.sign(change)
     overshoot = max(float(np.max(direction * (a - final))) / size, 0.0)
     settling = settling_time(ta, a, final, SETTLING_BAND * size)
     reached = np.nonzero(direction * (a - a0) >= RESPONSE_LEVEL * size)[0]
     response = float(ta[reached[0]] - start) if reached.size else None
-    jerk = float(np.max(np.abs(np.gradient(a, ta))))
+    jerk = _peak_rate(a, ta)
     return LoadChangeMetrics(True, float(overshoot), None if settling is None else settling - start, response,
                              jerk, float(np.ptp(y[window])), settled=settling is not None)
+
+
+def _peak_rate(a: np.ndarray, t: np.ndarray) -> float:
+    """max |np.gradient(a, t)|: second-order differences on the (possibly uneven) grid, first order at the ends."""
+    if a.size < 2:
+        return float(np.max(np.abs(np.gradient(a, t))))    # numpy's own error for a single sample
+    t = np.ascontiguousarray(t, dtype=float)
+    dx = np.diff(t)
+    uniform = bool(np.all(dx == dx[0]))          # numpy.gradient then uses its even-grid formula
+    return float(_peak_gradient(np.ascontiguousarray(a, dtype=float), t, uniform))
+
+
+@njit(cache=True)
+def _peak_gradient(f: np.ndarray, t: np.ndarray, uniform: bool) -> float:
+    """:func:`_peak_rate` compiled, with numpy.gradient's formulas term by term (the same rounding)."""
+    n = f.size
+    peak = abs((f[1] - f[0]) / (t[1] - t[0]))
+    end = abs((f[n - 1] - f[n - 2]) / (t[n - 1] - t[n - 2]))
+    peak = end if end > peak or np.isnan(end) else peak
+    for i in range(1, n - 1):
+        dx1 = t[i] - t[i - 1]
+        dx2 = t[i + 1] - t[i]
+        if uniform:
+            g = abs((f[i + 1] - f[i - 1]) / (2.0 * dx1))
+        else:
+            w0 = -dx2 / (dx1 * (dx1 + dx2))
+            w1 = (dx2 - dx1) / (dx1 * dx2)
+            w2 = dx1 / (dx2 * (dx1 + dx2))
+            g = abs(w0 * f[i - 1] + w1 * f[i] + w2 * f[i + 1])
+        if g > peak or np.isnan(g):
+            peak = g
+    return peak
 
 
 def settling_time(t: np.ndarray, a: np.ndarray, final: float, band: float) -> float | None:

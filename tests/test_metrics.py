@@ -139,3 +139,15 @@ def test_detrending_equals_the_least_squares_line():
         assert np.max(np.abs(_detrended(y) - reference)) <= 1e-12 * np.max(np.abs(y - y.mean()))
         line = -2.0 + 0.25 * k
         assert np.max(np.abs(_detrended(line))) <= 1e-12 * np.ptp(line)
+
+
+def test_peak_jerk_equals_numpys_gradient():
+    """The compiled peak |da/dt| against max |numpy.gradient| bit for bit, on even and uneven grids."""
+    from ajcli.metrics import _peak_rate
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        n = int(rng.integers(2, 2500))
+        t = np.unique(rng.uniform(0.0, 3.0, n)) if trial % 3 == 0 else 0.1 + np.arange(n) * (0.001, 0.5)[trial % 2]
+        a = rng.standard_normal(t.size).cumsum()
+        assert _peak_rate(a, t) == float(np.max(np.abs(np.gradient(a, t))))
