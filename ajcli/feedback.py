@@ -460,8 +460,8 @@ class _SeenPowers:
         self.ad = propagate(a, b, sample_time)[0]
         self.g_full = propagate(a, b[:, which], sample_time)[1]
         self._seen = [propagate(a, b[:, which], first)[0]]
-        self._full: list[np.ndarray] = []
         self._block = np.zeros((4, 0))
+        self._count = 0
 
     def seen(self, i: int) -> np.ndarray:
         while len(self._seen) <= i:
@@ -470,10 +470,14 @@ class _SeenPowers:
 
     def full(self, count: int) -> np.ndarray:
         """Columns ``seen(i) @ g_full`` for i < ``count``, shape (4, count)."""
-        if len(self._full) < count:
-            while len(self._full) < count:
-                self._full.append(self.seen(len(self._full)) @ self.g_full)
-            self._block = np.column_stack(self._full)
+        if self._count < count:
+            if self._block.shape[1] < count:           # grow by doubling: a sweep asks for ever longer windows
+                block = np.zeros((4, max(count, 2 * self._block.shape[1])))
+                block[:, :self._count] = self._block[:, :self._count]
+                self._block = block
+            for i in range(self._count, count):
+                self._block[:, i] = self.seen(i) @ self.g_full
+            self._count = count
         return self._block[:, :count]
 
 
