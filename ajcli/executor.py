@@ -50,10 +50,11 @@ TASK_RETRIES = 2
 #: The extra that brings Dask: ``pip install "ajcli[dask]"``.
 DASK_EXTRA = "ajcli[dask]"
 #: Local processes are started only for a batch estimated to take at least this long in this
-#: process (s). Below it the start-up (fork, the pool's threads, sending tasks and results back,
-#: a worker's first touch of numba's cache where the parent had not loaded it) costs about as much
-#: as the second core saves: a few hundred load changes, or a design's 8 gears, run here.
-PROCESS_MIN_SECONDS = 1.0
+#: process (s). Below it the start-up (fork, measured 25 ms; the pool's threads; sending tasks and
+#: results back, ~0.1 s for a design's gear analyses; a worker's first touch of numba's cache where
+#: the parent had not loaded it) costs about as much as the second core saves: measured, a design's
+#: 7 remaining gears (0.69 s here) took 0.48 s in a pool of 2; a few hundred load changes run here.
+PROCESS_MIN_SECONDS = 0.3
 
 
 class SchedulerError(AjcliError, RuntimeError):
