@@ -94,16 +94,24 @@ class TappedController:
     def concatenate(parts: list[TappedController]) -> TappedController:
         """The controllers of all ``parts`` in order, states zero-padded to the largest."""
         q = max(p.states for p in parts)
-
-        def pad(arr: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
-            width = [(0, 0)] * arr.ndim
-            for ax in axes:
-                width[ax] = (0, q - arr.shape[ax])
-            return np.pad(arr, width)
-
         padded = {"a": (1, 2), "by": (1,), "bu": (1,), "c": (1,), "q0": (1,), "u_taps": (2,), "ice_taps": (2,)}
-        return TappedController(**{name: np.concatenate([pad(getattr(p, name), padded.get(name, ())) for p in parts])
-                                   for name in TappedController.__dataclass_fields__})
+        ends = np.cumsum([p.size for p in parts])
+        fields = {}
+        for name in TappedController.__dataclass_fields__:
+            arrays = [getattr(p, name) for p in parts]
+            shape = list(arrays[0].shape)
+            shape[0] = int(ends[-1])
+            for ax in padded.get(name, ()):
+                shape[ax] = q
+            # one zero-filled array, each part copied into its corner (np.pad per part cost more
+            # than the copy); the other axes must agree, as np.concatenate requires
+            out = np.zeros(shape, dtype=np.result_type(*arrays))
+            for arr, stop in zip(arrays, ends):
+                if any(arr.shape[ax] != shape[ax] for ax in range(1, arr.ndim) if ax not in padded.get(name, ())):
+                    raise ValueError(f"TappedController.concatenate: {name} of shape {arr.shape} does not fit {shape}")
+                out[(slice(stop - arr.shape[0], stop),) + tuple(slice(0, n) for n in arr.shape[1:])] = arr
+            fields[name] = out
+        return TappedController(**fields)
 
     def take(self, rows: np.ndarray) -> TappedController:
         """The controllers of cases ``rows``."""

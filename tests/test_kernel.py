@@ -177,3 +177,26 @@ def test_every_registered_strategy_runs_compiled(sedan):
     cases = [Case(3, s, 0.0123, 0.0071, 30.0) for s in strategies.names()]
     t = np.arange(11) * sedan.ecu.sample_time
     assert _Commands(sedan, cases, sedan.scenarios[0], models, t).tapped_forms() is not None
+
+
+def test_concatenated_controllers_keep_each_part_in_its_corner_and_zero_the_padding():
+    rng = np.random.default_rng(7)
+
+    def form(n, q, samples=20):
+        return kernel.TappedController(
+            rng.normal(size=n), rng.normal(size=(n, samples)), rng.normal(size=n), rng.normal(size=n),
+            rng.normal(size=(n, q, q)), rng.normal(size=(n, q)), rng.normal(size=(n, q)), rng.normal(size=(n, q)),
+            rng.normal(size=(n, q)), rng.integers(0, 5, size=(n, kernel.U_TAPS)),
+            rng.normal(size=(n, kernel.U_TAPS, q)), rng.integers(0, 5, size=(n, kernel.ICE_TAPS)),
+            rng.normal(size=(n, kernel.ICE_TAPS, q)))
+
+    parts = [form(3, 8), kernel.TappedController.static(np.ones(2), np.zeros((2, 20))), form(1, 5)]
+    both = kernel.TappedController.concatenate(parts)
+    assert both.size == 6 and both.states == 8 and both.u_lags.dtype == np.int64
+    last, static = both.take(np.array([5])), both.take(np.array([3, 4]))
+    np.testing.assert_array_equal(last.a[0, :5, :5], parts[2].a[0])
+    assert not last.a[0, 5:].any() and not last.a[0, :, 5:].any() and not static.a.any()
+    np.testing.assert_array_equal(last.ice_taps[0, :, :5], parts[2].ice_taps[0])
+    np.testing.assert_array_equal(both.reference, np.concatenate([p.reference for p in parts]))
+    with pytest.raises(ValueError, match="reference"):
+        kernel.TappedController.concatenate([parts[0], kernel.TappedController.static(np.ones(1), np.zeros((1, 9)))])
