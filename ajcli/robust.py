@@ -30,6 +30,7 @@ from .executor import open_executor
 from .metrics import METRIC_NAMES
 from .pipeline import select_gears
 from .reduction import ThreeMassModel
+from .reversal import REVERSAL_NAMES
 from .simulation import Case, simulate, trace_metrics
 from .structure import gear_structure
 from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, perturbed
@@ -46,8 +47,9 @@ TASK_SECONDS = 0.5
 PERCENTILES = (5, 50, 95)
 #: Two-sided 95 % normal quantile.
 Z95 = 1.959963984540054
-#: Metrics summarised by percentiles (every metric but the stable flag).
-VALUE_METRICS = tuple(m for m in METRIC_NAMES if m != "stable")
+#: Metrics summarised by percentiles: every load-change metric but the stable flag, and the reversal
+#: metrics (reversal.py; null for a sample whose load change crosses no lash).
+VALUE_METRICS = tuple(m for m in METRIC_NAMES if m != "stable") + REVERSAL_NAMES
 
 
 def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
@@ -165,6 +167,11 @@ class RobustResult:
     @property
     def samples(self) -> int:
         return int(self.draws.values.shape[0])
+
+    @property
+    def crosses_lash(self) -> bool:
+        """Whether some summarised case crosses a lash (its impact speed has percentiles)."""
+        return any(s.percentiles["impact_speed"] for s in self.summaries)
 
     def to_dict(self) -> dict:
         """robust.json, format 1."""

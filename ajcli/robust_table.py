@@ -20,18 +20,20 @@ def top_sensitivity(summary: CaseSummary, target: str) -> tuple[str, float] | No
 
 def summary_table(result: RobustResult) -> str:
     """Per gear, strategy and scenario: P(unstable) with its interval, oscillation percentiles, drivers."""
-    headers = ["gear", "strategy", "scenario", "P(unstable)", "95 % CI", "osc p5", "p50", "p95 rad/s",
-               "worst", "drives oscillation", "drives instability"]
+    lash = result.crosses_lash
+    headers = ["gear", "strategy", "scenario", "P(unstable)", "95 % CI", "osc p5", "p50", "p95 rad/s"] \
+        + (["impact p95 rad/s"] if lash else []) + ["worst", "drives oscillation", "drives instability"]
     rows = []
     for s in result.summaries:
         osc = s.percentiles["oscillation"] or {}
+        impact = [_g((s.percentiles["impact_speed"] or {}).get("p95"))] if lash else []
         drivers = []
         for target in ("oscillation", "instability"):
             top = top_sensitivity(s, target)
             drivers.append(f"{top[0]} ({top[1]:+.2f})" if top else "-")
         rows.append([str(s.gear), s.strategy, s.scenario, f"{100 * s.probability:.1f} %",
                      f"{100 * s.interval[0]:.1f}-{100 * s.interval[1]:.1f} %", _g(osc.get("p5")),
-                     _g(osc.get("p50")), _g(osc.get("p95")), f"#{s.worst['sample']}", *drivers])
+                     _g(osc.get("p50")), _g(osc.get("p95")), *impact, f"#{s.worst['sample']}", *drivers])
     d = result.draws
     truncated = d.truncated_samples
     note = (f"{result.samples} samples, seed {result.seed}, {result.uncertainty.sampling} "

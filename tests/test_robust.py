@@ -171,8 +171,8 @@ def test_zero_spreads_give_the_nominal_design_exactly(coupe):
     nominal = design(coupe, gears=[2], jobs=1).gears[0].scenarios
     assert result.draws.parameters == ()
     for s in result.summaries:
-        expected = {k: v for k, v in nominal[s.scenario][s.strategy].to_dict().items()
-                    if k not in REVERSAL_NAMES}                    # robust summarises the load-change metrics
+        expected = nominal[s.scenario][s.strategy].to_dict()         # the reversal metrics too (null here)
+        assert set(REVERSAL_NAMES) <= set(expected)
         assert s.nominal == expected
         assert {k: v for k, v in s.worst.items() if k in expected} == expected
         for name, q in s.percentiles.items():
@@ -366,3 +366,19 @@ def test_every_sample_is_simulated_against_the_nominal_design(coupe, monkeypatch
     robust(coupe, 2, jobs=1, gears=[coupe.gears[0]])
     assert seen and all(design == coupe for _, design in seen)
     assert any(vehicle != coupe for vehicle, _ in seen)             # the samples themselves differ
+
+
+def test_the_reversal_metrics_are_summarised_where_a_lash_is_crossed(suv):
+    """SUV tip-out in 7th: every sample crosses the drive-shaft lash; the nominal impact speed is the
+    design's, the percentiles are ordered, the table and the report show the impact column."""
+    from ajcli.report.robust_view import _summary_rows
+    from ajcli.robust_table import summary_table
+
+    result = robust(suv, 3, gears=[7], strategies=["compensated"], scenarios=["tip-out"], jobs=1)
+    (s,) = result.summaries
+    nominal = design(suv, gears=[7], jobs=1).gears[0].scenarios["tip-out"]["compensated"]
+    assert s.nominal["impact_speed"] == nominal.impact_speed > 0 and s.nominal["lash_crossings"] >= 1
+    q = s.percentiles["impact_speed"]
+    assert q["p5"] <= q["p50"] <= q["p95"] and s.percentiles["gap_time"]["p50"] > 0
+    assert result.crosses_lash and "impact p95" in summary_table(result)
+    assert "impact speed p95 rad/s" in _summary_rows(result)["headers"]

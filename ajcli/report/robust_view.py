@@ -52,19 +52,22 @@ def _probability_cell(s: CaseSummary) -> dict:
 
 
 def _summary_rows(result: RobustResult) -> dict:
+    lash = result.crosses_lash
     rows = []
     for s in result.summaries:
         q = s.percentiles
         osc = q["oscillation"]
+        impact = ([_cell(_num(q["impact_speed"]["p95"], ".3g") if q["impact_speed"] else "–")] if lash else [])
         rows.append([_cell(str(s.gear)), _cell(s.strategy), _cell(s.scenario), _probability_cell(s),
                      _cell(_num(s.nominal["oscillation"], ".3g") if s.nominal["stable"] else "unstable",
                            None if s.nominal["stable"] else False),
                      _cell(" / ".join(_num(osc[k], ".3g") for k in ("p5", "p50", "p95")) if osc else "–"),
                      _cell(_num(q["overshoot"]["p95"], ".1f", 100, "%") if q["overshoot"] else "–"),
-                     _cell(_num(q["peak_jerk"]["p95"], ".3g", 1, "m/s³") if q["peak_jerk"] else "–"),
+                     _cell(_num(q["peak_jerk"]["p95"], ".3g", 1, "m/s³") if q["peak_jerk"] else "–"), *impact,
                      _cell(f"#{s.worst['sample']}" + ("" if s.worst["stable"] else " (unstable)"))])
     return {"headers": ["gear", "strategy", "scenario", "P(unstable) (95 % interval)", "nominal oscillation rad/s",
-                        "oscillation p5 / p50 / p95 rad/s", "overshoot p95", "peak jerk p95", "worst sample"],
+                        "oscillation p5 / p50 / p95 rad/s", "overshoot p95", "peak jerk p95"]
+                       + (["impact speed p95 rad/s"] if lash else []) + ["worst sample"],
             "rows": rows}
 
 
