@@ -34,8 +34,9 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import scipy.linalg
 from numba import njit
+
+from .discretize import first_order_hold
 
 __all__ = ["WD_PARAMETERS", "MTVV_WINDOW", "JERK_LOWPASS_HZ", "DELAY_LEVEL", "COMFORT_DEFINITIONS",
            "ComfortMetrics", "residual_mtvv", "wd_transfer_function", "wd_weighting", "frequency_weighted",
@@ -138,17 +139,12 @@ def _series(sections: list[tuple[list[float], list[float]]]) -> tuple[np.ndarray
 
 def _first_order_hold(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dt: float
                       ) -> tuple[np.ndarray, ...]:
-    """(Ad, Bd, Cd, Dd) of the first-order-hold discretisation (Franklin, Powell and Workman,
-    Digital Control of Dynamic Systems, 3rd ed., pp. 204-206), from one matrix exponential of
-    [[A dt, B dt, 0], [0, 0, I], [0, 0, 0]]: Ad = M11, Bd = M12 - M13 + M11 M13, Dd = D + C M13.
+    """(Ad, Bd, Cd, Dd) of the first-order-hold discretisation, with the output's input term
+    moved into the state (scipy.signal.cont2discrete's ``foh``): from E, G0, G1 of
+    discretize.first_order_hold, Ad = E, Bd = G0 - G1 + E G1, Dd = D + C G1.
     """
-    n, m = b.shape
-    em = np.zeros((n + 2 * m, n + 2 * m))
-    em[:n, :n + m] = np.hstack([a, b]) * dt
-    em[n:n + m, n + m:] = np.eye(m)
-    ms = scipy.linalg.expm(em)
-    ms11, ms12, ms13 = ms[:n, :n], ms[:n, n:n + m], ms[:n, n + m:]
-    return ms11, ms12 - ms13 + ms11 @ ms13, c, d + c @ ms13
+    e, g0, g1 = first_order_hold(a, b, dt)
+    return e, g0 - g1 + e @ g1, c, d + c @ g1
 
 
 @functools.lru_cache(maxsize=16)

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.linalg
 from numba import njit
 
-__all__ = ["PROPAGATE_CACHE", "propagate", "split_input", "DelayedInput", "whole_and_fraction", "delayed_input",
+__all__ = ["PROPAGATE_CACHE", "propagate", "first_order_hold", "split_input", "DelayedInput", "whole_and_fraction", "delayed_input",
            "p_loop_closed", "spectral_radius", "ROOT_ITERATIONS", "MODAL_CONDITION", "SampledPLoop"]
 
 
@@ -52,6 +52,19 @@ def _propagate(a_bytes: bytes, a_shape: tuple, b_bytes: bytes, b_shape: tuple, t
     for arr in out:
         arr.flags.writeable = False
     return out
+
+
+def first_order_hold(a: np.ndarray, b: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``x+ = E x + G0 u_n + G1 (u_n+1 - u_n)`` for inputs linear over a step ``h`` (exact).
+
+    ``(E, G0, G1)`` from one matrix exponential of [[A h, B h, 0], [0, 0, I], [0, 0, 0]]
+    (Franklin, Powell and Workman, Digital Control of Dynamic Systems, 3rd ed., pp. 204-206).
+    """
+    n, m = b.shape
+    aug = np.zeros((n + 2 * m, n + 2 * m))
+    aug[:n, :n], aug[:n, n:n + m], aug[n:n + m, n + m:] = a * h, b * h, np.eye(m)
+    big = scipy.linalg.expm(aug)
+    return big[:n, :n], big[:n, n:n + m], big[:n, n + m:]
 
 
 def split_input(a: np.ndarray, b: np.ndarray, t: float, switch: float) -> tuple[np.ndarray, np.ndarray]:

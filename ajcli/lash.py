@@ -32,8 +32,8 @@ from functools import cached_property
 from math import factorial
 
 import numpy as np
-import scipy.linalg
 
+from .discretize import first_order_hold
 from .feedforward import FlatOutput, flat_output, transition
 from .driveline import coupling_ratios
 from .plant import Plant
@@ -242,15 +242,6 @@ def _shortest(make, shortest: float, longest: float, accept):
     return None
 
 
-def _first_order_hold(a: np.ndarray, b: np.ndarray, h: float) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """``x+ = E x + G0 u_n + G1 (u_n+1 - u_n)`` for inputs linear over a step ``h`` (exact)."""
-    n, m = b.shape
-    aug = np.zeros((n + 2 * m, n + 2 * m))
-    aug[:n, :n], aug[:n, n:n + m], aug[n:n + m, n + m:] = a * h, b * h, np.eye(m)
-    big = scipy.linalg.expm(aug)
-    return big[:n, :n], (big[:n, n:n + m], big[:n, n + m:])
-
-
 @dataclass(frozen=True)
 class _CrossPhase:
     """The gap crossing: g(t) polynomial, EM torque from the gap model, ICE held."""
@@ -318,7 +309,7 @@ def _cross_phase(lm: LashModel, x_from: np.ndarray, u_ice: tuple[float, float], 
                           lm.load_vector[idx] - bm[idx, 1] * lm.load_vector[3] / bem3,
                           coupling[idx] - bm[idx, 1] * coupling[3] / bem3])
     t = np.linspace(0.0, duration, max(int(np.ceil(duration / CROSSING_STEP)), 20) + 1)
-    e, (g0, g1) = _first_order_hold(az, bz, t[1] - t[0])
+    e, g0, g1 = first_order_hold(az, bz, t[1] - t[0])
 
     def run(gdd, held, x_start):
         """The zero dynamics on the grid t (exact for inputs linear between grid points)."""
