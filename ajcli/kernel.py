@@ -1,6 +1,6 @@
 """The time loop of the load-change simulation, compiled (numba): ECU, ETD2 sub-steps, plant laws.
 
-This is the loop of :func:`ajcli.simulation.simulate` with the same arithmetic,
+This is the loop of :func:`ajcli.simulation.simulate` with the same operations in the same order,
 for a *group* of cases that share a gear and a sub-step schedule (so they share
 the matrix exponentials). The cases of a group are the lanes of every inner
 loop (``array[..., lane]``), which the compiler turns into SIMD instructions
@@ -8,7 +8,10 @@ loop (``array[..., lane]``), which the compiler turns into SIMD instructions
 unrolled and kept in registers). The products with h phi1, h phi2 skip the speed
 rows on which the explicit forces are exactly zero, and the coupling laws take
 their parameters as scalars fetched outside the loops over lanes. Every sum keeps
-the order of terms it had before them, so they change no bit of its results.
+the order of terms it had before them. The one liberty the compiler is given is to
+contract a product and a sum into one fused multiply-add (``fastmath={"contract"}``:
+no reassociation, no approximations; measured 8-10 % faster per case), so the
+results differ from numpy's in the last bits (tested to 1e-9 against the numpy loop).
 Compiled once per install: ``cache=True`` keeps the machine code next to this
 file, or in numba's user-wide cache (or ``NUMBA_CACHE_DIR``) where that is not
 writable.
@@ -41,6 +44,9 @@ __all__ = ["TappedController", "ChainLaws", "GroupInputs", "GroupOutputs", "run_
 N_TWIST, N_STATE = 7, 15
 #: Taps of the tapped linear form on the controller's own commands and on the ICE torque.
 U_TAPS, ICE_TAPS = 2, 3
+#: How every function of the kernel is compiled: cached machine code, numpy's division semantics,
+#: and fused multiply-adds allowed (the module docstring says why).
+_COMPILE = dict(cache=True, error_model="numpy", fastmath={"contract"})
 #: Energy balance terms accumulated per case (J), in this order.
 ENERGY_TERMS = ("work_ice", "work_em", "damping", "road", "friction")
 #: Lash contact events each lane holds at first; a lane with more makes :func:`run_group` run
@@ -265,7 +271,7 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
 _SATURATED = 40.0
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _tanh(v: float) -> float:
     if v >= 0.5 * _SATURATED:
         return 1.0
@@ -274,7 +280,7 @@ def _tanh(v: float) -> float:
     return math.tanh(v)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _softplus(v: float) -> float:
     """log(1 + e^v) as numpy's logaddexp(0, v)."""
     if v == 0.0:
@@ -287,7 +293,7 @@ def _softplus(v: float) -> float:
     return v + math.log1p(math.exp(-v))
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _lash_twist(delta: float, half: float, width: float) -> float:
     """The twist behind a rounded lash (couplings.CouplingLaw.lash_twist)."""
     gap = (abs(delta) - half) / width
@@ -295,7 +301,7 @@ def _lash_twist(delta: float, half: float, width: float) -> float:
     return s * width * _softplus(gap)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _contact(delta: float, half: float, width: float) -> float:
     """d(lash twist)/d(twist) (couplings.CouplingLaw.contact)."""
     gap = (abs(delta) - half) / width
@@ -304,7 +310,7 @@ def _contact(delta: float, half: float, width: float) -> float:
 
 # The laws take their coupling's parameters as scalars and its table as 1-D rows, fetched once
 # outside the loops over lanes: indexing the per-coupling arrays inside them cost ~40x more.
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _spring(e: float, stiffness: float, n: int, tx: np.ndarray, ty: np.ndarray) -> float:
     """S(e): the piecewise-linear characteristic (``n`` knots, outer segments extended) or the nominal spring."""
     if n == 0:
@@ -322,7 +328,7 @@ def _spring(e: float, stiffness: float, n: int, tx: np.ndarray, ty: np.ndarray) 
     return slope * (e - tx[i]) + ty[i]
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _law_torque(delta: float, rate: float, friction: float, stiffness: float, damping: float, n: int,
                 tx: np.ndarray, ty: np.ndarray, hysteresis: float, half: float, width: float) -> float:
     """Torque of a coupling's law: S(e) + g (d rate + F) (couplings.py)."""
@@ -334,14 +340,14 @@ def _law_torque(delta: float, rate: float, friction: float, stiffness: float, da
     return torque + g * friction if hysteresis > 0.0 else torque
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _coupling_torque(delta, rate, friction, k, law_k, law_d, size, tx, ty, hysteresis, half, width):
     """_law_torque of coupling k (for use outside the loops over lanes)."""
     return _law_torque(delta, rate, friction, law_k[k], law_d[k], size[k], tx[k], ty[k], hysteresis[k], half[k],
                        width[k])
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _road_torque(omega: float, road0: float, road1: float, road2: float, road3: float, road4: float) -> float:
     """Road load torque at the wheel: road0..4 are ChainLaws.road."""
     speed = omega * road4
@@ -349,7 +355,7 @@ def _road_torque(omega: float, road0: float, road1: float, road2: float, road3: 
     return force * road4
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, nonlinear, law_k, law_d, size,
                       tx, ty, hysteresis, half, width, road):
     """What the nonlinear parts add to the speed rows of A x (8, lanes): laws and road load."""
@@ -374,7 +380,7 @@ def _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, no
             out[k + 1, lane] += extra / j_out
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _forces(x, friction, out, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, nonlinear, law_k,
             law_d, size, tx, ty, hysteresis, half, width, road):
     """B u + the nonlinear parts, on the speed rows (8, lanes): the explicit part of an ETD2 stage."""
@@ -385,7 +391,7 @@ def _forces(x, friction, out, bu_ice, bu_em, em_index, inertias, ratios, stiffne
         out[em_index, lane] += bu_em[lane]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_COMPILE)
 def _powers(x, u_ice, u_em, acc, sign, inertias, ratios, damping, em_index, law_d, half, width, road):
     """Add ``sign`` x (ICE power, EM power, damping power, road power) at state x to acc (4, lanes)."""
     lanes = x.shape[1]
@@ -405,7 +411,7 @@ def _powers(x, u_ice, u_em, acc, sign, inertias, ratios, damping, em_index, law_
         acc[3, lane] += sign * _road_torque(x[14, lane], r0, r1, r2, r3, r4) * x[14, lane]
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(**_COMPILE, inline="always")
 def _contacts(x0, x1, k, half, ratios, t_k, starts, widths, events, made, count):
     """reversal.LashRecorder.step: the edge crossings of coupling k over one step, interpolated."""
     capacity = made.shape[1]
@@ -426,7 +432,7 @@ def _contacts(x0, x1, k, half, ratios, t_k, starts, widths, events, made, count)
         made[lane, n] = s1 > 0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_COMPILE)
 def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, ratios, stiffness, damping,
           total_ratio, em_index, nonlinear, law_k, law_d, size, tx, ty, hysteresis, stick, half, width, road,
           u_ice, em_limit, cgain, cref, cdy, climit, ca, cby, cbu, cc, q, u_lags, u_taps, ice_lags, ice_taps,
