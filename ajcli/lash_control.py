@@ -10,7 +10,7 @@ switched model: the observer of the delayed state and the predictor over the
 dead times run the three-mass model with the dead zone (and the road load). The
 linear parts stay exact (modified z-transform); what the dead zone changes is
 added per sample, a torque correction on c2 held over the sample (``w``, see
-:func:`_dead_zone_torque`), the gap position being the observer's ``dphi2``.
+:func:`ajcli.gap_kernel.dead_zone_torque`), the gap position being the observer's ``dphi2``.
 Two ways to use it were measured (the note of issue 11 has the figures):
 
 - ``hybrid``: the P law acts on the output the switched predictor predicts;
@@ -29,6 +29,7 @@ import numpy as np
 
 from .discretize import propagate, whole_and_fraction
 from .feedback import CompensatedFeedback, CompensatedFeedbackBatch
+from .gap_kernel import GapForm, contact_offsets, gap_terms
 from .lash import LashModel, ReversalPlan, lash_model, plan_reversal, reverses
 from .plant import Plant
 from .strategies import CompensatedBatch, Plan, StrategyContext, feedforward_plan
@@ -37,9 +38,6 @@ __all__ = ["GAP_FEEDBACK", "ReversalSamples", "lash_aware_plan", "LashAwareBatch
 
 #: Which gap-aware feedback ``lash_aware`` uses: "hybrid" or "scheduled" (module docstring).
 GAP_FEEDBACK = "hybrid"
-#: The prediction takes the constant contact offset when the observer's and the predicted gap
-#: position are beyond the gap by this share of its half width (firm contact over the horizon).
-CONTACT_MARGIN = 0.5
 #: Speed (m/s) at which the load change starts: the road load of the plan (simulation.INITIAL_SPEED).
 PLAN_SPEED = 10.0
 
@@ -77,14 +75,6 @@ def lash_aware_plan(context: StrategyContext, case) -> Plan:
     u0 = context.scenario.ice_torque[0]
     held = np.where(context.known, plan.interval_means(t, t0)[0], u0)
     return ReversalSamples(held, plan.evaluate(t)[2][:, 3], plan.duration, plan)
-
-
-def _dead_zone_torque(x: np.ndarray, half_gap: np.ndarray, c2: np.ndarray, d2: np.ndarray) -> np.ndarray:
-    """What the dead zone changes in the c2 torque against the linear spring-damper (N m), per case."""
-    g, rate = x[:, 1], x[:, 3]
-    contact = np.abs(g) > half_gap
-    spring = np.sign(g) * np.maximum(np.abs(g) - half_gap, 0.0)
-    return c2 * (spring - g) + d2 * (contact - 1.0) * rate
 
 
 class LashAwareBatch:
@@ -146,59 +136,25 @@ class _GapAwareBank:
         self.gamma_w = np.empty((len(cases), 4))
         self.gamma_l = np.empty((len(cases), 4))
         for i, (m, lm) in enumerate(zip(models, lashes)):
-            coupling = np.array([0.0, 0.0, 1.0 / (m.J2 * m.ig), -m.a2])       # a unit c2 torque in x'
+            coupling = lm.coupling_vector                                      # a unit c2 torque in x'
             ad, bd = propagate(m.A, np.column_stack([m.B, coupling, lm.load_vector * lm.load]), t0)
             self.ad[i], self.bd[i], self.gamma_w[i], self.gamma_l[i] = ad, bd[:, :2], bd[:, 2], bd[:, 3]
-        self.half_gap = np.array([lm.half_gap for lm in lashes])
-        self.c2 = np.array([m.c2 for m in models])
-        self.d2 = np.array([m.d2 for m in models])
-        self.n_ms = np.array([whole_and_fraction(e.measurement_dead_time, t0)[0] for e in ecus])
-        self.n_act = np.array([int(round(e.actuator_dead_time / t0)) for e in ecus])
-        self.horizon = np.array([int(round(e.dead_time / t0)) for e in ecus])
-        # in firm contact the dead zone only shifts the spring: a constant offset per side of the gap
-        self.contact_offset = {}
-        for side in (1.0, -1.0):
-            x = np.zeros((len(cases), 4))
-            x[:, 1] = side * 2.0 * self.half_gap
-            per_step = self._switched_terms(x)
-            total = np.zeros_like(per_step)
-            for _ in range(int(self.horizon.max())):
-                total = np.einsum("nij,nj->ni", self.ad, total) + per_step
-            self.contact_offset[side] = total
+        half_gap = np.array([lm.half_gap for lm in lashes])
+        c2, d2 = np.array([m.c2 for m in models]), np.array([m.d2 for m in models])
+        n_ms = np.array([whole_and_fraction(e.measurement_dead_time, t0)[0] for e in ecus], dtype=np.int64)
+        horizon = np.array([int(round(e.dead_time / t0)) for e in ecus], dtype=np.int64)
+        d = self.bank.design
+        # the switched model, its firm-contact offsets and the compensator's arrays it reads: gap_kernel.py
+        self.form = GapForm(
+            np.ones(len(cases), bool), self.feedforward, self.ad, self.bd, self.gamma_w, self.gamma_l, half_gap, c2, d2,
+            n_ms, horizon, contact_offsets(self.ad, self.gamma_w, self.gamma_l, half_gap, c2, d2, horizon),
+            np.array(d.c), np.array(d.e_horizon), np.array(d.plan_matrix), np.broadcast_to(self.known, self.ice.shape))
+        self.arrays = self.form.arrays()
         self.hybrid = self.bank if variant == "hybrid" else _copy_bank(self.bank)
         # the switched observer starts at the switched model's equilibrium (on its side of the gap)
         self.hybrid.xi = np.array([lm.equilibrium(u) for lm, u in zip(lashes, self.ice[:, 0])])
+        self.commands = np.zeros(self.ice.shape)          # the EM commands given, per sample
         self.k = 0
-
-    def _switched_terms(self, x: np.ndarray) -> np.ndarray:
-        """What the dead zone and the road load add to one sample step from ``x`` (per case)."""
-        w = _dead_zone_torque(x, self.half_gap, self.c2, self.d2)
-        return w[:, None] * self.gamma_w + self.gamma_l
-
-    def _prediction_offset(self, bank: CompensatedFeedbackBatch, plan: np.ndarray) -> np.ndarray:
-        """Switched minus linear prediction over the dead times, sample by sample from the observer's state."""
-        rows = np.arange(self.horizon.size)
-        g = bank.xi[:, 1]
-        side = np.where(g >= 0, 1.0, -1.0)
-        constant = np.where(side[:, None] > 0, self.contact_offset[1.0], self.contact_offset[-1.0])
-        quick = bank.predict(plan) + constant
-        margin = (1.0 + CONTACT_MARGIN) * self.half_gap
-        if np.all(side * g > margin) and np.all(side * quick[:, 1] > margin):
-            return constant
-        x_s = bank.xi.copy()
-        x_l = bank.xi.copy()
-        for j in range(int(self.horizon.max())):
-            active = j < self.horizon
-            index = self.n_ms - j - 1                  # the ICE torque of sample k - n_ms + j
-            u_ice = np.where(index >= 0, bank.ice_hist[rows, np.maximum(index, 0)],
-                             plan[rows, np.minimum(np.maximum(-index - 1, 0), plan.shape[1] - 1)])
-            u_em = bank.em_hist[rows, np.minimum(self.horizon - j - 1, bank.em_hist.shape[1] - 1)]
-            inputs = self.bd[:, :, 0] * u_ice[:, None] + self.bd[:, :, 1] * u_em[:, None]
-            step_s = np.einsum("nij,nj->ni", self.ad, x_s) + inputs + self._switched_terms(x_s)
-            step_l = np.einsum("nij,nj->ni", self.ad, x_l) + inputs
-            x_s = np.where(active[:, None], step_s, x_s)
-            x_l = np.where(active[:, None], step_l, x_l)
-        return x_s - x_l
 
     def step(self, y_measured: np.ndarray) -> np.ndarray:
         k = self.k
@@ -207,15 +163,15 @@ class _GapAwareBank:
             plan, r, ff = self.ice_plan[:, k], self.reference_ahead[:, k], self.feedforward[:, k]
         else:
             plan, r, ff = np.repeat(self.ice[:, k:k + 1], self.bank.plan_length, 1), self.reference[:, k], 0.0
-        offset = self._prediction_offset(self.hybrid, plan)
-        observer = self._switched_terms(self.hybrid.xi)
+        offset, observer = gap_terms(k, self.hybrid.xi, self.hybrid.window, self.ice, self.commands, *self.arrays)
         if self.variant == "hybrid":
-            return self.bank.step(y_measured, plan, r, ff, 1.0, offset, observer)
-        # scheduled: the linear law, off while the switched prediction is in the gap
-        predicted = self.hybrid.predict(plan) + offset
-        contact = (np.abs(predicted[:, 1]) > self.half_gap).astype(float)
-        u = self.bank.step(y_measured, plan, r, ff, contact)
-        self.hybrid.step(y_measured, plan, r, u, 0.0, offset, observer)      # holds the command given
+            u = self.bank.step(y_measured, plan, r, ff, 1.0, offset, observer)
+        else:                   # scheduled: the linear law, off while the switched prediction is in the gap
+            predicted = self.hybrid.predict(plan) + offset
+            contact = (np.abs(predicted[:, 1]) > self.form.half_gap).astype(float)
+            u = self.bank.step(y_measured, plan, r, ff, contact)
+            self.hybrid.step(y_measured, plan, r, u, 0.0, offset, observer)      # holds the command given
+        self.commands[:, k] = u
         return u
 
 
