@@ -30,6 +30,7 @@ from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
 
 if TYPE_CHECKING:
+    from .executor import Executor
     from .pipeline import GearControl, GearStructure
 
 __all__ = ["main", "run"]
@@ -374,8 +375,8 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
     Example:
       ajcli design vehicles/p2-suv-7at-lash.toml --out reports --format json
     """
-    from .jsonout import dumps
-    from .pipeline import design as run_design, select_gears
+    from .executor import shared_pool
+    from .pipeline import select_gears
 
     paths = list(files) or [str(default_vehicle_path())]
     targets = output_folders(out_dir, paths)              # no stem that leaves OUT, no two files in one folder
@@ -383,34 +384,44 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
     for vehicle in vehicles:
         select_gears(vehicle, gears)
     jobs = jobs or _jobs()
-    for path, vehicle, target in zip(paths, vehicles, targets):
-        chosen = select_gears(vehicle, gears)
-        with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
-            try:
-                result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), jobs=jobs)
-            except DesignError as err:
-                raise DesignError(f"{path}: {err}") from err
-        robustness = None
-        if robust_samples:
-            from .robust import robust
-            robustness = robust(vehicle, robust_samples, gears=chosen, jobs=jobs)
-        outputs = {}                                   # everything is built before anything is written
-        if "json" in formats:
-            data = result.to_dict()
-            if robustness is not None:
-                data["robustness"] = {k: v for k, v in robustness.to_dict().items()
-                                      if k not in ("format", "ajcli_version", "vehicle")}
-            outputs["results.json"] = dumps(data) + "\n"
-        if "html" in formats or "pdf" in formats:
-            from .report.build import design_report_html
-            html = design_report_html(result, template_dir, jobs, robustness)
-            if "html" in formats:
-                outputs["report.html"] = html
-            if "pdf" in formats:
-                from .report.render import html_to_pdf
-                outputs["report.pdf"] = html_to_pdf(html)
-        written = _write_folder(target, outputs)
-        click.echo(f"{path}: wrote {', '.join(str(p) for p in written)}")
+    with shared_pool(jobs) as executor:                  # one set of workers for every stage and file
+        for path, vehicle, target in zip(paths, vehicles, targets):
+            _design_one(path, vehicle, target, formats, gears, template_dir, jobs, robust_samples, executor)
+
+
+def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, ...], gears: tuple[int, ...],
+                template_dir: str | None, jobs: int, robust_samples: int, executor: Executor) -> None:
+    """``ajcli design`` of one file into its folder."""
+    from .jsonout import dumps
+    from .pipeline import design as run_design, select_gears
+
+    chosen = select_gears(vehicle, gears)
+    with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
+        try:
+            result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), executor=executor)
+        except DesignError as err:
+            raise DesignError(f"{path}: {err}") from err
+    robustness = None
+    if robust_samples:
+        from .robust import robust
+        robustness = robust(vehicle, robust_samples, gears=chosen, executor=executor, design=result)
+    outputs = {}                                   # everything is built before anything is written
+    if "json" in formats:
+        data = result.to_dict()
+        if robustness is not None:
+            data["robustness"] = {k: v for k, v in robustness.to_dict().items()
+                                  if k not in ("format", "ajcli_version", "vehicle")}
+        outputs["results.json"] = dumps(data) + "\n"
+    if "html" in formats or "pdf" in formats:
+        from .report.build import design_report_html
+        html = design_report_html(result, template_dir, jobs, robustness)
+        if "html" in formats:
+            outputs["report.html"] = html
+        if "pdf" in formats:
+            from .report.render import html_to_pdf
+            outputs["report.pdf"] = html_to_pdf(html)
+    written = _write_folder(target, outputs)
+    click.echo(f"{path}: wrote {', '.join(str(p) for p in written)}")
 
 
 def _check_swept(vehicle: Vehicle, tau_ms: list[float] | None, tau_act: list[float] | None,

@@ -13,6 +13,10 @@ Backends:
 - ``jobs=1``, or a local batch whose work is small (``work`` below
   ``PROCESS_MIN_SECONDS``, see :func:`open_executor`): in this process;
 - ``jobs=N``: N local processes (fork where available);
+- :func:`shared_pool`: for a command of several batches in a row (``ajcli design``'s gear
+  analyses, scenarios and robustness section): N local processes started by the first
+  batch that pays for them, then used by every later batch, so that the workers start and
+  load the numerical stack once;
 - ``scheduler="local"`` or ``"local:N"``: a ``dask.distributed`` LocalCluster of
   N single-threaded worker processes on 127.0.0.1 (default: the cores);
 - ``scheduler="tcp://HOST:PORT"``: an existing Dask scheduler and its workers,
@@ -38,7 +42,7 @@ from .errors import AjcliError
 from .interrupts import deferred, worker_init
 
 __all__ = ["Executor", "SchedulerError", "default_jobs", "open_executor", "parallel_map", "parse_scheduler",
-           "split", "worth_processes", "CONNECT_TIMEOUT", "DASK_EXTRA", "PROCESS_MIN_SECONDS"]
+           "shared_pool", "split", "worth_processes", "CONNECT_TIMEOUT", "DASK_EXTRA", "PROCESS_MIN_SECONDS"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -106,8 +110,12 @@ class Executor:
     #: How many tasks may run at once (to size chunks).
     workers: int = 1
 
-    def map(self, func: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
-        """``map(func, items)``, in order, each result yielded as soon as its predecessors are."""
+    def map(self, func: Callable[[T], R], items: Iterable[T], work: float | None = None) -> Iterator[R]:
+        """``map(func, items)``, in order, each result yielded as soon as its predecessors are.
+
+        ``work``: the batch's estimated time in this process (s); only :func:`shared_pool`'s
+        executor uses it (to decide whether to start its processes).
+        """
         return map(func, items)
 
     def _window(self) -> int:
@@ -123,7 +131,7 @@ class _FuturesBackend(Executor):
     def _result(self, future: Any) -> Any:
         return future.result()
 
-    def map(self, func: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
+    def map(self, func: Callable[[T], R], items: Iterable[T], work: float | None = None) -> Iterator[R]:
         pending: collections.deque = collections.deque()
         iterator = iter(items)
         try:
@@ -279,22 +287,57 @@ def _worker_start(parent: int | None = None) -> None:
     threadpool_limits(limits=1)
 
 
+class _OnDemand(Executor):
+    """Local processes started by the first batch that pays for them, then kept (:func:`shared_pool`)."""
+
+    def __init__(self, jobs: int, stack: contextlib.ExitStack):
+        self.workers = jobs
+        self._stack = stack
+        self._processes: Executor | None = None
+
+    def map(self, func: Callable[[T], R], items: Iterable[T], work: float | None = None) -> Iterator[R]:
+        if self._processes is None:
+            if work is None:              # unknown: time the first item here when there are more than workers
+                items = list(items)
+                if len(items) <= 1:
+                    yield from map(func, items)
+                    return
+                if len(items) > self.workers > 1:
+                    started = time.perf_counter()
+                    yield func(items[0])
+                    work = (time.perf_counter() - started) * (len(items) - 1)
+                    items = items[1:]
+            if not worth_processes(work, self.workers):
+                yield from map(func, items)
+                return
+            self._processes = self._stack.enter_context(open_executor(self.workers))
+        yield from self._processes.map(func, items)
+
+
+@contextlib.contextmanager
+def shared_pool(jobs: int | None = None) -> Iterator[Executor]:
+    """One executor for several batches in a row, closed (workers stopped) on leaving the block.
+
+    Its :meth:`~Executor.map` runs a batch in this process unless it pays for ``jobs``
+    local processes (:func:`worth_processes` of the batch's ``work``; when that is not
+    given and there are more items than jobs, the first item runs here and is timed,
+    and the others go to processes only if that many more of it would take
+    PROCESS_MIN_SECONDS or longer). The first batch that pays starts the processes
+    (forked from a process that has loaded what the tasks need) and every later batch
+    uses them, whatever its size: the workers start once per command, not once per batch.
+    The results are the same either way.
+    """
+    with contextlib.ExitStack() as stack:
+        yield _OnDemand(jobs or default_jobs(), stack)
+
+
 def parallel_map(func: Callable[[T], R], items: Iterable[T], jobs: int | None = None,
                  work: float | None = None) -> Iterator[R]:
     """``map(func, items)`` in order over up to ``jobs`` local processes (1: in this process).
 
     ``work``: the batch's estimated time in this process (s), which decides whether processes
-    are started (:func:`open_executor`). Without it, when there are more items than jobs, the
-    first item runs here and is timed, and the others go to processes only if that many more
-    of it would take PROCESS_MIN_SECONDS or longer; the workers are then forked from a process
-    that has loaded what the tasks need.
+    are started; without it the first item may be timed (the rule of :func:`shared_pool`).
     """
     items = list(items)
-    jobs = min(jobs or default_jobs(), max(len(items), 1))
-    if work is None and len(items) > jobs > 1:
-        started = time.perf_counter()
-        yield func(items[0])
-        work = (time.perf_counter() - started) * (len(items) - 1)
-        items = items[1:]
-    with open_executor(jobs, work=work) as executor:
-        yield from executor.map(func, items)
+    with shared_pool(min(jobs or default_jobs(), max(len(items), 1))) as executor:
+        yield from executor.map(func, items, work)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -13,7 +14,7 @@ from .discretize import spectral_radius
 from .errors import DesignError, design_step
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
-from .executor import parallel_map
+from .executor import Executor, shared_pool
 from .jsonout import envelope
 from .export.cost import PRECISIONS, StepCost, step_cost
 from .rating import Rating, Recommendation, rate, recommend
@@ -244,14 +245,26 @@ def _verdicts(vehicle: Vehicle, control: GearControl, compensated: CompensatedSu
                               p_loop.name if p_loop else None, linear_verdicts(control, compensated))
 
 
-def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int, ThreeMassModel]]) -> Trace:
+def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int, ThreeMassModel]]
+                       ) -> tuple[Trace, list[LoadChangeMetrics], list[ComfortMetrics]]:
+    """One scenario's load changes and their metrics and comfort (one parallel work item)."""
     vehicle, cases, scenario, models = job
     with design_step(f"scenario {scenario.name!r}"):
-        return simulate(vehicle, list(cases), scenario, models)
+        trace = simulate(vehicle, list(cases), scenario, models)
+    metrics, comfort = [], []
+    for i, case in enumerate(cases):
+        with design_step(f"gear {case.gear}, scenario {scenario.name!r}, {case.strategy}"):
+            m = trace_metrics(vehicle, scenario, trace, i)
+            metrics.append(m)
+            comfort.append(comfort_metrics(trace.t, trace.acceleration[i], scenario.start,
+                                           float(trace.final_acceleration[i]), float(trace.window_start[i]),
+                                           m.stable))
+    return trace, metrics, comfort
 
 
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
-           progress: Callable[[str], None] | None = None, jobs: int | None = None) -> DesignResult:
+           progress: Callable[[str], None] | None = None, jobs: int | None = None,
+           executor: Executor | None = None) -> DesignResult:
     """Run the whole pipeline for ``vehicle``.
 
     Per gear: modal analysis, three-mass identification, P-loop margins (file's
@@ -268,30 +281,34 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         Called with a short label after each gear and each scenario.
     jobs : int, optional
         Processes to use (default: the machine's cores); results are identical.
+    executor : Executor, optional
+        Where to run the gear analyses and the scenarios instead (``jobs`` is then
+        ignored): e.g. a command's :func:`~ajcli.executor.shared_pool`, whose workers
+        later batches reuse.
     """
     chosen = select_gears(vehicle, gears)
     k = vehicle.controller.feedback_gain
-    analysed = []
-    for g, result in zip(chosen, parallel_map(_analyse_gear, [(vehicle, g) for g in chosen], jobs)):
-        analysed.append(result)
-        if progress:
-            progress(f"gear {g}")
-    models = {c.structure.gear: c.structure.three_mass for c, _, _ in analysed}
-    cases = tuple(Case(g, s, vehicle.ecu.measurement_dead_time, vehicle.ecu.actuator_dead_time, k)
-                  for g in chosen for s in strategies.names())
-    traces, metrics, comfort = {}, {g: {} for g in chosen}, {g: {} for g in chosen}
-    work = [(vehicle, cases, scenario, models) for scenario in vehicle.scenarios]
-    for scenario, trace in zip(vehicle.scenarios, parallel_map(_simulate_scenario, work, jobs)):
-        traces[scenario.name] = (cases, trace)
-        for i, case in enumerate(cases):
-            with design_step(f"gear {case.gear}, scenario {scenario.name!r}, {case.strategy}"):
-                m = trace_metrics(vehicle, scenario, trace, i)
+    with contextlib.ExitStack() as stack:
+        if executor is None:
+            executor = stack.enter_context(shared_pool(jobs))
+        analysed = []
+        for g, result in zip(chosen, executor.map(_analyse_gear, [(vehicle, g) for g in chosen])):
+            analysed.append(result)
+            if progress:
+                progress(f"gear {g}")
+        models = {c.structure.gear: c.structure.three_mass for c, _, _ in analysed}
+        cases = tuple(Case(g, s, vehicle.ecu.measurement_dead_time, vehicle.ecu.actuator_dead_time, k)
+                      for g in chosen for s in strategies.names())
+        traces, metrics, comfort = {}, {g: {} for g in chosen}, {g: {} for g in chosen}
+        work = [(vehicle, cases, scenario, models) for scenario in vehicle.scenarios]
+        for scenario, (trace, by_case, comfort_by_case) in zip(vehicle.scenarios,
+                                                               executor.map(_simulate_scenario, work)):
+            traces[scenario.name] = (cases, trace)
+            for case, m, c in zip(cases, by_case, comfort_by_case):
                 metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = m
-                comfort[case.gear].setdefault(scenario.name, {})[case.strategy] = comfort_metrics(
-                    trace.t, trace.acceleration[i], scenario.start, float(trace.final_acceleration[i]),
-                    float(trace.window_start[i]), m.stable)
-        if progress:
-            progress(f"scenario {scenario.name}")
+                comfort[case.gear].setdefault(scenario.name, {})[case.strategy] = c
+            if progress:
+                progress(f"scenario {scenario.name}")
     gears_out = []
     for c, comp, response in analysed:
         g = c.structure.gear

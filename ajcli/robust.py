@@ -26,9 +26,9 @@ import numpy as np
 
 from . import strategies as registry
 from .errors import DesignError
-from .executor import open_executor
+from .executor import Executor, open_executor
 from .metrics import METRIC_NAMES
-from .pipeline import select_gears
+from .pipeline import DesignResult, select_gears
 from .reduction import ThreeMassModel
 from .reversal import REVERSAL_NAMES
 from .simulation import Case, simulate, trace_metrics
@@ -37,7 +37,7 @@ from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, perturbe
 from .vehicle import Scenario, Vehicle
 
 __all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "wilson_interval", "rank_correlation",
-           "average_ranks", "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS", "PERCENTILES", "VALUE_METRICS", "csv_header",
+           "average_ranks", "nominal_rows", "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS", "PERCENTILES", "VALUE_METRICS", "csv_header",
            "make_plan", "one_sample"]
 
 DEFAULT_STRATEGIES = ("p_feedback", "compensated")
@@ -232,6 +232,24 @@ def make_plan(vehicle: Vehicle, gears: Iterable[int] | None = None, strategies: 
     return _Plan(vehicle, models, cases, _select_scenarios(vehicle, scenarios))
 
 
+def nominal_rows(plan: _Plan, design: DesignResult | None) -> np.ndarray | None:
+    """The nominal sample's rows (as :func:`run_one_sample` gives them) from ``design``'s metrics, or
+    None when ``design`` is None, of another vehicle or lacks one of the plan's load changes.
+
+    A design simulates the same cases on the same plant with the same design models, and each
+    case's arithmetic does not depend on the batch it runs in: the rows are bit-identical to
+    simulating the nominal sample again (tested on the bundled vehicles).
+    """
+    if design is None or design.vehicle != plan.vehicle:
+        return None
+    by_gear = {g.structure.gear: g.scenarios for g in design.gears}
+    try:
+        return np.array([_metric_row(by_gear[c.gear][sc.name][c.strategy])
+                         for sc in plan.scenarios for c in plan.cases])
+    except KeyError:
+        return None
+
+
 def _labels(plan: _Plan) -> list[tuple[int, str, str]]:
     return [(c.gear, c.strategy, sc.name) for sc in plan.scenarios for c in plan.cases]
 
@@ -239,7 +257,8 @@ def _labels(plan: _Plan) -> list[tuple[int, str, str]]:
 def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iterable[int] | None = None,
            strategies: Iterable[str] | None = None, scenarios: Iterable[str] | None = None,
            jobs: int | None = None, scheduler: str | None = None, csv_out: TextIO | None = None,
-           progress: Callable[[int], None] | None = None) -> RobustResult:
+           progress: Callable[[int], None] | None = None, executor: Executor | None = None,
+           design: DesignResult | None = None) -> RobustResult:
     """Monte Carlo of the nominal design over the vehicle's ``[uncertainty]``.
 
     Parameters
@@ -260,6 +279,13 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
         Receives robust.csv (header, then rows as samples finish, in sample order).
     progress : callable, optional
         Called with the number of samples finished after each task.
+    executor : Executor, optional
+        An open executor to run the samples on (``jobs`` and ``scheduler`` are then
+        ignored), e.g. ``ajcli design``'s :func:`~ajcli.executor.shared_pool`.
+    design : DesignResult, optional
+        The design of ``vehicle`` (:func:`ajcli.pipeline.design`), whose load changes are
+        the nominal sample where it has them all (:func:`nominal_rows`); otherwise the
+        nominal sample is simulated.
 
     Returns
     -------
@@ -274,18 +300,22 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
     with contextlib.ExitStack() as stack:
         # a cluster first, so that an unreachable one fails fast; local processes after the timed
         # nominal run: only if the work pays for them, forked from a process that has run a sample
-        executor = stack.enter_context(open_executor(scheduler=scheduler)) if scheduler else None
-        started = time.perf_counter()
-        nominal = run_one_sample(plan, {})
-        per_sample = max(time.perf_counter() - started, 1e-3)
+        if executor is None and scheduler:
+            executor = stack.enter_context(open_executor(scheduler=scheduler))
+        per_sample, nominal = None, nominal_rows(plan, design)
+        if nominal is None:
+            started = time.perf_counter()
+            nominal = run_one_sample(plan, {})
+            per_sample = max(time.perf_counter() - started, 1e-3)
+        work = None if per_sample is None else per_sample * samples
         if executor is None:
-            executor = stack.enter_context(open_executor(jobs, work=per_sample * samples))
+            executor = stack.enter_context(open_executor(jobs, work=work))
         if csv_out is not None:
             csv_out.write(",".join(csv_header(draws)) + "\n")
         results = np.empty((samples,) + nominal.shape)
-        size = max(1, math.ceil(TASK_SECONDS / per_sample))
+        size = max(1, math.ceil(TASK_SECONDS / per_sample)) if per_sample else samples
         size = min(size, max(1, math.ceil(samples / executor.workers)))
-        for chunk in executor.map(_run_chunk, _tasks(plan, draws, size)):
+        for chunk in executor.map(_run_chunk, _tasks(plan, draws, size), work):
             for index, metrics in chunk:
                 results[index] = metrics
                 if csv_out is not None:

@@ -7,7 +7,7 @@ import time
 import pytest
 
 from ajcli.executor import (CONNECT_TIMEOUT, PROCESS_MIN_SECONDS, SchedulerError, open_executor, parallel_map,
-                            parse_scheduler, split, worth_processes)
+                            parse_scheduler, shared_pool, split, worth_processes)
 
 
 def square_and_pid(x: int) -> tuple[int, int]:
@@ -61,6 +61,21 @@ def test_processes_only_for_work_that_pays_for_them():
     assert set(parallel_map(sleep_and_pid, [0.001] * 6, 2)) == {os.getpid()}
     pids = list(parallel_map(sleep_and_pid, [0.2 * PROCESS_MIN_SECONDS] * 6, 2))
     assert pids[0] == os.getpid() and os.getpid() not in pids[1:]
+
+
+def test_a_shared_pool_starts_its_workers_once_for_every_later_batch():
+    here = os.getpid()
+    with shared_pool(2) as ex:
+        assert set(ex.map(sleep_and_pid, [0.001] * 6)) == {here}          # small: here, no processes
+        assert set(ex.map(square_and_pid, range(3), work=0.1 * PROCESS_MIN_SECONDS)) == {(x * x, here) for x in range(3)}
+        first = list(ex.map(sleep_and_pid, [0.2 * PROCESS_MIN_SECONDS] * 6))   # pays: processes from the 2nd item
+        assert first[0] == here and here not in first[1:]
+        later = [p for _, p in ex.map(square_and_pid, range(8), work=0.0)]      # small, but the workers are up
+        assert here not in later
+        assert len(set(first[1:]) | set(later)) <= 2                             # the same two workers
+        assert list(ex.map(slow_first, range(6))) == list(range(6))             # order kept
+    with shared_pool(1) as ex:
+        assert set(ex.map(sleep_and_pid, [0.2 * PROCESS_MIN_SECONDS] * 3, work=100.0)) == {here}
 
 
 def test_map_streams_with_a_bounded_window():

@@ -22,7 +22,8 @@ from ajcli.jsonout import dumps
 from ajcli.pipeline import design
 from ajcli.report.build import robust_report_html
 from ajcli.ploop import sampled_radius
-from ajcli.robust import rank_correlation, robust, wilson_interval
+from ajcli.executor import shared_pool
+from ajcli.robust import make_plan, nominal_rows, rank_correlation, robust, run_one_sample, wilson_interval
 from ajcli.structure import gear_structure
 from ajcli.uncertainty import (DEFAULT_UNCERTAINTY, MIN_FACTOR, Uncertainty, draw, parameters, perturbed,
                                unit_draws)
@@ -253,6 +254,30 @@ def test_same_results_for_any_jobs_and_a_local_cluster(coupe, local_files):
     summary, rows = local_files
     assert len(rows.splitlines()) == 1 + 6 * 2
     assert json.loads(summary)["samples"] == 6
+
+
+@pytest.mark.parametrize("name, gears", [("sedan", [1, 8]), ("suv", [1, 7])])
+def test_a_design_s_load_changes_are_the_nominal_sample_bit_for_bit(request, name, gears):
+    """What lets ``ajcli design`` skip the robustness section's nominal run: the design's batch
+    (every strategy) and the sample's (two) give the same bits for the cases they share."""
+    vehicle = request.getfixturevalue(name)
+    result = design(vehicle, gears=gears, jobs=1)
+    plan = make_plan(vehicle, gears)
+    rows = nominal_rows(plan, result)
+    assert rows is not None and np.array_equal(rows, run_one_sample(plan, {}), equal_nan=True)
+    assert np.isfinite(rows).any(axis=1).all()
+    # not reused: no design, a gear or a scenario it did not simulate, another vehicle
+    assert nominal_rows(plan, None) is None
+    assert nominal_rows(make_plan(vehicle, gears + [2]), result) is None
+    assert nominal_rows(make_plan(vehicle, gears, scenarios=[vehicle.scenarios[0].name]), result) is not None
+    other = dataclasses.replace(vehicle, mass=vehicle.mass * 1.01)
+    assert nominal_rows(make_plan(other, gears), result) is None
+
+
+def test_a_design_s_nominal_and_a_shared_pool_change_no_byte(coupe, local_files):
+    nominal = design(coupe, gears=ARGS["gears"], jobs=1)
+    with shared_pool(2) as executor:
+        assert _files(coupe, executor=executor, design=nominal) == local_files
 
 
 # ------------------------------------------------------------------ the command line
