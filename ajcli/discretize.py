@@ -204,7 +204,11 @@ class SampledPLoop:
 
 @njit(cache=True)
 def _polynomial(z, lam, r, s, gain, chain):
-    """p(z), p'(z) of :class:`SampledPLoop` and a bound of |p|'s rounding error."""
+    """p(z), p'(z) of :class:`SampledPLoop` and a bound of |p|'s rounding error.
+
+    Moduli are taken as |re| + |im| (within sqrt 2 of the modulus, no square root), and
+    z^(chain - 1) by repeated squaring.
+    """
     nx = lam.size
     pre = np.empty(nx + 1, np.complex128)
     dpre = np.empty(nx + 1, np.complex128)
@@ -219,47 +223,69 @@ def _polynomial(z, lam, r, s, gain, chain):
         pj = pre[j] * suf
         dpj = dpre[j] * suf + pre[j] * dsuf
         w = r[j] * z + s[j]
-        acc += w * pj
+        term = w * pj
+        acc += term
         dacc += r[j] * pj + w * dpj
-        macc += abs(w * pj)
+        macc += abs(term.real) + abs(term.imag)
         f = z - lam[j]
         dsuf = dsuf * f + suf
         suf = suf * f
-    power = z ** chain
-    lower = chain * z ** (chain - 1) if chain > 0 else 0.0j
-    p = power * pre[nx] + gain * acc
+    power, lower = 1.0 + 0.0j, 0.0j            # z^chain and chain z^(chain - 1)
+    if chain > 0:
+        below, base, e = 1.0 + 0.0j, z, chain - 1
+        while e > 0:
+            if e & 1:
+                below = below * base
+            base = base * base
+            e >>= 1
+        power, lower = below * z, chain * below
+    head = power * pre[nx]
+    p = head + gain * acc
     dp = lower * pre[nx] + power * dpre[nx] + gain * dacc
-    return p, dp, abs(power * pre[nx]) + abs(gain) * macc
+    return p, dp, abs(head.real) + abs(head.imag) + abs(gain) * macc
 
 
 @njit(cache=True)
 def _aberth(lam, r, s, gain, chain, z, iterations):
-    """The roots of :class:`SampledPLoop`'s polynomial from the guesses ``z`` (Ehrlich-Aberth, Gauss-Seidel)."""
-    z = z.copy()
+    """The roots of :class:`SampledPLoop`'s polynomial from the guesses ``z`` (Ehrlich-Aberth, Gauss-Seidel).
+
+    The roots are kept as real and imaginary parts, so that the repulsion sum
+    ``sum_j 1 / (z_i - z_j)`` costs one real division per pair.
+    """
     n = z.size
+    re, im = z.real.copy(), z.imag.copy()
     done = np.zeros(n, np.bool_)
     eps = 2.220446049250313e-16
+    moving = n
     for _ in range(iterations):
         moving = 0
         for i in range(n):
             if done[i]:
                 continue
-            zi = z[i]
+            zi = complex(re[i], im[i])
             p, dp, bound = _polynomial(zi, lam, r, s, gain, chain)
-            if abs(p) <= 16.0 * (lam.size + 2) * eps * bound:
+            if abs(p.real) + abs(p.imag) <= 16.0 * (lam.size + 2) * eps * bound:
                 done[i] = True                 # p(z) is zero to its rounding error
                 continue
             ratio = p / dp
-            repulsion = 0.0j
+            x, y = re[i], im[i]
+            sum_re, sum_im = 0.0, 0.0
             for j in range(n):
                 if j != i:
-                    repulsion += 1.0 / (zi - z[j])
-            step = ratio / (1.0 - ratio * repulsion)
-            z[i] = zi - step
-            if abs(step) <= 16.0 * eps * abs(z[i]):
+                    dx, dy = x - re[j], y - im[j]
+                    q = 1.0 / (dx * dx + dy * dy)
+                    sum_re += dx * q
+                    sum_im -= dy * q
+            step = ratio / (1.0 - ratio * complex(sum_re, sum_im))
+            new = zi - step
+            re[i], im[i] = new.real, new.imag
+            if abs(step) <= 16.0 * eps * abs(new):
                 done[i] = True
             else:
                 moving += 1
         if moving == 0:
-            return z, True
-    return z, False
+            break
+    out = np.empty(n, np.complex128)
+    for i in range(n):
+        out[i] = complex(re[i], im[i])
+    return out, moving == 0

@@ -38,7 +38,8 @@ from .errors import DesignError
 
 __all__ = ["FINAL_WINDOW", "SETTLING_BAND", "RESPONSE_LEVEL", "NEGLIGIBLE", "MIN_DECAY_RATE", "HALF_DECAY",
            "METRIC_NAMES", "METRIC_DEFINITIONS", "LoadChangeMetrics", "TURN_FRACTION", "turning_points",
-           "decay_rate", "is_settling", "DIVERGED", "load_change_metrics", "settling_time"]
+           "decay_rate", "is_settling", "DIVERGED", "load_change_metrics", "load_change_metrics_rows",
+           "settling_time"]
 
 FINAL_WINDOW = 0.1        # s
 SETTLING_BAND = 0.05
@@ -97,21 +98,6 @@ class LoadChangeMetrics:
         return asdict(self)
 
 
-def _detrended(y: np.ndarray) -> np.ndarray:
-    """``y`` less its straight-line trend (a slow drift is not an oscillation).
-
-    The least-squares line through (k, y_k), k = 0..n-1, in closed form about the means:
-    slope = sum (k - k_mean) (y - y_mean) / sum (k - k_mean)^2, the latter n (n^2 - 1) / 12.
-    """
-    n = y.size
-    centred_k = np.arange(n) - 0.5 * (n - 1)
-    centred_y = y - np.mean(y)
-    if n < 2:
-        return centred_y
-    slope = float(centred_k @ centred_y) / (n * (n * n - 1.0) / 12.0)
-    return centred_y - slope * centred_k
-
-
 #: Turning points closer than this fraction of the window's range are wiggles (a lash
 #: crossing, friction), not half-waves of the oscillation.
 TURN_FRACTION = 0.05
@@ -144,6 +130,71 @@ def _turning_points(y: np.ndarray, threshold: float) -> np.ndarray:
     return points[1:max(count, 1)].copy()      # the start and the unfinished last swing are no turns
 
 
+@njit(cache=True)
+def _ptp(y: np.ndarray) -> float:
+    """max - min (as numpy.ptp) of a non-empty finite ``y``."""
+    low, high = y[0], y[0]
+    for v in y:
+        if v < low:
+            low = v
+        elif v > high:
+            high = v
+    return high - low
+
+
+@njit(cache=True)
+def _line_slope(x: np.ndarray, y: np.ndarray) -> float:
+    """Slope of the least-squares line through (x, y), in closed form about the means."""
+    x_mean, y_mean = np.sum(x) / x.size, np.sum(y) / y.size
+    sxy, sxx = 0.0, 0.0
+    for i in range(x.size):
+        dx = x[i] - x_mean
+        sxy += dx * (y[i] - y_mean)
+        sxx += dx * dx
+    return sxy / sxx
+
+
+@njit(cache=True)
+def _detrended_peak(y: np.ndarray) -> float:
+    """max |y less its straight-line trend| (a slow drift is not an oscillation).
+
+    The least-squares line through (k, y_k), k = 0..n-1, in closed form about the means:
+    slope = sum (k - k_mean) (y - y_mean) / sum (k - k_mean)^2, the latter n (n^2 - 1) / 12.
+    """
+    n = y.size
+    mean = np.sum(y) / n
+    middle = 0.5 * (n - 1)
+    slope = 0.0
+    if n >= 2:
+        for k in range(n):
+            slope += (k - middle) * (y[k] - mean)
+        slope /= n * (n * n - 1.0) / 12.0
+    peak = 0.0
+    for k in range(n):
+        peak = max(peak, abs((y[k] - mean) - slope * (k - middle)))
+    return peak
+
+
+@njit(cache=True)
+def _decay(t: np.ndarray, y: np.ndarray, floor: float) -> tuple[bool, float]:
+    """:func:`decay_rate` compiled: (whether there are enough half-waves, the rate)."""
+    if y.size < 4:
+        return False, 0.0
+    # the range of the later two thirds: the tail of the transient at the window's start must not
+    # raise the bar above the oscillation that follows it
+    threshold = max(floor, TURN_FRACTION * _ptp(y[y.size // 3:]))
+    turns = _turning_points(y, threshold)
+    if turns.size < 5:
+        return False, 0.0
+    count = turns.size - 1
+    log_swing, times = np.empty(count), np.empty(count)
+    for j in range(count):
+        log_swing[j] = np.log(0.5 * abs(y[turns[j + 1]] - y[turns[j]]))
+        times[j] = 0.5 * (t[turns[j + 1]] + t[turns[j]])
+    first = count // 2 if count >= 6 else 0    # judge the later half: a limit cycle after a larger first swing
+    return True, _line_slope(times[first:], log_swing[first:])
+
+
 def decay_rate(t: np.ndarray, y: np.ndarray, floor: float = 0.0) -> float | None:
     """Exponential rate (1/s) of the oscillation in ``y``; None with fewer than 4 whole half-waves.
 
@@ -153,20 +204,24 @@ def decay_rate(t: np.ndarray, y: np.ndarray, floor: float = 0.0) -> float | None
     even two periods of a slow mode are judged. Turning points must retrace by
     more than ``floor`` and TURN_FRACTION of the range of the window's later two thirds.
     """
-    if y.size < 4:
-        return None
-    # the range of the later two thirds: the tail of the transient at the window's start must not
-    # raise the bar above the oscillation that follows it
-    threshold = max(floor, TURN_FRACTION * float(np.ptp(y[y.size // 3:])))
-    turns = turning_points(y, threshold)
-    if turns.size < 5:
-        return None
-    swing = 0.5 * np.abs(np.diff(y[turns]))
-    times = 0.5 * (t[turns[1:]] + t[turns[:-1]])
-    if swing.size >= 6:      # judge the later half: a limit cycle after a larger first swing is not decaying
-        swing, times = swing[swing.size // 2:], times[times.size // 2:]
-    slope, _ = np.polyfit(times, np.log(swing), 1)
-    return float(slope)
+    known, rate = _decay(np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(y, dtype=float), float(floor))
+    return float(rate) if known else None
+
+
+@njit(cache=True)
+def _settles(t: np.ndarray, y: np.ndarray, scale: float) -> bool:
+    """:func:`is_settling` of a finite ``y`` with its transient's size ``scale``, compiled."""
+    if y.size < 9:
+        return True
+    # the last quarter's swing about its own trend: a trend fitted to the whole window would
+    # bend around the transient at its start and leave a residual in a tail that is flat
+    if _detrended_peak(y[y.size - max(y.size // 4, 2):]) <= NEGLIGIBLE * max(scale, 1e-300):
+        return True
+    known, rate = _decay(t, y, NEGLIGIBLE * scale)
+    if not known:                          # too few half-waves to fit: it must not grow from half to half
+        half = y.size // 2
+        return _ptp(y[half:]) < HALF_DECAY * _ptp(y[:half])
+    return rate < -MIN_DECAY_RATE
 
 
 def is_settling(t: np.ndarray, y: np.ndarray, scale: float | None = None) -> bool:
@@ -177,20 +232,10 @@ def is_settling(t: np.ndarray, y: np.ndarray, scale: float | None = None) -> boo
     """
     if not np.all(np.isfinite(y)):
         return False
-    if y.size < 9:
-        return True
+    y = np.ascontiguousarray(y, dtype=float)
     if scale is None:
-        scale = float(np.max(np.abs(y - y[-1])))
-    # the last quarter's swing about its own trend: a trend fitted to the whole window would
-    # bend around the transient at its start and leave a residual in a tail that is flat
-    tail = np.abs(_detrended(y[-max(y.size // 4, 2):])).max()
-    if tail <= NEGLIGIBLE * max(scale, 1e-300):
-        return True
-    rate = decay_rate(t, y, NEGLIGIBLE * scale)
-    if rate is None:                       # too few half-waves to fit: it must not grow from half to half
-        half = y.size // 2
-        return bool(np.ptp(y[half:]) < HALF_DECAY * np.ptp(y[:half]))
-    return rate < -MIN_DECAY_RATE
+        scale = float(np.max(np.abs(y - y[-1]))) if y.size else 0.0
+    return bool(_settles(np.ascontiguousarray(t, dtype=float), y, float(scale)))
 
 
 #: |y| (rad/s) that no driveline reaches: a response that grew past it before overflowing diverged.
@@ -205,12 +250,6 @@ def _diverged(y: np.ndarray, acceleration: np.ndarray) -> bool:
     return bool(seen.size and seen.max() > DIVERGED)
 
 
-def _saturated_late(u: np.ndarray, limit: float) -> bool:
-    """The actuator is at its limit somewhere in the last third of the window."""
-    tail = u[-max(u.size // 3, 1):]
-    return bool(np.any(np.abs(tail) >= (1.0 - 1e-9) * limit))
-
-
 def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, start: float,
                         transition_time: float, final: float | None = None, u_em: np.ndarray | None = None,
                         em_limit: float | None = None) -> LoadChangeMetrics:
@@ -219,7 +258,7 @@ def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, 
     Parameters
     ----------
     t, acceleration, y : ndarray
-        Sample times (s), vehicle acceleration (m/s^2), y (rad/s).
+        Sample times (s, increasing), vehicle acceleration (m/s^2), y (rad/s).
     start, transition_time : float
         The load change starts at ``start``; the oscillation window begins
         ``transition_time`` later.
@@ -229,55 +268,139 @@ def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, 
         The EM torque and its limit: an EM still hitting its limit in the last
         third of the window is a limit cycle, not a settling response.
     """
-    window = t >= start + transition_time
-    if not np.all(np.isfinite(y)) or not np.all(np.isfinite(acceleration)):
-        if _diverged(y, acceleration):
-            return LoadChangeMetrics(stable=False)
-        raise DesignError("the simulated response is not finite although it did not grow before: "
-                          "a numerical failure, not a verdict on stability")
-    if not np.any(window) or window.sum() < 2:
-        raise DesignError(f"no samples after the transition ({start + transition_time:g} s) to judge the "
-                          "response on")
-    transient = y[t >= start]
-    scale = float(np.max(np.abs(transient - transient[-1])))
-    if not is_settling(t[window], y[window], scale):
-        return LoadChangeMetrics(stable=False)
-    if u_em is not None and em_limit is not None and _saturated_late(u_em[window], em_limit):
-        return LoadChangeMetrics(stable=False)
-    after = t >= start
-    ta, a = t[after], acceleration[after]
-    a0 = a[0]
+    return load_change_metrics_rows(t, np.asarray(acceleration)[None], np.asarray(y)[None], start, [transition_time],
+                                    None if final is None else [final],
+                                    None if u_em is None else np.asarray(u_em)[None], em_limit)[0]
+
+
+_UNSTABLE, _STABLE, _NO_CHANGE, _NOT_FINITE, _NO_WINDOW = range(5)
+
+
+def load_change_metrics_rows(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, start: float,
+                             transition_time: np.ndarray, final: np.ndarray | None = None,
+                             u_em: np.ndarray | None = None, em_limit: float | None = None
+                             ) -> list[LoadChangeMetrics]:
+    """:func:`load_change_metrics` of every row of ``acceleration``, ``y`` (and ``u_em``), in one compiled pass.
+
+    ``transition_time`` and ``final`` have one value per row; ``t`` is shared.
+    """
+    t = np.ascontiguousarray(t, dtype=float)
+    acceleration = np.ascontiguousarray(acceleration, dtype=float)
+    y = np.ascontiguousarray(y, dtype=float)
+    rows = acceleration.shape[0]
+    transition_time = np.broadcast_to(np.asarray(transition_time, dtype=float), (rows,))
+    after = int(np.searchsorted(t, start, "left"))                  # t >= start, t increasing
+    window = np.searchsorted(t, start + transition_time, "left")    # t >= start + transition_time
     if final is None:
-        final = float(np.mean(a[ta >= ta[-1] - FINAL_WINDOW]))
-    change = final - a0
-    size = abs(change)
-    if size == 0:
-        return LoadChangeMetrics(True, 0.0, 0.0, 0.0, _peak_rate(a, ta),
-                                 float(np.ptp(y[window])), settled=True)
-    direction = np.sign(change)
-    overshoot = max(float(np.max(direction * (a - final))) / size, 0.0)
-    settling = settling_time(ta, a, final, SETTLING_BAND * size)
-    reached = np.nonzero(direction * (a - a0) >= RESPONSE_LEVEL * size)[0]
-    response = float(ta[reached[0]] - start) if reached.size else None
-    jerk = _peak_rate(a, ta)
-    return LoadChangeMetrics(True, float(overshoot), None if settling is None else settling - start, response,
-                             jerk, float(np.ptp(y[window])), settled=settling is not None)
+        ta = t[after:]
+        late = ta >= ta[-1] - FINAL_WINDOW if ta.size else ta > 0.0
+        final = np.array([np.mean(a[after:][late]) if late.any() and np.all(np.isfinite(a)) else np.nan
+                          for a in acceleration])
+    final = np.broadcast_to(np.asarray(final, dtype=float), (rows,))
+    check = u_em is not None and em_limit is not None
+    u = np.ascontiguousarray(u_em, dtype=float) if check else np.zeros((rows, 1))
+    values = np.empty((rows, 5))
+    status = _metric_rows(t, acceleration, y, u, after, window, np.ascontiguousarray(final),
+                          float(em_limit) if check else np.inf, check, values)
+    out = []
+    for i in range(rows):
+        overshoot, entered, reached, jerk, oscillation = (float(v) for v in values[i])
+        if status[i] == _NOT_FINITE:
+            if not _diverged(y[i], acceleration[i]):
+                raise DesignError("the simulated response is not finite although it did not grow before: "
+                                  "a numerical failure, not a verdict on stability")
+            out.append(LoadChangeMetrics(stable=False))
+        elif status[i] == _NO_WINDOW:
+            raise DesignError(f"no samples after the transition ({start + transition_time[i]:g} s) to judge the "
+                              "response on")
+        elif status[i] == _UNSTABLE:
+            out.append(LoadChangeMetrics(stable=False))
+        elif status[i] == _NO_CHANGE:
+            out.append(LoadChangeMetrics(True, 0.0, 0.0, 0.0, jerk, oscillation, settled=True))
+        else:
+            settled = not np.isnan(entered)
+            out.append(LoadChangeMetrics(True, overshoot, entered - start if settled else None,
+                                         None if np.isnan(reached) else reached - start, jerk, oscillation,
+                                         settled=settled))
+    return out
+
+
+@njit(cache=True)
+def _metric_rows(t, acceleration, y, u_em, after, window, final, em_limit, check_limit, values):
+    """The metrics of each row: a status (_STABLE, ...) and, in ``values``, overshoot, the instant the
+    band is entered for good and the one 90 % is first reached (NaN: never), peak jerk and oscillation."""
+    rows, n = acceleration.shape
+    status = np.empty(rows, np.int64)
+    values[:] = np.nan
+    for i in range(rows):
+        a_row, y_row = acceleration[i], y[i]
+        finite = True
+        for k in range(n):
+            if not (np.isfinite(y_row[k]) and np.isfinite(a_row[k])):
+                finite = False
+                break
+        if not finite:
+            status[i] = _NOT_FINITE
+            continue
+        w = window[i]
+        if n - w < 2 or n - after < 2:
+            status[i] = _NO_WINDOW
+            continue
+        scale = 0.0                        # the transient's size: max |y - y_end| after the start
+        for k in range(after, n):
+            scale = max(scale, abs(y_row[k] - y_row[n - 1]))
+        if not _settles(t[w:], y_row[w:], scale):
+            status[i] = _UNSTABLE
+            continue
+        if check_limit:                    # the actuator at its limit in the last third of the window
+            u = u_em[i, w:]
+            level = (1.0 - 1e-9) * em_limit
+            held = False
+            for k in range(u.size - max(u.size // 3, 1), u.size):
+                held = held or abs(u[k]) >= level
+            if held:
+                status[i] = _UNSTABLE
+                continue
+        ta, a = t[after:], a_row[after:]
+        values[i, 3] = _peak_jerk(a, ta)
+        values[i, 4] = _ptp(y_row[w:])
+        a0 = a[0]
+        change = final[i] - a0
+        size = abs(change)
+        if size == 0:
+            status[i] = _NO_CHANGE
+            continue
+        direction = np.sign(change)
+        peak = -np.inf
+        for k in range(a.size):
+            peak = max(peak, direction * (a[k] - final[i]))
+        overshoot = peak / size
+        values[i, 0] = 0.0 if 0.0 > overshoot else overshoot
+        values[i, 1] = _entered(ta, a, final[i], SETTLING_BAND * size)
+        level = RESPONSE_LEVEL * size
+        for k in range(a.size):
+            if direction * (a[k] - a0) >= level:
+                values[i, 2] = ta[k]
+                break
+        status[i] = _STABLE
+    return status
 
 
 def _peak_rate(a: np.ndarray, t: np.ndarray) -> float:
     """max |np.gradient(a, t)|: second-order differences on the (possibly uneven) grid, first order at the ends."""
     if a.size < 2:
         return float(np.max(np.abs(np.gradient(a, t))))    # numpy's own error for a single sample
-    t = np.ascontiguousarray(t, dtype=float)
-    dx = np.diff(t)
-    uniform = bool(np.all(dx == dx[0]))          # numpy.gradient then uses its even-grid formula
-    return float(_peak_gradient(np.ascontiguousarray(a, dtype=float), t, uniform))
+    return float(_peak_jerk(np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(t, dtype=float)))
 
 
 @njit(cache=True)
-def _peak_gradient(f: np.ndarray, t: np.ndarray, uniform: bool) -> float:
-    """:func:`_peak_rate` compiled, with numpy.gradient's formulas term by term (the same rounding)."""
+def _peak_jerk(f: np.ndarray, t: np.ndarray) -> float:
+    """:func:`_peak_rate` compiled, with numpy.gradient's formulas term by term (the same rounding);
+    numpy.gradient takes its even-grid formula where every step equals the first."""
     n = f.size
+    uniform = True
+    for i in range(1, n - 1):
+        uniform = uniform and (t[i + 1] - t[i]) == (t[1] - t[0])
     peak = abs((f[1] - f[0]) / (t[1] - t[0]))
     end = abs((f[n - 1] - f[n - 2]) / (t[n - 1] - t[n - 2]))
     peak = end if end > peak or np.isnan(end) else peak
@@ -296,6 +419,22 @@ def _peak_gradient(f: np.ndarray, t: np.ndarray, uniform: bool) -> float:
     return peak
 
 
+@njit(cache=True)
+def _entered(t: np.ndarray, a: np.ndarray, final: float, band: float) -> float:
+    """:func:`settling_time` compiled (NaN for None)."""
+    last = -1
+    for k in range(a.size - 1, -1, -1):
+        if abs(a[k] - final) > band:
+            last = k
+            break
+    if last + 1 >= t.size:
+        return np.nan
+    entered = t[last + 1]
+    if t[-1] - entered < SETTLED_HOLD - 1e-12:
+        return np.nan
+    return entered
+
+
 def settling_time(t: np.ndarray, a: np.ndarray, final: float, band: float) -> float | None:
     """When ``a`` enters ``final +- band`` for good (s, on the clock of ``t``); None if not before the end.
 
@@ -303,8 +442,6 @@ def settling_time(t: np.ndarray, a: np.ndarray, final: float, band: float) -> fl
     least SETTLED_HOLD after it entered: a response that only just reached the band at
     the end has not been seen to stay there.
     """
-    outside = np.nonzero(np.abs(a - final) > band)[0]
-    entered = t[0] if not outside.size else (t[outside[-1] + 1] if outside[-1] + 1 < t.size else None)
-    if entered is None or t[-1] - entered < SETTLED_HOLD - 1e-12:
-        return None
-    return float(entered)
+    entered = _entered(np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(a, dtype=float),
+                       float(final), float(band))
+    return None if np.isnan(entered) else float(entered)

@@ -30,14 +30,14 @@ from .discretize import whole_and_fraction
 from .bounds import MAX_SAMPLES, MIN_WINDOW
 from .driveline import ROAD_STANDSTILL_SPEED, linear_driveline
 from .errors import DesignError
-from .metrics import LoadChangeMetrics, load_change_metrics
+from .metrics import LoadChangeMetrics, load_change_metrics_rows
 from .modal import undamped_modes
 from .plant import N_STATE, N_TWIST, Plant
 from .reduction import ThreeMassModel
 from .reversal import LashRecorder, contact_events, reversal_metrics
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
-__all__ = ["INITIAL_SPEED", "MAX_STEP", "CHUNK_CASES", "kernel_chunks", "Case", "Trace", "trace_metrics", "rate_limited", "simulate",
+__all__ = ["INITIAL_SPEED", "MAX_STEP", "CHUNK_CASES", "kernel_chunks", "Case", "Trace", "trace_metrics", "batch_metrics", "rate_limited", "simulate",
            "slowest_shuffle_period", "run_length", "window_start"]
 
 #: Vehicle speed when the load change starts (m/s).
@@ -118,8 +118,13 @@ def kernel_chunks(cases: Sequence[Case], sample_time: float, size: int = CHUNK_C
 
     Cases that share a gear and the fractional parts of their dead times (one group
     of the kernel, the same matrix exponentials) are put next to each other. The
-    items do not depend on the number of workers, so neither do the results (a
-    case's last bits may depend on the batch it is simulated in: padded histories).
+    items do not depend on the number of workers, so neither do the results. A
+    case's result does depend on its item: :func:`simulate` cuts every sample of a
+    batch into as many sub-steps as its case with the most cuts needs (fractional
+    dead times) and takes the finest step any of its gears' friction needs, so a
+    whole-sample case next to fractional ones is integrated with one sub-step more
+    (measured on the SUV's reference sweep with 64 instead of 32 cases per item: 72 of
+    735 rows differ, by up to 2e-3 relative in ``oscillation``; the sedan's are equal).
     The order of the cases changes: key the results by case.
     """
     def group(case: Case) -> tuple:
@@ -179,22 +184,35 @@ def trace_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace, row: int) 
         If the window (after the longest transition of the gear, lengthened by the ICE
         rate limit) leaves less than MIN_WINDOW of the run to judge the response on.
     """
-    end = float(trace.window_start[row])
-    transition = end - scenario.start
+    return batch_metrics(vehicle, scenario, trace, [row])[0]
+
+
+def batch_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace,
+                  rows: Sequence[int] | None = None) -> list[LoadChangeMetrics]:
+    """:func:`trace_metrics` of the cases ``rows`` of ``trace`` (default every case), in one compiled pass."""
+    rows = list(range(trace.acceleration.shape[0])) if rows is None else list(rows)
     run = float(trace.t[-1])
-    if end + MIN_WINDOW > run + 1e-9:
-        rate = vehicle.controller.ice_torque_rate_limit
-        why = f", lengthened to {transition:.4g} s by the ICE torque rate limit of {rate:g} N m/s," if rate else ""
-        raise DesignError(f"the transition{why} ends at {end:.4g} s, too late for a run of {run:g} s "
-                          f"(at least {MIN_WINDOW:g} s must follow it): lengthen the scenario's duration"
-                          + (" or raise controller.ice_torque_rate_limit" if rate else ""))
-    metrics = load_change_metrics(
-        trace.t, trace.acceleration[row], trace.y[row], scenario.start, transition,
-        float(trace.final_acceleration[row]), trace.u_em[row], vehicle.controller.em_torque_limit)
+    for row in rows:
+        end = float(trace.window_start[row])
+        if end + MIN_WINDOW > run + 1e-9:
+            transition, rate = end - scenario.start, vehicle.controller.ice_torque_rate_limit
+            why = f", lengthened to {transition:.4g} s by the ICE torque rate limit of {rate:g} N m/s," if rate else ""
+            raise DesignError(f"the transition{why} ends at {end:.4g} s, too late for a run of {run:g} s "
+                              f"(at least {MIN_WINDOW:g} s must follow it): lengthen the scenario's duration"
+                              + (" or raise controller.ice_torque_rate_limit" if rate else ""))
+    every = rows == list(range(trace.acceleration.shape[0]))
+
+    def picked(a: np.ndarray) -> np.ndarray:
+        return a if every else a[rows]
+
+    metrics = load_change_metrics_rows(
+        trace.t, picked(trace.acceleration), picked(trace.y), scenario.start,
+        picked(trace.window_start) - scenario.start, picked(trace.final_acceleration), picked(trace.u_em),
+        vehicle.controller.em_torque_limit)
     if trace.contacts is None:
         return metrics
-    lash = reversal_metrics(trace.contacts[row], scenario.start, float(trace.t[-1]))
-    return dataclasses.replace(metrics, **dataclasses.asdict(lash))
+    return [dataclasses.replace(m, **dataclasses.asdict(reversal_metrics(trace.contacts[row], scenario.start, run)))
+            for m, row in zip(metrics, rows)]
 
 
 def window_start(context: strategies.StrategyContext, gear: int) -> float:

@@ -313,8 +313,14 @@ class CompensatedBatch:
         d = self.bank.design
         known = self.known[None, :]
         r = np.where(known, self.reference_ahead, self.reference)
-        plan = np.where(known[..., None], self.ice_plan, self.ice[:, :, None])
-        planned = np.einsum("nkp,np->nk", plan, np.einsum("ni,nip->np", d.c, d.plan_matrix))
+        # from the sample on which every case's ICE torque stays at its last value, every plan is that
+        # value repeated (known or not), so its product is the same: computed once, repeated
+        changes = np.nonzero(np.any(self.ice != self.ice[:, -1:], axis=0))[0]
+        held = int(changes[-1]) + 1 if changes.size else 0
+        plan = np.where(known[:, :held + 1, None], self.ice_plan[:, :held + 1], self.ice[:, :held + 1, None])
+        planned = np.empty_like(r)
+        planned[:, :held + 1] = np.einsum("nkp,np->nk", plan, np.einsum("ni,nip->np", d.c, d.plan_matrix))
+        planned[:, held + 1:] = planned[:, held:held + 1]
         return self.bank.tapped_form(r - planned, self.ice[:, 0])
 
 

@@ -23,7 +23,7 @@ from .pipeline import select_gears
 from .discretize import SampledPLoop
 from .ploop import detailed_margin, sampled_loop
 from . import strategies
-from .simulation import Case, kernel_chunks, simulate, trace_metrics
+from .simulation import Case, batch_metrics, kernel_chunks, simulate
 from .structure import gear_structure
 from .vehicle import Scenario, Vehicle
 
@@ -91,7 +91,7 @@ def _simulate_chunk(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict]) -> li
     """Simulate one chunk of cases and return their metrics (a parallel work item)."""
     vehicle, cases, scenario, models = job
     trace = simulate(vehicle, list(cases), scenario, models)
-    return [trace_metrics(vehicle, scenario, trace, i) for i in range(len(cases))]
+    return batch_metrics(vehicle, scenario, trace)
 
 
 def _analyse_chunk(job: tuple[dict[int, SampledPLoop], tuple[tuple[int, float, float], ...]]) -> list[float]:
@@ -208,8 +208,11 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
                 if progress:
                     progress(len(chunk_metrics))
         loops = {g: sampled_loop(s, ecu.sample_time) for g, s in structures.items()}
-        radii = [r for part in executor.map(_analyse_chunk, [(loops, c) for c in split(triples, executor.workers)])
-                 for r in part]
+        # rows with the same gear, gain and total dead time (tau_ms + tau_act) share one loop
+        distinct = list(dict.fromkeys(triples))
+        radius_of = dict(zip(distinct, (r for part in executor.map(
+            _analyse_chunk, [(loops, c) for c in split(distinct, executor.workers)]) for r in part)))
+        radii = [radius_of[triple] for triple in triples]
     rows = []
     margins = {(g, k): detailed_margin(structures[g], k).delay_margin for g in grid.gears for k in grid.gains}
     names = [f.name for f in fields(LoadChangeMetrics)]

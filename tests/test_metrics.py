@@ -2,7 +2,9 @@ import numpy as np
 import pytest
 
 from ajcli.errors import DesignError
-from ajcli.metrics import is_settling, load_change_metrics, turning_points
+from ajcli.metrics import (FINAL_WINDOW, HALF_DECAY, MIN_DECAY_RATE, NEGLIGIBLE, RESPONSE_LEVEL, SETTLED_HOLD,
+                           SETTLING_BAND, TURN_FRACTION, METRIC_NAMES, LoadChangeMetrics, is_settling, load_change_metrics,
+                           turning_points)
 
 T = np.linspace(0.0, 12.0, 12001)
 START = 0.5
@@ -128,7 +130,7 @@ def test_turning_points_of_a_sampled_cosine():
 
 def test_detrending_equals_the_least_squares_line():
     """The closed-form trend against numpy's polyfit (an SVD least squares) and an exact line."""
-    from ajcli.metrics import _detrended
+    from ajcli.metrics import _detrended_peak
 
     rng = np.random.default_rng(3)
     for n in (2, 9, 1001, 4000):
@@ -136,9 +138,9 @@ def test_detrending_equals_the_least_squares_line():
         y = 3.0 + 1e-3 * k + np.sin(0.05 * k) + 0.1 * rng.standard_normal(n)
         slope, offset = np.polyfit(k, y, 1)
         reference = y - (slope * k + offset)
-        assert np.max(np.abs(_detrended(y) - reference)) <= 1e-12 * np.max(np.abs(y - y.mean()))
+        assert abs(_detrended_peak(y) - np.max(np.abs(reference))) <= 1e-12 * np.max(np.abs(y - y.mean()))
         line = -2.0 + 0.25 * k
-        assert np.max(np.abs(_detrended(line))) <= 1e-12 * np.ptp(line)
+        assert _detrended_peak(line) <= 1e-12 * np.ptp(line)
 
 
 def test_peak_jerk_equals_numpys_gradient():
@@ -151,3 +153,94 @@ def test_peak_jerk_equals_numpys_gradient():
         t = np.unique(rng.uniform(0.0, 3.0, n)) if trial % 3 == 0 else 0.1 + np.arange(n) * (0.001, 0.5)[trial % 2]
         a = rng.standard_normal(t.size).cumsum()
         assert _peak_rate(a, t) == float(np.max(np.abs(np.gradient(a, t))))
+
+
+def _numpy_metrics(t, acceleration, y, start, transition, final, u_em, limit):
+    """The metrics by whole-array numpy operations, as the module docstring defines them: the
+    compiled pass's reference (the verdict's trend and decay fitted by numpy.polyfit)."""
+    window, after = t >= start + transition, t >= start
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(acceleration))):
+        return None
+    transient = y[after]
+    scale = np.max(np.abs(transient - transient[-1]))
+    yw, tw = y[window], t[window]
+    tail = yw[-max(yw.size // 4, 2):]
+    k = np.arange(tail.size)
+    trend = np.polyval(np.polyfit(k, tail, 1), k)
+    settling = yw.size < 9 or np.max(np.abs(tail - trend)) <= NEGLIGIBLE * max(scale, 1e-300)
+    if not settling:
+        turns = turning_points(yw, max(NEGLIGIBLE * scale, TURN_FRACTION * np.ptp(yw[yw.size // 3:])))
+        if turns.size < 5:
+            settling = np.ptp(yw[yw.size // 2:]) < HALF_DECAY * np.ptp(yw[:yw.size // 2])
+        else:
+            swing, times = 0.5 * np.abs(np.diff(yw[turns])), 0.5 * (tw[turns[1:]] + tw[turns[:-1]])
+            if swing.size >= 6:
+                swing, times = swing[swing.size // 2:], times[times.size // 2:]
+            settling = np.polyfit(times, np.log(swing), 1)[0] < -MIN_DECAY_RATE
+    held = limit is not None and np.any(np.abs(u_em[window][-max(window.sum() // 3, 1):]) >= (1 - 1e-9) * limit)
+    if not settling or held:
+        return LoadChangeMetrics(stable=False)
+    ta, a = t[after], acceleration[after]
+    change = final - a[0]
+    jerk, oscillation = float(np.max(np.abs(np.gradient(a, ta)))), float(np.ptp(yw))
+    if change == 0:
+        return LoadChangeMetrics(True, 0.0, 0.0, 0.0, jerk, oscillation, settled=True)
+    size, direction = abs(change), np.sign(change)
+    outside = np.nonzero(np.abs(a - final) > SETTLING_BAND * size)[0]
+    last = outside[-1] + 1 if outside.size else 0
+    entered = ta[last] if last < ta.size and ta[-1] - ta[last] >= SETTLED_HOLD - 1e-12 else None
+    reached = np.nonzero(direction * (a - a[0]) >= RESPONSE_LEVEL * size)[0]
+    return LoadChangeMetrics(True, max(float(np.max(direction * (a - final))) / size, 0.0),
+                             None if entered is None else float(entered - start),
+                             float(ta[reached[0]] - start) if reached.size else None, jerk, oscillation,
+                             settled=entered is not None)
+
+
+@pytest.mark.parametrize("vehicle", ["sedan", "suv"])
+def test_compiled_metrics_equal_the_numpy_formulas_on_simulated_load_changes(vehicle, request):
+    """Every case of a chunk (stable, unstable and saturating P loops, every strategy) of two gears and both
+    scenarios: the metrics of one compiled pass over the chunk equal the numpy formulas' exactly."""
+    from ajcli.simulation import Case, batch_metrics, simulate
+    from ajcli.structure import gear_structure
+
+    v = request.getfixturevalue(vehicle)
+    gears = (v.gears[0], v.gears[-1])
+    models = {g: gear_structure(v, g).three_mass for g in gears}
+    cases = [Case(g, s, tau, v.ecu.actuator_dead_time, gain) for g in gears for s in ("none", "p_feedback",
+             "compensated") for tau in (0.0, 0.0135, 0.06) for gain in (30.0, 400.0)]
+    verdicts = set()
+    for scenario in v.scenarios:
+        trace = simulate(v, cases, scenario, models)
+        for i, m in enumerate(batch_metrics(v, scenario, trace)):
+            expected = _numpy_metrics(trace.t, trace.acceleration[i], trace.y[i], scenario.start,
+                                      float(trace.window_start[i]) - scenario.start,
+                                      float(trace.final_acceleration[i]), trace.u_em[i],
+                                      v.controller.em_torque_limit)
+            assert expected is None or all(getattr(m, k) == getattr(expected, k) for k in METRIC_NAMES), \
+                (scenario.name, cases[i])
+            verdicts.add(expected is None or expected.stable)
+    assert verdicts == {True, False}                  # both verdicts were compared
+
+
+def test_compiled_metrics_equal_the_numpy_formulas_on_synthetic_responses():
+    """Damped, growing, sustained, drifting and saturating responses with noise, with and without final."""
+    rng = np.random.default_rng(11)
+    rows = []
+    for rate in (-3.0, -0.5, -0.01, 0.0, 0.2):
+        for noise in (0.0, 1e-4, 1e-2):
+            g = np.exp(rate * (T - START)) * np.sin(20 * (T - START)) * (T >= START)
+            rows.append((1.0 - np.exp(-np.maximum(T - START, 0) / 0.2) + 0.05 * g + noise * rng.standard_normal(T.size),
+                         g + 1e-3 * T + noise * rng.standard_normal(T.size)))
+    acceleration, y = np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
+    u_em = 50.0 * np.clip(y, -1.0, 1.0)
+    transition = rng.uniform(0.0, 2.0, len(rows))
+    from ajcli.metrics import load_change_metrics_rows
+    for final in (None, rng.uniform(0.9, 1.1, len(rows))):
+        for limit in (None, 40.0):
+            got = load_change_metrics_rows(T, acceleration, y, START, transition, final, u_em, limit)
+            for i, m in enumerate(got):
+                a_final = final[i] if final is not None else float(np.mean(acceleration[i][T >= T[-1] - FINAL_WINDOW]))
+                expected = _numpy_metrics(T, acceleration[i], y[i], START, transition[i], a_final, u_em[i], limit)
+                assert m == expected, i
+                assert m == load_change_metrics(T, acceleration[i], y[i], START, transition[i],
+                                                None if final is None else final[i], u_em[i], limit)
