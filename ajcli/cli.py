@@ -30,7 +30,7 @@ from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
 
 if TYPE_CHECKING:
-    from .executor import Executor
+    from .executor import SharedPool
     from .pipeline import GearControl, GearStructure
 
 __all__ = ["main", "run"]
@@ -376,7 +376,7 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
       ajcli design vehicles/p2-suv-7at-lash.toml --out reports --format json
     """
     from .executor import shared_pool
-    from .pipeline import select_gears
+    from .pipeline import load_compiled_code, select_gears
 
     paths = list(files) or [str(default_vehicle_path())]
     targets = output_folders(out_dir, paths)              # no stem that leaves OUT, no two files in one folder
@@ -385,17 +385,25 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
         select_gears(vehicle, gears)
     jobs = jobs or _jobs()
     with shared_pool(jobs) as executor:                  # one set of workers for every stage and file
+        if jobs > 1 and (robust_samples or any(len(v.scenarios) > 1 for v in vehicles)):
+            # a batch of several scenarios, and the robustness section, start processes anyway
+            # (executor.worth_processes); started before the gear analyses, they analyse the first gear too
+            load_compiled_code()
+            executor.start()
         for path, vehicle, target in zip(paths, vehicles, targets):
             _design_one(path, vehicle, target, formats, gears, template_dir, jobs, robust_samples, executor)
 
 
 def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, ...], gears: tuple[int, ...],
-                template_dir: str | None, jobs: int, robust_samples: int, executor: Executor) -> None:
+                template_dir: str | None, jobs: int, robust_samples: int, executor: SharedPool) -> None:
     """``ajcli design`` of one file into its folder."""
     from .jsonout import dumps
     from .pipeline import design as run_design, select_gears
+    from .uncertainty import import_in_background
 
     chosen = select_gears(vehicle, gears)
+    # the robustness section's sampler loads while the workers analyse the gears (no fork after it)
+    loading = import_in_background() if robust_samples and executor.started else None
     with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
         try:
             result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), executor=executor)
@@ -404,6 +412,8 @@ def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, .
     robustness = None
     if robust_samples:
         from .robust import robust
+        if loading is not None:
+            loading.join()
         robustness = robust(vehicle, robust_samples, gears=chosen, executor=executor, design=result)
     outputs = {}                                   # everything is built before anything is written
     if "json" in formats:
@@ -414,7 +424,7 @@ def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, .
         outputs["results.json"] = dumps(data) + "\n"
     if "html" in formats or "pdf" in formats:
         from .report.build import design_report_html
-        html = design_report_html(result, template_dir, jobs, robustness)
+        html = design_report_html(result, template_dir, jobs, robustness, executor)
         if "html" in formats:
             outputs["report.html"] = html
         if "pdf" in formats:

@@ -198,18 +198,23 @@ def _uniform(t: np.ndarray) -> None:
         raise ValueError("comfort metrics need at least two uniformly spaced samples")
 
 
-def frequency_weighted(t: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
-    """Wd-weighted acceleration of uniformly sampled ``acceleration`` (filter at rest at t[0])."""
-    _uniform(t)
+def frequency_weighted(t: np.ndarray, acceleration: np.ndarray, checked: bool = False) -> np.ndarray:
+    """Wd-weighted acceleration of uniformly sampled ``acceleration`` (filter at rest at t[0]).
+
+    ``checked``: the caller has already checked that ``t`` is uniform (here and below).
+    """
+    if not checked:
+        _uniform(t)
     return _filtered(_sections(), t, acceleration)
 
 
-def running_rms(t: np.ndarray, x: np.ndarray, window: float = MTVV_WINDOW) -> np.ndarray:
+def running_rms(t: np.ndarray, x: np.ndarray, window: float = MTVV_WINDOW, checked: bool = False) -> np.ndarray:
     """sqrt(1/window ∫_{t-window}^{t} x² dt) at each sample from t[0] + window on (trapezoids).
 
     A record shorter than ``window`` gives its r.m.s. over the whole record.
     """
-    _uniform(t)
+    if not checked:
+        _uniform(t)
     dt = float(t[1] - t[0])
     energy = np.concatenate(([0.0], np.cumsum(0.5 * (x[1:] ** 2 + x[:-1] ** 2) * dt)))
     n = int(round(window / dt))
@@ -223,23 +228,31 @@ def vibration_dose_value(t: np.ndarray, x: np.ndarray) -> float:
     return float(np.trapezoid(x ** 4, t) ** 0.25)
 
 
-def low_passed(t: np.ndarray, x: np.ndarray, corner_hz: float = JERK_LOWPASS_HZ) -> np.ndarray:
+def low_passed(t: np.ndarray, x: np.ndarray, corner_hz: float = JERK_LOWPASS_HZ, checked: bool = False
+               ) -> np.ndarray:
     """``x`` through a 2nd-order Butterworth low-pass at ``corner_hz``, at rest at x[0]."""
-    _uniform(t)
+    if not checked:
+        _uniform(t)
     w = 2 * math.pi * corner_hz
     return x[0] + _filtered([([w ** 2], [1.0, math.sqrt(2) * w, w ** 2])], t, x - x[0])
 
 
 def kick(change: np.ndarray, direction: float, retrace: float) -> float:
     """The first peak of ``direction * change`` that falls back by more than ``retrace``; else its maximum."""
-    along = direction * change
+    along = np.ascontiguousarray(direction * change, dtype=float)
+    return float(along[_first_peak(along, float(retrace))])
+
+
+@njit(cache=True)
+def _first_peak(along: np.ndarray, retrace: float) -> int:
+    """Index of :func:`kick`'s peak (compiled: a scan over the samples that stops at the first retrace)."""
     peak = 0
     for i in range(1, along.size):
         if along[i] > along[peak]:
             peak = i
         elif along[peak] - along[i] > retrace:
             break
-    return float(along[peak])
+    return peak
 
 
 def response_delay(t: np.ndarray, change: np.ndarray, size: float, level: float = DELAY_LEVEL) -> float | None:
@@ -248,9 +261,11 @@ def response_delay(t: np.ndarray, change: np.ndarray, size: float, level: float 
     return float(t[reached[0]] - t[0]) if reached.size else None
 
 
-def residual_mtvv(t: np.ndarray, acceleration: np.ndarray, final: float) -> float:
+def residual_mtvv(t: np.ndarray, acceleration: np.ndarray, final: float, checked: bool = False) -> float:
     """MTVV of the Wd-weighted ``acceleration - final`` (the filter at rest at t[0])."""
-    return float(np.max(running_rms(t, frequency_weighted(t, acceleration - final))))
+    if not checked:
+        _uniform(t)
+    return float(np.max(running_rms(t, frequency_weighted(t, acceleration - final, True), checked=True)))
 
 
 def comfort_metrics(t: np.ndarray, acceleration: np.ndarray, start: float, final: float,
@@ -274,16 +289,17 @@ def comfort_metrics(t: np.ndarray, acceleration: np.ndarray, start: float, final
         return ComfortMetrics()
     after = t >= start
     ta, a = t[after], acceleration[after]
+    _uniform(ta)                                   # once per record, not in every filter below
     change = a - a[0]
-    weighted = frequency_weighted(ta, change)
+    weighted = frequency_weighted(ta, change, checked=True)
     duration = float(ta[-1] - ta[0])
     a_w = math.sqrt(float(np.trapezoid(weighted ** 2, ta)) / duration)
     late = t >= (start if transition_end is None else transition_end)
     residual = residual_mtvv(t[late], acceleration[late], final) if np.count_nonzero(late) >= 2 else 0.0
-    jerk = np.gradient(low_passed(ta, a), ta)
+    jerk = np.gradient(low_passed(ta, a, checked=True), ta)
     size = abs(final - a[0])
     direction = 1.0 if final >= a[0] else -1.0
-    return ComfortMetrics(a_w=a_w, mtvv=float(np.max(running_rms(ta, weighted))),
+    return ComfortMetrics(a_w=a_w, mtvv=float(np.max(running_rms(ta, weighted, checked=True))),
                           vdv=vibration_dose_value(ta, weighted), residual_mtvv=residual,
                           peak_jerk_filtered=float(np.max(np.abs(jerk))),
                           kick=kick(change, direction, KICK_RETRACE * size) if size > 0 else 0.0,

@@ -42,7 +42,7 @@ from .errors import AjcliError
 from .interrupts import deferred, worker_init
 
 __all__ = ["Executor", "SchedulerError", "default_jobs", "open_executor", "parallel_map", "parse_scheduler",
-           "shared_pool", "split", "worth_processes", "CONNECT_TIMEOUT", "DASK_EXTRA", "PROCESS_MIN_SECONDS"]
+           "SharedPool", "shared_pool", "split", "worth_processes", "CONNECT_TIMEOUT", "DASK_EXTRA", "PROCESS_MIN_SECONDS"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -287,13 +287,23 @@ def _worker_start(parent: int | None = None) -> None:
     threadpool_limits(limits=1)
 
 
-class _OnDemand(Executor):
+class SharedPool(Executor):
     """Local processes started by the first batch that pays for them, then kept (:func:`shared_pool`)."""
 
     def __init__(self, jobs: int, stack: contextlib.ExitStack):
         self.workers = jobs
         self._stack = stack
         self._processes: Executor | None = None
+
+    @property
+    def started(self) -> bool:
+        """Whether the processes run (after :meth:`start` or a batch that paid for them)."""
+        return self._processes is not None
+
+    def start(self) -> None:
+        """Start the processes now (more than one job), for a caller that knows its batches will pay."""
+        if self._processes is None and self.workers > 1:
+            self._processes = self._stack.enter_context(open_executor(self.workers))
 
     def map(self, func: Callable[[T], R], items: Iterable[T], work: float | None = None) -> Iterator[R]:
         if self._processes is None:
@@ -310,12 +320,12 @@ class _OnDemand(Executor):
             if not worth_processes(work, self.workers):
                 yield from map(func, items)
                 return
-            self._processes = self._stack.enter_context(open_executor(self.workers))
+            self.start()
         yield from self._processes.map(func, items)
 
 
 @contextlib.contextmanager
-def shared_pool(jobs: int | None = None) -> Iterator[Executor]:
+def shared_pool(jobs: int | None = None) -> Iterator[SharedPool]:
     """One executor for several batches in a row, closed (workers stopped) on leaving the block.
 
     Its :meth:`~Executor.map` runs a batch in this process unless it pays for ``jobs``
@@ -325,10 +335,10 @@ def shared_pool(jobs: int | None = None) -> Iterator[Executor]:
     PROCESS_MIN_SECONDS or longer). The first batch that pays starts the processes
     (forked from a process that has loaded what the tasks need) and every later batch
     uses them, whatever its size: the workers start once per command, not once per batch.
-    The results are the same either way.
+    ``start()`` starts them at once. The results are the same either way.
     """
     with contextlib.ExitStack() as stack:
-        yield _OnDemand(jobs or default_jobs(), stack)
+        yield SharedPool(jobs or default_jobs(), stack)
 
 
 def parallel_map(func: Callable[[T], R], items: Iterable[T], jobs: int | None = None,

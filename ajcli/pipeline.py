@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .comfort import ComfortMetrics, comfort_metrics
+from .comfort import ComfortMetrics, comfort_metrics, kick
 from .discretize import spectral_radius
 from .errors import DesignError, design_step
 from .feedback import CompensatedFeedback
@@ -28,7 +28,7 @@ from .vehicle import Scenario, Vehicle
 
 __all__ = ["GearStructure", "GearControl", "GearDesign", "DesignResult", "CompensatedSummary", "design",
            "gear_structure", "gear_control", "compensated_summary", "select_gears",
-           "ecu_header", "linear_verdicts", "bode_frequencies", "scenario_header"]
+           "ecu_header", "linear_verdicts", "bode_frequencies", "scenario_header", "load_compiled_code"]
 
 
 def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ...]:
@@ -260,6 +260,12 @@ def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int,
                                            float(trace.final_acceleration[i]), float(trace.window_start[i]),
                                            m.stable))
     return trace, metrics, comfort
+
+
+def load_compiled_code() -> None:
+    """Load numba's compiler target in this process (about 0.15 s of CPU, what a process's first
+    compiled call costs): called before forking workers, they share it instead of each loading it."""
+    kick(np.zeros(1), 1.0, 0.0)
 
 
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,

@@ -16,7 +16,9 @@ the same seed, sample count and table give the same draws on every machine.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
+import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -28,7 +30,7 @@ if TYPE_CHECKING:        # numpy is imported where draws are made: reading a fil
 
 __all__ = ["Uncertainty", "Parameter", "Draws", "DEFAULT_UNCERTAINTY", "GROUP_DEFAULTS", "SAMPLINGS",
            "DISTRIBUTIONS", "MIN_FACTOR", "MEMBERS", "read_uncertainty", "parameters", "draw", "perturbed",
-           "unit_draws"]
+           "unit_draws", "import_in_background"]
 
 SAMPLINGS = ("sobol", "lhs")
 DISTRIBUTIONS = ("uniform", "normal")
@@ -206,6 +208,20 @@ class Draws:
 
     def truncated_by_parameter(self) -> dict[str, int]:
         return {p.name: int(n) for p, n in zip(self.parameters, self.truncated.sum(axis=0)) if n}
+
+
+def import_in_background() -> threading.Thread:
+    """Start importing what :func:`draw` needs (scipy.stats: about 0.3 s of CPU) in a daemon thread.
+
+    For a caller that draws later and meanwhile waits for other processes (``ajcli design``
+    while its workers analyse the gears): the import then costs no wall time. :func:`draw`
+    imports the same modules and waits for the thread if it is not done. Join the thread
+    before forking a process.
+    """
+    thread = threading.Thread(target=importlib.import_module, args=("scipy.stats",), daemon=True,
+                              name="ajcli-import-scipy.stats")
+    thread.start()
+    return thread
 
 
 def unit_draws(dimensions: int, samples: int, sampling: str, seed: int) -> np.ndarray:

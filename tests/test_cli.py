@@ -154,6 +154,28 @@ def test_design_with_file(run, tmp_path):
     assert (tmp_path / "p2-suv-7at-lash" / "results.json").is_file()
 
 
+def test_design_starts_one_pool_for_every_stage_and_file_with_the_bytes_of_one_process(run, tmp_path, monkeypatch):
+    """Two files, each with gear analyses, scenarios and a robustness section: one set of workers."""
+    import ajcli.executor
+
+    pools = []
+    real = ajcli.executor.ProcessPoolExecutor
+
+    def counted(*args, **kwargs):
+        pools.append(kwargs.get("max_workers"))
+        return real(*args, **kwargs)
+
+    args = ["design", SEDAN, SUV, "--gear", "1", "--robust-samples", "2", "--format", "json"]
+    assert run(*args, "--out", tmp_path / "one", "--jobs", 1).exit_code == 0 and pools == []
+    monkeypatch.setattr(ajcli.executor, "ProcessPoolExecutor", counted)
+    result = run(*args, "--out", tmp_path / "two", "--jobs", 2)
+    assert result.exit_code == 0, result.output
+    assert pools == [2]
+    for stem in (SEDAN.stem, SUV.stem):
+        assert (tmp_path / "two" / stem / "results.json").read_bytes() == \
+            (tmp_path / "one" / stem / "results.json").read_bytes()
+
+
 def test_design_bad_second_file_writes_nothing(run, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(edited(SEDAN.read_text(), "sample_time = 0.001", "sample_time = -0.001"))

@@ -129,6 +129,24 @@ def test_unstable_or_non_finite_gives_no_figures():
 def test_non_uniform_samples_are_refused():
     with pytest.raises(ValueError, match="uniformly"):
         frequency_weighted(np.array([0.0, 0.1, 0.3]), np.zeros(3))
+    with pytest.raises(ValueError, match="uniformly"):                # checked once there, before any filter
+        comfort_metrics(np.array([0.0, 0.1, 0.3, 0.4]), np.zeros(4), 0.0, 1.0)
+
+
+def test_the_compiled_kick_equals_its_definition():
+    """The kick's scan is compiled; its definition in numpy (the largest value before the first sample
+    that falls more than ``retrace`` below the maximum so far) gives the same value."""
+    def definition(along, retrace):
+        drops = np.flatnonzero(np.maximum.accumulate(along)[:-1] - along[1:] > retrace)
+        return float(along[:drops[0] + 1 if drops.size else along.size].max())
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 50, 3000):
+        x = np.cumsum(rng.standard_normal(n))
+        for direction in (1.0, -1.0):
+            for retrace in (0.0, 0.5, 5.0, math.inf):
+                assert kick(x, direction, retrace) == definition(direction * x, retrace)
+    assert kick(np.arange(5.0), 1.0, 0.1) == 4.0 and kick(np.array([0.0, 2.0, 1.0, 3.0]), 1.0, 0.5) == 2.0
 
 
 def test_residual_mtvv_of_a_decaying_sine_after_settling_is_its_weighted_rms_bound():

@@ -75,7 +75,12 @@ def test_a_shared_pool_starts_its_workers_once_for_every_later_batch():
         assert len(set(first[1:]) | set(later)) <= 2                             # the same two workers
         assert list(ex.map(slow_first, range(6))) == list(range(6))             # order kept
     with shared_pool(1) as ex:
+        ex.start()                                                              # one job: nothing to start
+        assert not ex.started
         assert set(ex.map(sleep_and_pid, [0.2 * PROCESS_MIN_SECONDS] * 3, work=100.0)) == {here}
+    with shared_pool(2) as ex:
+        ex.start()
+        assert ex.started and here not in {p for _, p in ex.map(square_and_pid, range(2), work=0.0)}
 
 
 def test_map_streams_with_a_bounded_window():

@@ -100,6 +100,19 @@ def test_uniform_draws_stay_in_their_band_and_are_reproducible(coupe):
     assert all(sorted(np.floor(lhs[:, j] * 10).astype(int)) == list(range(10)) for j in range(3))
 
 
+def test_the_sampler_can_load_in_the_background():
+    """``ajcli design`` imports scipy.stats in a thread while its workers run; a fresh process shows the
+    thread does the import (ajcli.uncertainty itself does not) and that draws work after it."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom ajcli.uncertainty import import_in_background\n"
+            "before = 'scipy.stats' in sys.modules\nthread = import_in_background()\nthread.join()\n"
+            "print(before, thread.daemon, 'scipy.stats' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "True", "True"]
+
+
 def test_normal_draws_are_truncated_at_the_physical_bound_and_counted():
     v = parse_vehicle(coupe_with(*ONLY, "distribution = \"normal\"", "inertia_em = 0.9",
                                  "measurement_dead_time = 0.01"), "wide.toml")

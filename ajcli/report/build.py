@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..executor import Executor
 from ..pipeline import DesignResult
 from ..robust import RobustResult
 from ..sweeps import SweepResult
@@ -14,12 +15,14 @@ __all__ = ["design_report_html", "sweep_report_html", "robust_report_html"]
 
 
 def design_report_html(result: DesignResult, template_dir: str | Path | None = None,
-                       jobs: int | None = None, robustness: RobustResult | None = None) -> str:
+                       jobs: int | None = None, robustness: RobustResult | None = None,
+                       executor: Executor | None = None) -> str:
     """The self-contained HTML report of a design (CSS inlined, plots as inline SVG).
 
-    ``robustness`` (a Monte Carlo of the same vehicle) adds the robustness section.
+    ``robustness`` (a Monte Carlo of the same vehicle) adds the robustness section; the
+    gears' plots are drawn over ``jobs`` processes, or on ``executor`` (a command's shared pool).
     """
-    view = design_view(result, jobs)
+    view = design_view(result, jobs, executor)
     if robustness is not None:
         from .robust_view import robustness_section
         view["robustness"] = robustness_section(robustness)

@@ -16,7 +16,7 @@ from markupsafe import Markup
 from .. import __version__
 from .. import strategies as registry
 from ..comfort import COMFORT_DEFINITIONS, JERK_LOWPASS_HZ, ComfortMetrics
-from ..executor import parallel_map
+from ..executor import Executor, parallel_map
 from ..metrics import METRIC_DEFINITIONS, METRIC_NAMES, LoadChangeMetrics
 from ..pipeline import DesignResult, GearDesign
 from ..ploop import SampledVerdict
@@ -477,14 +477,17 @@ def _thresholds(v: Vehicle) -> list[list[dict]]:
             for name, label, unit, scale in CRITERIA]
 
 
-def design_view(result: DesignResult, jobs: int | None = None) -> dict:
-    """Everything ``report.html.j2`` shows, as strings; the gears' plots drawn over ``jobs`` processes."""
+def design_view(result: DesignResult, jobs: int | None = None, executor: Executor | None = None) -> dict:
+    """Everything ``report.html.j2`` shows, as strings; the gears' plots drawn over ``jobs`` processes
+    (or on ``executor``)."""
     v = result.vehicle
     e = v.ecu
     notes = _Notes()
     summary = _summary(result, notes)
     ratings = _ratings_table(result, notes)
-    gears = list(parallel_map(_gear_view_job, [(result, i) for i in range(len(result.gears))], jobs))
+    tasks = [(result, i) for i in range(len(result.gears))]
+    gears = list(executor.map(_gear_view_job, tasks) if executor is not None
+                 else parallel_map(_gear_view_job, tasks, jobs))
     toc = [("recommendation", "Recommendation per gear"), ("overview", "Overview across gears"),
            ("margins", "Margins and gains per gear"), ("ratings", "Ratings per gear and scenario"),
            ("strategies", "Strategies and thresholds")]
