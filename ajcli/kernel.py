@@ -28,6 +28,26 @@ with ``u[j < 0] = 0`` and ``u_ice[j < 0] = u_ice[0]``. P feedback (no state,
 Dy = 1, rho = r), the dead-time compensated feedback (observer and running
 window, 8 states, taps on its own command history and the ICE torque) and no EM
 torque (G = 0) are of this form (:class:`TappedController`).
+
+Per-lane plants. The lanes of a group may each have their own plant (the Monte
+Carlo samples of robust.py, simulation.simulate_plants): their own matrix
+exponentials for their own sub-step lengths, inertias, ratios, stiffness,
+damping, total ratio, EM torque limit, coupling-law values and road load, laid
+out with the lanes innermost ((steps, 3, 15, 15, lanes) etc.) so that the lane
+loops stay vectorised; measured against a plant index with contiguous lane
+segments sharing matrices, the e^{Ah} x product costs 40-47 ns per lane at 8-128
+lanes against 160 ns for segments of 2 lanes (a sample's cases of one gear), and
+30 ns when every lane shares one matrix. Whether the plant is shared or per lane
+is in the arrays' types (``_lane``, ``_exp_times``, ``_add_times``), so numba
+compiles one loop per layout and the shared one, which a sweep runs, is the
+loop it was. A lane's arithmetic is the same in both layouts, so its results are
+bit for bit those of its plant run alone. What a group's lanes must share: the
+number of sub-steps and samples, the sample times, the EM's place in the chain,
+the controller's state count, the coupling with the recorded lash (or none), and
+the law structure: which couplings are nonlinear, have a table, a lash and
+friction (the laws branch on it outside the lane loops; a group that mixes them
+is a ValueError). Tables may have different lengths per lane (zero-padded to the
+longest, ``table_size`` per lane).
 """
 
 from __future__ import annotations
@@ -36,7 +56,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 __all__ = ["TappedController", "ChainLaws", "GroupInputs", "GroupOutputs", "run_group", "U_TAPS", "ICE_TAPS",
            "ENERGY_TERMS", "EVENT_CAPACITY"]
@@ -47,6 +68,7 @@ U_TAPS, ICE_TAPS = 2, 3
 #: How every function of the kernel is compiled: cached machine code, numpy's division semantics,
 #: and fused multiply-adds allowed (the module docstring says why).
 _COMPILE = dict(cache=True, error_model="numpy", fastmath={"contract"})
+_OVERLOAD = {k: v for k, v in _COMPILE.items() if k != "cache"}     # the layout helpers compile into their callers
 #: Energy balance terms accumulated per case (J), in this order.
 ENERGY_TERMS = ("work_ice", "work_em", "damping", "road", "friction")
 #: Lash contact events each lane holds at first; a lane with more makes :func:`run_group` run
@@ -135,6 +157,10 @@ class ChainLaws:
     (width of the rounded corners; lash 0: none). ``road`` = [rolling coefficient
     m g f_r cos(grade), climbing m g sin(grade), drag rho/2 c_w A, standstill speed,
     wheel radius].
+
+    Per-lane laws (a group of several plants, :class:`GroupInputs`): every field
+    with a leading lane axis, tables (lanes, 7, longest table) zero-padded; use
+    :meth:`stack`.
     """
 
     nonlinear: np.ndarray
@@ -149,17 +175,43 @@ class ChainLaws:
     rounding: np.ndarray
     road: np.ndarray
 
+    @property
+    def per_lane(self) -> bool:
+        return self.road.ndim == 2
+
+    @staticmethod
+    def stack(laws: list[ChainLaws]) -> ChainLaws:
+        """One lane per entry of ``laws`` (each of one plant), tables zero-padded to the longest."""
+        knots = max(law.table_twist.shape[-1] for law in laws)
+
+        def table(name):
+            out = np.zeros((len(laws), N_TWIST, knots))
+            for i, law in enumerate(laws):
+                value = getattr(law, name)
+                out[i, :, :value.shape[-1]] = value
+            return out
+
+        fields = {f: np.stack([getattr(law, f) for law in laws]) for f in ChainLaws.__dataclass_fields__
+                  if f not in ("table_twist", "table_torque")}
+        return ChainLaws(**fields, table_twist=table("table_twist"), table_torque=table("table_torque"))
+
 
 @dataclass(frozen=True)
 class GroupInputs:
     """Everything :func:`run_group` reads for one group of cases (lanes = cases of the group).
 
-    ``propagators`` (steps, 3, 15, 15): e^{A h}, h phi1(A h), h phi2(A h) of each
-    sub-step, ``step_lengths`` (steps,) their h; ``after_switch``/``record`` (lanes, steps); ``n_ms``, ``n_act`` whole
+    The plant: ``propagators`` (steps, 3, 15, 15): e^{A h}, h phi1(A h), h phi2(A h)
+    of each sub-step, ``step_lengths`` (steps,) their h; chain parameters
+    ``inertias`` (8), ``ratios``, ``stiffness``, ``damping`` (7), ``total_ratio``,
+    ``em_limit``, and ``laws``, shared by every lane (the cases of one gear and
+    sub-step schedule of one vehicle). Or each lane its own plant: the same fields
+    with a leading lane axis ((lanes, steps, 3, 15, 15), (lanes, steps), (lanes, 8),
+    (lanes,), a per-lane :class:`ChainLaws`), with the same number of sub-steps and
+    the same law structure (module docstring, "Per-lane plants").
+
+    Per case: ``after_switch``/``record`` (lanes, steps); ``n_ms``, ``n_act`` whole
     samples of the dead times and ``fractional_act`` whether tau_act has a fraction;
-    chain parameters of the group's gear: ``inertias`` (8), ``ratios``,
-    ``stiffness``, ``damping`` (7), ``total_ratio``, ``em_index``; ``u_ice``
-    (lanes, samples); ``x0`` (lanes, 15); ``em_limit``.
+    ``u_ice`` (lanes, samples); ``x0`` (lanes, 15); ``em_index`` is common.
 
     The lash's contact events (reversal.LashRecorder) are recorded on coupling
     ``lash_coupling`` (-1: none), with each lane's own sub-step lengths
@@ -178,17 +230,22 @@ class GroupInputs:
     ratios: np.ndarray
     stiffness: np.ndarray
     damping: np.ndarray
-    total_ratio: float
+    total_ratio: float | np.ndarray
     em_index: int
     u_ice: np.ndarray
     x0: np.ndarray
-    em_limit: float
+    em_limit: float | np.ndarray
     laws: ChainLaws
     controller: TappedController
     lash_coupling: int = -1
     sample_times: np.ndarray | None = None
     lane_steps: np.ndarray | None = None
     step_starts: np.ndarray | None = None
+
+    @property
+    def per_lane(self) -> bool:
+        """Whether each lane has its own plant (propagators with a lane axis)."""
+        return self.propagators.ndim == 5
 
 
 @dataclass(frozen=True)
@@ -231,9 +288,46 @@ def run_group(g: GroupInputs, track_energy: bool = False, event_capacity: int | 
         capacity = int(result.event_count.max())
 
 
+def _plant_field(value, lanes: int, shared_ndim: int, per_lane: bool) -> np.ndarray:
+    """A plant field as the kernel reads it: shared as it is (contiguous floats), per lane with the lanes
+    innermost (..., lanes)."""
+    a = np.asarray(value, dtype=float)
+    if not per_lane:
+        return np.ascontiguousarray(a.reshape(a.shape if shared_ndim else (1,)))
+    if a.ndim != shared_ndim + 1 or a.shape[0] != lanes:
+        raise ValueError(f"a per-lane plant field of shape {a.shape} for {lanes} lanes")
+    a = a.reshape((lanes,) + (a.shape[1:] if shared_ndim else (1,)))
+    return np.ascontiguousarray(a.transpose(tuple(range(1, a.ndim)) + (0,)))
+
+
+def _law_arrays(laws: ChainLaws, lanes: int, per_lane: bool) -> tuple:
+    """The laws in the kernel's layout: the group's structure per coupling (4, 7: nonlinear, table, lash,
+    friction), the values shared (7,) or lanes innermost (7, lanes), tables (7, knots) or (7, lanes, knots).
+    ValueError if the lanes' structures differ or the laws' layout is not the group's."""
+    if laws.per_lane != per_lane:
+        raise ValueError("per-lane laws go with per-lane propagators, shared laws with shared ones")
+    flags = np.stack([np.asarray(laws.nonlinear, dtype=bool), np.asarray(laws.table_size) > 0,
+                      np.asarray(laws.half_lash) > 0.0, np.asarray(laws.hysteresis) > 0.0])
+    if per_lane:                     # (4, lanes, 7)
+        for row, what in zip(flags, ("nonlinear couplings", "tables", "lash", "friction")):
+            if (row != row[0]).any():
+                raise ValueError(f"the lanes of a kernel group differ in their {what}: one group, one law structure")
+        structure = np.ascontiguousarray(flags[:, 0])
+        size = np.ascontiguousarray(np.asarray(laws.table_size, dtype=np.int64).T)
+        twist = np.ascontiguousarray(np.swapaxes(laws.table_twist, 0, 1), dtype=float)
+        torque = np.ascontiguousarray(np.swapaxes(laws.table_torque, 0, 1), dtype=float)
+    else:
+        structure, size = flags, np.ascontiguousarray(laws.table_size, dtype=np.int64)
+        twist, torque = np.ascontiguousarray(laws.table_twist, float), np.ascontiguousarray(laws.table_torque, float)
+    values = (laws.law_stiffness, laws.law_damping, size, twist, torque, laws.hysteresis, laws.stick_stiffness,
+              laws.half_lash, laws.rounding, laws.road)
+    return (structure,) + tuple(v if v is size or v is twist or v is torque else _plant_field(v, lanes, 1, per_lane)
+                                for v in values)
+
+
 def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupOutputs:
     lanes, samples = g.u_ice.shape
-    c, laws = g.controller, g.laws
+    c = g.controller
     lash = g.lash_coupling >= 0
     out = np.empty((7 if lash else 5, lanes, samples))
     x = np.ascontiguousarray(g.x0.T)
@@ -247,12 +341,17 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
         events = np.empty((2, lanes, 1)), np.zeros((lanes, 1), np.bool_)
     count = np.zeros(lanes, np.int64)
     t = np.ascontiguousarray
-    _loop(t(g.propagators), g.step_lengths, t(g.after_switch.T), t(g.record.T), g.n_ms.astype(np.int64),
-          g.n_act.astype(np.int64), g.fractional_act.astype(np.bool_),
-          g.inertias, g.ratios, g.stiffness, g.damping, float(g.total_ratio), int(g.em_index),
-          laws.nonlinear, laws.law_stiffness, laws.law_damping, laws.table_size, laws.table_twist,
-          laws.table_torque, laws.hysteresis, laws.stick_stiffness, laws.half_lash, laws.rounding, laws.road,
-          t(g.u_ice), float(g.em_limit),
+    per = g.per_lane
+
+    def plant(value, shared_ndim):
+        return _plant_field(value, lanes, shared_ndim, per)
+
+    # shared: matrices (steps, 3, 15, 15) and parameters as they are; per lane: lanes innermost
+    _loop(plant(g.propagators, 4), plant(g.step_lengths, 1), t(g.after_switch.T), t(g.record.T),
+          g.n_ms.astype(np.int64), g.n_act.astype(np.int64), g.fractional_act.astype(np.bool_),
+          plant(g.inertias, 1), plant(g.ratios, 1), plant(g.stiffness, 1), plant(g.damping, 1),
+          plant(g.total_ratio, 0), int(g.em_index), *_law_arrays(g.laws, lanes, per), t(g.u_ice),
+          plant(g.em_limit, 0),
           t(c.gain), t(c.reference), t(c.dy), t(c.limit), t(np.transpose(c.a, (1, 2, 0))), t(c.by.T), t(c.bu.T),
           t(c.c.T), t(c.q0.T), t(c.u_lags.T.astype(np.int64)), t(np.transpose(c.u_taps, (1, 2, 0))),
           t(c.ice_lags.T.astype(np.int64)), t(np.transpose(c.ice_taps, (1, 2, 0))),
@@ -269,6 +368,81 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
 #: Beyond this |argument| numpy's tanh is exactly +-1 and logaddexp(0, v) exactly max(v, 0) (or e^v,
 #: whose log1p is itself) in double precision: the branches below skip the transcendentals there.
 _SATURATED = 40.0
+
+
+# ---------------------------------------------------------------- the two plant layouts
+# A group's plant is shared by every lane (the sweep: scalars and matrices broadcast to the lanes) or
+# each lane's own (several plants: the same fields with the lanes innermost). The layout is in the
+# arrays' types, so numba compiles one _loop per layout and neither branches on it: a row of a
+# parameter (``p[k]``) is a scalar when shared, a vector over lanes when per lane, and
+# ``_lane(row, lane)`` takes the lane's value of it.
+def _lane(value, lane):
+    """``value`` (shared: a scalar) or ``value[lane]`` (per lane: a vector over lanes)."""
+
+
+def _table_row(table, lane):
+    """A coupling's table: ``table`` (shared: (knots,)) or ``table[lane]`` (per lane: (lanes, knots))."""
+
+
+def _exp_times(e, x, out):
+    """out = e^{Ah} x; the sum over m in registers (a fixed 15 terms, unrolled), lanes vectorised."""
+
+
+def _add_times(p, cols, f, out, i):
+    """out[i] += sum over the active speed rows m (ascending) of p[i, 7 + m] f[m]."""
+
+
+@overload(_lane)
+def _lane_layout(value, lane):
+    if isinstance(value, types.Array):
+        return lambda value, lane: value[lane]
+    return lambda value, lane: value
+
+
+@overload(_table_row)
+def _table_row_layout(table, lane):
+    if table.ndim == 2:
+        return lambda table, lane: table[lane]
+    return lambda table, lane: table
+
+
+@overload(_exp_times, jit_options=_OVERLOAD, inline="always")
+def _exp_times_layout(e, x, out):
+    if e.ndim == 2:
+        def shared(e, x, out):
+            for i in range(N_STATE):
+                for lane in range(x.shape[1]):
+                    v = 0.0
+                    for m in range(N_STATE):
+                        v += e[i, m] * x[m, lane]
+                    out[i, lane] = v
+        return shared
+
+    def own(e, x, out):
+        for i in range(N_STATE):
+            for lane in range(x.shape[1]):
+                v = 0.0
+                for m in range(N_STATE):
+                    v += e[i, m, lane] * x[m, lane]
+                out[i, lane] = v
+    return own
+
+
+@overload(_add_times, jit_options=_OVERLOAD, inline="always")
+def _add_times_layout(p, cols, f, out, i):
+    if p.ndim == 2:
+        def shared(p, cols, f, out, i):
+            for m in cols:
+                b_im = p[i, N_TWIST + m]
+                for lane in range(f.shape[1]):
+                    out[i, lane] += b_im * f[m, lane]
+        return shared
+
+    def own(p, cols, f, out, i):
+        for m in cols:
+            for lane in range(f.shape[1]):
+                out[i, lane] += p[i, N_TWIST + m, lane] * f[m, lane]
+    return own
 
 
 @njit(**_COMPILE, inline="always")
@@ -308,12 +482,13 @@ def _contact(delta: float, half: float, width: float) -> float:
     return 0.5 * (1.0 + _tanh(0.5 * gap))
 
 
-# The laws take their coupling's parameters as scalars and its table as 1-D rows, fetched once
-# outside the loops over lanes: indexing the per-coupling arrays inside them cost ~40x more.
+# The laws take their coupling's parameters as scalars and its table as 1-D rows, fetched outside the
+# loops over lanes where they are shared (indexing the per-coupling arrays inside them cost ~40x more),
+# and branch on the group's law structure (the same in every lane).
 @njit(**_COMPILE, inline="always")
-def _spring(e: float, stiffness: float, n: int, tx: np.ndarray, ty: np.ndarray) -> float:
+def _spring(e: float, stiffness: float, tabled: bool, n: int, tx: np.ndarray, ty: np.ndarray) -> float:
     """S(e): the piecewise-linear characteristic (``n`` knots, outer segments extended) or the nominal spring."""
-    if n == 0:
+    if not tabled:
         return stiffness * e
     if e < tx[0]:
         return ty[0] + (e - tx[0]) * (ty[1] - ty[0]) / (tx[1] - tx[0])
@@ -330,21 +505,23 @@ def _spring(e: float, stiffness: float, n: int, tx: np.ndarray, ty: np.ndarray) 
 
 @njit(**_COMPILE, inline="always")
 def _law_torque(delta: float, rate: float, friction: float, stiffness: float, damping: float, n: int,
-                tx: np.ndarray, ty: np.ndarray, hysteresis: float, half: float, width: float) -> float:
+                tx: np.ndarray, ty: np.ndarray, half: float, width: float, tabled: bool, lashed: bool,
+                rubbing: bool) -> float:
     """Torque of a coupling's law: S(e) + g (d rate + F) (couplings.py)."""
-    if half <= 0.0:
-        torque = _spring(delta, stiffness, n, tx, ty) + damping * rate
-        return torque + friction if hysteresis > 0.0 else torque
+    if not lashed:
+        torque = _spring(delta, stiffness, tabled, n, tx, ty) + damping * rate
+        return torque + friction if rubbing else torque
     g = _contact(delta, half, width)
-    torque = _spring(_lash_twist(delta, half, width), stiffness, n, tx, ty) + damping * g * rate
-    return torque + g * friction if hysteresis > 0.0 else torque
+    torque = _spring(_lash_twist(delta, half, width), stiffness, tabled, n, tx, ty) + damping * g * rate
+    return torque + g * friction if rubbing else torque
 
 
 @njit(**_COMPILE, inline="always")
-def _coupling_torque(delta, rate, friction, k, law_k, law_d, size, tx, ty, hysteresis, half, width):
-    """_law_torque of coupling k (for use outside the loops over lanes)."""
-    return _law_torque(delta, rate, friction, law_k[k], law_d[k], size[k], tx[k], ty[k], hysteresis[k], half[k],
-                       width[k])
+def _coupling_torque(delta, rate, friction, k, lane, structure, law_k, law_d, size, tx, ty, half, width):
+    """_law_torque of coupling k in ``lane`` (for use outside the hot loops)."""
+    return _law_torque(delta, rate, friction, _lane(law_k[k], lane), _lane(law_d[k], lane), _lane(size[k], lane),
+                       _table_row(tx[k], lane), _table_row(ty[k], lane), _lane(half[k], lane),
+                       _lane(width[k], lane), structure[1, k], structure[2, k], structure[3, k])
 
 
 @njit(**_COMPILE, inline="always")
@@ -356,8 +533,14 @@ def _road_torque(omega: float, road0: float, road1: float, road2: float, road3: 
 
 
 @njit(**_COMPILE, inline="always")
-def _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, nonlinear, law_k, law_d, size,
-                      tx, ty, hysteresis, half, width, road):
+def _lane_road(omega, road, lane):
+    return _road_torque(omega, _lane(road[0], lane), _lane(road[1], lane), _lane(road[2], lane),
+                        _lane(road[3], lane), _lane(road[4], lane))
+
+
+@njit(**_COMPILE, inline="always")
+def _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, structure, law_k, law_d, size,
+                      tx, ty, half, width, road):
     """What the nonlinear parts add to the speed rows of A x (8, lanes): laws and road load."""
     lanes = x.shape[1]
     r0, r1, r2, r3, r4, j_last = road[0], road[1], road[2], road[3], road[4], inertias[7]
@@ -365,59 +548,65 @@ def _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, no
         for lane in range(lanes):
             out[i, lane] = 0.0
     for lane in range(lanes):
-        out[7, lane] = -_road_torque(x[14, lane], r0, r1, r2, r3, r4) / j_last
+        out[7, lane] = -_road_torque(x[14, lane], _lane(r0, lane), _lane(r1, lane), _lane(r2, lane),
+                                     _lane(r3, lane), _lane(r4, lane)) / _lane(j_last, lane)
     for k in range(N_TWIST):
-        if not nonlinear[k]:
+        if not structure[0, k]:
             continue
-        c, d, n, txk, tyk, hy, hk, wk = law_k[k], law_d[k], size[k], tx[k], ty[k], hysteresis[k], half[k], width[k]
+        c, d, n, txk, tyk, hk, wk = law_k[k], law_d[k], size[k], tx[k], ty[k], half[k], width[k]
+        tabled, lashed, rubbing = structure[1, k], structure[2, k], structure[3, k]
         ratio, c_nominal, d_nominal, j_in, j_out = ratios[k], stiffness[k], damping[k], inertias[k], inertias[k + 1]
         for lane in range(lanes):
             delta = x[k, lane]
-            rate = x[N_TWIST + k, lane] / ratio - x[N_TWIST + k + 1, lane]
-            extra = (_law_torque(delta, rate, friction[k, lane], c, d, n, txk, tyk, hy, hk, wk)
-                     - (c_nominal * delta + d_nominal * rate))
-            out[k, lane] -= extra / (ratio * j_in)
-            out[k + 1, lane] += extra / j_out
+            r = _lane(ratio, lane)
+            rate = x[N_TWIST + k, lane] / r - x[N_TWIST + k + 1, lane]
+            extra = (_law_torque(delta, rate, friction[k, lane], _lane(c, lane), _lane(d, lane), _lane(n, lane),
+                                 _table_row(txk, lane), _table_row(tyk, lane), _lane(hk, lane), _lane(wk, lane),
+                                 tabled, lashed, rubbing)
+                     - (_lane(c_nominal, lane) * delta + _lane(d_nominal, lane) * rate))
+            out[k, lane] -= extra / (r * _lane(j_in, lane))
+            out[k + 1, lane] += extra / _lane(j_out, lane)
 
 
 @njit(**_COMPILE, inline="always")
-def _forces(x, friction, out, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, nonlinear, law_k,
-            law_d, size, tx, ty, hysteresis, half, width, road):
+def _forces(x, friction, out, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, structure, law_k,
+            law_d, size, tx, ty, half, width, road):
     """B u + the nonlinear parts, on the speed rows (8, lanes): the explicit part of an ETD2 stage."""
-    _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, nonlinear, law_k, law_d, size, tx, ty,
-                      hysteresis, half, width, road)
+    _nonlinear_speeds(x, friction, out, inertias, ratios, stiffness, damping, structure, law_k, law_d, size, tx, ty,
+                      half, width, road)
     for lane in range(x.shape[1]):
         out[0, lane] += bu_ice[lane]
         out[em_index, lane] += bu_em[lane]
 
 
 @njit(**_COMPILE)
-def _powers(x, u_ice, u_em, acc, sign, inertias, ratios, damping, em_index, law_d, half, width, road):
+def _powers(x, u_ice, u_em, acc, sign, ratios, damping, em_index, law_d, half, width, road):
     """Add ``sign`` x (ICE power, EM power, damping power, road power) at state x to acc (4, lanes)."""
     lanes = x.shape[1]
-    r0, r1, r2, r3, r4 = road[0], road[1], road[2], road[3], road[4]
     for lane in range(lanes):
         acc[0, lane] += sign * u_ice[lane] * x[N_TWIST, lane]
         acc[1, lane] += sign * u_em[lane] * x[N_TWIST + em_index, lane]
         power = 0.0
         for k in range(N_TWIST):
-            rate = x[N_TWIST + k, lane] / ratios[k] - x[N_TWIST + k + 1, lane]
-            if half[k] > 0.0:
-                p = law_d[k] * rate ** 2 * _contact(x[k, lane], half[k], width[k])
+            rate = x[N_TWIST + k, lane] / _lane(ratios[k], lane) - x[N_TWIST + k + 1, lane]
+            hk = _lane(half[k], lane)
+            if hk > 0.0:
+                p = _lane(law_d[k], lane) * rate ** 2 * _contact(x[k, lane], hk, _lane(width[k], lane))
             else:
-                p = damping[k] * rate ** 2
+                p = _lane(damping[k], lane) * rate ** 2
             power += p
         acc[2, lane] += sign * power
-        acc[3, lane] += sign * _road_torque(x[14, lane], r0, r1, r2, r3, r4) * x[14, lane]
+        acc[3, lane] += sign * _lane_road(x[14, lane], road, lane) * x[14, lane]
 
 
 @njit(**_COMPILE, inline="always")
 def _contacts(x0, x1, k, half, ratios, t_k, starts, widths, events, made, count):
     """reversal.LashRecorder.step: the edge crossings of coupling k over one step, interpolated."""
     capacity = made.shape[1]
+    hk, ratio = half[k], ratios[k]
     for lane in range(x0.shape[1]):
-        s0 = abs(x0[k, lane]) - half
-        s1 = abs(x1[k, lane]) - half
+        s0 = abs(x0[k, lane]) - _lane(hk, lane)
+        s1 = abs(x1[k, lane]) - _lane(hk, lane)
         if (s0 > 0) == (s1 > 0):
             continue
         n = count[lane]
@@ -425,17 +614,18 @@ def _contacts(x0, x1, k, half, ratios, t_k, starts, widths, events, made, count)
         if n >= capacity:              # counted, not stored: run_group runs the group again
             continue
         f = s0 / (s0 - s1)
-        r0 = x0[N_TWIST + k, lane] / ratios[k] - x0[N_TWIST + k + 1, lane]
-        r1 = x1[N_TWIST + k, lane] / ratios[k] - x1[N_TWIST + k + 1, lane]
+        r = _lane(ratio, lane)
+        r0 = x0[N_TWIST + k, lane] / r - x0[N_TWIST + k + 1, lane]
+        r1 = x1[N_TWIST + k, lane] / r - x1[N_TWIST + k + 1, lane]
         events[0, lane, n] = (t_k + starts[lane]) + f * widths[lane]
         events[1, lane, n] = r0 + f * (r1 - r0)
         made[lane, n] = s1 > 0
 
 
 @njit(**_COMPILE)
-def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, ratios, stiffness, damping,
-          total_ratio, em_index, nonlinear, law_k, law_d, size, tx, ty, hysteresis, stick, half, width, road,
-          u_ice, em_limit, cgain, cref, cdy, climit, ca, cby, cbu, cc, q, u_lags, u_taps, ice_lags, ice_taps,
+def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, ratios,
+          stiffness, damping, total_ratio, em_index, structure, law_k, law_d, size, tx, ty, hysteresis, stick, half,
+          width, road, u_ice, em_limit, cgain, cref, cdy, climit, ca, cby, cbu, cc, q, u_lags, u_taps, ice_lags, ice_taps,
           x, friction, out, track_energy, energy, lash_k, times, starts, widths, events, made, count):
     lanes, samples = u_ice.shape
     steps = mats.shape[0]
@@ -444,7 +634,7 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
     u_own = np.zeros((lanes, samples))
     y0 = np.empty(lanes)
     for lane in range(lanes):
-        y0[lane] = x[N_TWIST + em_index, lane] / total_ratio - x[14, lane]
+        y0[lane] = x[N_TWIST + em_index, lane] / _lane(total_ratio[0], lane) - x[14, lane]
     q_new = np.empty((nq, lanes))
     mid = np.empty((N_STATE, lanes))
     new = np.empty((N_STATE, lanes))
@@ -464,7 +654,7 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
     active = np.zeros(8, np.bool_)
     active[0] = active[em_index] = active[7] = True
     for kk in range(N_TWIST):
-        if nonlinear[kk]:
+        if structure[0, kk]:
             active[kk] = active[kk + 1] = True
     cols = np.nonzero(active)[0]
     acc, y_out, uem_out, yseen_out, cmd_out = out[0], out[1], out[2], out[3], out[4]
@@ -485,7 +675,7 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             u = min(max(u, -climit[lane]), climit[lane])
             u_k[lane] = u
             u_own[lane, k] = u
-            cmd_out[lane, k] = min(max(u, -em_limit), em_limit)
+            cmd_out[lane, k] = min(max(u, -_lane(em_limit[0], lane)), _lane(em_limit[0], lane))
         for r in range(nq):
             for lane in range(lanes):
                 q_new[r, lane] = cby[r, lane] * y_meas[lane] + cbu[r, lane] * u_k[lane]
@@ -511,47 +701,39 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             uem_out[lane, k] = em_before[lane] if fractional_act[lane] else em_after[lane]
             # ------------------------------------------------------------ outputs at t_k
             delta = x[6, lane]
-            rate = x[13, lane] / ratios[6] - x[14, lane]
-            if nonlinear[6]:
-                shaft = _coupling_torque(delta, rate, friction[6, lane], 6, law_k, law_d, size, tx, ty, hysteresis,
-                                         half, width)
+            rate = x[13, lane] / _lane(ratios[6], lane) - x[14, lane]
+            if structure[0, 6]:
+                shaft = _coupling_torque(delta, rate, friction[6, lane], 6, lane, structure, law_k, law_d, size, tx,
+                                         ty, half, width)
             else:
-                shaft = stiffness[6] * delta + damping[6] * rate
-            acc_k = (shaft - _road_torque(x[14, lane], road[0], road[1], road[2], road[3], road[4])) / inertias[7] \
-                * road[4]
+                shaft = _lane(stiffness[6], lane) * delta + _lane(damping[6], lane) * rate
+            acc_k = (shaft - _lane_road(x[14, lane], road, lane)) / _lane(inertias[7], lane) * _lane(road[4], lane)
             acc[lane, k] = acc_k
-            y_out[lane, k] = x[N_TWIST + em_index, lane] / total_ratio - x[14, lane]
+            y_out[lane, k] = x[N_TWIST + em_index, lane] / _lane(total_ratio[0], lane) - x[14, lane]
             if lash_k >= 0:            # reversal.LashRecorder.sample
                 delta = x[lash_k, lane]
-                rate = x[N_TWIST + lash_k, lane] / ratios[lash_k] - x[N_TWIST + lash_k + 1, lane]
+                rate = x[N_TWIST + lash_k, lane] / _lane(ratios[lash_k], lane) - x[N_TWIST + lash_k + 1, lane]
                 out[5, lane, k] = delta
-                out[6, lane, k] = _coupling_torque(delta, rate, friction[lash_k, lane], lash_k, law_k, law_d, size,
-                                                   tx, ty, hysteresis, half, width)
+                out[6, lane, k] = _coupling_torque(delta, rate, friction[lash_k, lane], lash_k, lane, structure,
+                                                   law_k, law_d, size, tx, ty, half, width)
         if k == samples - 1:
             break
         # ---------------------------------------------------------------- the plant over [t_k, t_k+1]
         for lane in range(lanes):
-            bu_ice[lane] = u_ice[lane, k] / inertias[0]
+            bu_ice[lane] = u_ice[lane, k] / _lane(inertias[0], lane)
         for j in range(steps):
             e_mat, p1, p2 = mats[j, 0], mats[j, 1], mats[j, 2]
             for lane in range(lanes):
                 u_step[lane] = em_after[lane] if after_switch[j, lane] else em_before[lane]
-                bu_em[lane] = u_step[lane] / inertias[em_index]
-            _forces(x, friction, f0, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, nonlinear, law_k,
-                    law_d, size, tx, ty, hysteresis, half, width, road)
+                bu_em[lane] = u_step[lane] / _lane(inertias[em_index], lane)
+            _forces(x, friction, f0, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, structure, law_k,
+                    law_d, size, tx, ty, half, width, road)
             # mid = e^{Ah} x + h phi1 f0 (f0 acts on the speed rows only)
+            _exp_times(e_mat, x, mid)
             for i in range(N_STATE):
-                for lane in range(lanes):      # the sum over m in registers (a fixed 15 terms, unrolled)
-                    v = 0.0
-                    for m in range(N_STATE):
-                        v += e_mat[i, m] * x[m, lane]
-                    mid[i, lane] = v
-                for m in cols:
-                    b_im = p1[i, N_TWIST + m]
-                    for lane in range(lanes):
-                        mid[i, lane] += b_im * f0[m, lane]
-            _forces(mid, friction, f1, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, nonlinear,
-                    law_k, law_d, size, tx, ty, hysteresis, half, width, road)
+                _add_times(p1, cols, f0, mid, i)
+            _forces(mid, friction, f1, bu_ice, bu_em, em_index, inertias, ratios, stiffness, damping, structure,
+                    law_k, law_d, size, tx, ty, half, width, road)
             # new = mid + h phi2 (f1 - f0)
             for i in cols:
                 for lane in range(lanes):
@@ -559,39 +741,36 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             for i in range(N_STATE):
                 for lane in range(lanes):
                     new[i, lane] = mid[i, lane]
-                for m in cols:
-                    c_im = p2[i, N_TWIST + m]
-                    for lane in range(lanes):
-                        new[i, lane] += c_im * f1[m, lane]
+                _add_times(p2, cols, f1, new, i)
             if track_energy:
                 for r in range(4):
                     for lane in range(lanes):
                         p0[r, lane] = 0.0
-                _powers(x, u_ice[:, k], u_step, p0, 1.0, inertias, ratios, damping, em_index, law_d, half, width,
-                        road)
-                _powers(new, u_ice[:, k], u_step, p0, 1.0, inertias, ratios, damping, em_index, law_d, half,
-                        width, road)
+                _powers(x, u_ice[:, k], u_step, p0, 1.0, ratios, damping, em_index, law_d, half, width, road)
+                _powers(new, u_ice[:, k], u_step, p0, 1.0, ratios, damping, em_index, law_d, half, width, road)
             for kk in range(N_TWIST):
-                if hysteresis[kk] <= 0.0:
+                if not structure[3, kk]:
                     continue
-                hk, wk, limit_k, stick_k = half[kk], width[kk], hysteresis[kk], stick[kk]
+                lashed, hk, wk, limit_k, stick_k = structure[2, kk], half[kk], width[kk], hysteresis[kk], stick[kk]
                 for lane in range(lanes):
-                    if hk > 0.0:
-                        travel = _lash_twist(new[kk, lane], hk, wk) - _lash_twist(x[kk, lane], hk, wk)
+                    if lashed:
+                        travel = (_lash_twist(new[kk, lane], _lane(hk, lane), _lane(wk, lane))
+                                  - _lash_twist(x[kk, lane], _lane(hk, lane), _lane(wk, lane)))
                     else:
                         travel = new[kk, lane] - x[kk, lane]
                     if track_energy:
                         energy[4, lane] += friction[kk, lane] * travel
-                    friction[kk, lane] = min(max(friction[kk, lane] + stick_k * travel, -limit_k), limit_k)
+                    limit = _lane(limit_k, lane)
+                    friction[kk, lane] = min(max(friction[kk, lane] + _lane(stick_k, lane) * travel, -limit), limit)
             if lash_k >= 0:
-                _contacts(x, new, lash_k, half[lash_k], ratios, times[k], starts[j], widths[j], events, made, count)
+                _contacts(x, new, lash_k, half, ratios, times[k], starts[j], widths[j], events, made, count)
             for i in range(N_STATE):
                 for lane in range(lanes):
                     x[i, lane] = new[i, lane]
             for lane in range(lanes):
                 if record[j, lane]:
-                    y_rec[lane, k] = x[N_TWIST + em_index, lane] / total_ratio - x[14, lane]
+                    y_rec[lane, k] = x[N_TWIST + em_index, lane] / _lane(total_ratio[0], lane) - x[14, lane]
             if track_energy:
                 for r in range(4):
                     for lane in range(lanes):
-                        energy[r, lane] += 0.5 * h[j] * p0[r, lane]
+                        energy[r, lane] += 0.5 * _lane(h[j], lane) * p0[r, lane]

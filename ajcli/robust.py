@@ -2,10 +2,13 @@
 
 The feedforward and the controllers are designed once per gear on the nominal
 file (the nominal three-mass models and dead times); every sample perturbs only
-the plant that is simulated (ajcli.uncertainty). Each sample is simulated on its
-own (gears x strategies as one batch per scenario), so its result does not depend
-on how samples are grouped into tasks or where the tasks run: the same seed gives
-byte-identical files for any ``--jobs`` and any scheduler.
+the plant that is simulated (ajcli.uncertainty). Each sample is its own batch
+(gears x strategies per scenario); the samples of a task are simulated together
+(simulation.simulate_plants: their cases are lanes of the same kernel calls, each
+lane with its own plant), which gives every sample the rows it has alone, bit for
+bit. So its result does not depend on how samples are grouped into tasks or where
+the tasks run: the same seed gives byte-identical files for any ``--jobs`` and any
+scheduler.
 
 Per gear, strategy and scenario the summary gives the probability of instability
 with its Wilson 95 % interval, 5/50/95 % percentiles of every metric over the
@@ -31,13 +34,14 @@ from .metrics import METRIC_NAMES
 from .pipeline import DesignResult, select_gears
 from .reduction import ThreeMassModel
 from .reversal import REVERSAL_NAMES
-from .simulation import Case, simulate, trace_metrics
+from .simulation import PLANT_LANES, Case, simulate_plants, trace_metrics
 from .structure import gear_structure
 from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, perturbed
 from .vehicle import Scenario, Vehicle
 
-__all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "wilson_interval", "rank_correlation",
-           "average_ranks", "nominal_rows", "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS", "PERCENTILES", "VALUE_METRICS", "csv_header",
+__all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "run_samples", "wilson_interval",
+           "rank_correlation", "average_ranks", "nominal_rows", "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS",
+           "PERCENTILES", "VALUE_METRICS", "csv_header",
            "make_plan", "one_sample"]
 
 DEFAULT_STRATEGIES = ("p_feedback", "compensated")
@@ -111,21 +115,27 @@ def run_one_sample(plan: _Plan, values: dict[str, float]) -> np.ndarray:
     The plant is the perturbed vehicle; the controllers see the nominal models and
     the nominal dead times (``design_*`` of each case).
     """
-    plant = perturbed(plan.vehicle, values)
-    ecu = plant.ecu
-    cases = [Case(c.gear, c.strategy, ecu.measurement_dead_time, ecu.actuator_dead_time, c.gain,
-                  c.measurement_dead_time, c.actuator_dead_time) for c in plan.cases]
-    out = []
+    return run_samples(plan, [values])[0]
+
+
+def run_samples(plan: _Plan, samples: list[dict[str, float]]) -> list[np.ndarray]:
+    """:func:`run_one_sample` of each of ``samples``, their plants simulated together (simulation.simulate_plants:
+    the same rows, bit for bit, as each sample alone)."""
+    plants = [perturbed(plan.vehicle, values) for values in samples]
+    cases = [[Case(c.gear, c.strategy, p.ecu.measurement_dead_time, p.ecu.actuator_dead_time, c.gain,
+                   c.measurement_dead_time, c.actuator_dead_time) for c in plan.cases] for p in plants]
+    rows: list[list] = [[] for _ in plants]
     for scenario in plan.scenarios:
-        trace = simulate(plant, cases, scenario, plan.models, design_vehicle=plan.vehicle)
-        out += [_metric_row(trace_metrics(plant, scenario, trace, i)) for i in range(len(cases))]
-    return np.array(out)
+        traces = simulate_plants(plants, cases, scenario, plan.models, design_vehicle=plan.vehicle)
+        for out, plant, trace in zip(rows, plants, traces):
+            out += [_metric_row(trace_metrics(plant, scenario, trace, i)) for i in range(len(plan.cases))]
+    return [np.array(r) for r in rows]
 
 
 def _run_chunk(job: tuple[_Plan, tuple[tuple[int, dict[str, float]], ...]]) -> list[tuple[int, np.ndarray]]:
-    """A task: several samples, each simulated alone."""
+    """A task: several samples, simulated together."""
     plan, samples = job
-    return [(index, run_one_sample(plan, values)) for index, values in samples]
+    return list(zip((index for index, _ in samples), run_samples(plan, [values for _, values in samples])))
 
 
 @dataclass(frozen=True)
@@ -313,7 +323,10 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
         if csv_out is not None:
             csv_out.write(",".join(csv_header(draws)) + "\n")
         results = np.empty((samples,) + nominal.shape)
-        size = max(1, math.ceil(TASK_SECONDS / per_sample)) if per_sample else samples
+        # the nominal sample ran alone (2 lanes per kernel call); a task's samples share kernel calls and cost
+        # about a third of that each, so a task is at least enough samples to fill a call's lanes
+        size = (max(1, math.ceil(TASK_SECONDS / per_sample), math.ceil(PLANT_LANES / len(plan.cases)))
+                if per_sample else samples)
         size = min(size, max(1, math.ceil(samples / executor.workers)))
         for chunk in executor.map(_run_chunk, _tasks(plan, draws, size), work):
             for index, metrics in chunk:

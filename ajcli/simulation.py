@@ -38,6 +38,7 @@ from .reversal import LashRecorder, contact_events, reversal_metrics
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
 __all__ = ["INITIAL_SPEED", "MAX_STEP", "CHUNK_CASES", "kernel_chunks", "Case", "Trace", "trace_metrics", "batch_metrics", "rate_limited", "simulate",
+           "simulate_plants", "PLANT_LANES",
            "slowest_shuffle_period", "run_length", "window_start"]
 
 #: Vehicle speed when the load change starts (m/s).
@@ -378,40 +379,90 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     -------
     Trace
     """
-    t0 = vehicle.ecu.sample_time
-    n = len(cases)
-    samples = int(round(run_length(vehicle, scenario) / t0))
-    t = np.arange(samples + 1) * t0
-    plant = Plant.build(vehicle, [c.gear for c in cases])
-    tau_ms = np.array([c.measurement_dead_time for c in cases])
-    tau_act = np.array([c.actuator_dead_time for c in cases])
-    n_ms = np.array([whole_and_fraction(x, t0)[0] for x in tau_ms])
-    n_act = np.array([whole_and_fraction(x, t0)[0] for x in tau_act])
-    mu_act = np.array([whole_and_fraction(x, t0)[1] for x in tau_act])
+    return simulate_plants([vehicle], [cases], scenario, models, max_step, track_energy, compiled, design_vehicle)[0]
 
-    commands = _Commands(vehicle, cases, scenario, models, t, design_vehicle)
-    cuts = max(int(whole_and_fraction(m, t0)[1] > 0) + int(whole_and_fraction(a, t0)[1] > 0)
-               for m, a in zip(tau_ms, tau_act))
-    stick = plant.stick_frequency()
-    if stick > 0:                    # resolve the explicitly treated stick spring of any friction element
-        max_step = min(max_step, STICK_STEP / stick)
-    steps = int(np.ceil(t0 / max_step - 1e-9)) + cuts      # at least one step per piece of the cut interval
-    h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
-    prop = _Propagators(plant, h)
-    x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
-    kernel = commands.kernel_rows() if compiled is not False else np.zeros(n, dtype=bool)
-    if compiled and not kernel.all():
-        raise ValueError("a controller of this batch has no kernel form; simulate with compiled=False or None")
-    schedule = (h, after_switch, record, n_ms, n_act, mu_act)
-    parts = []
-    for rows, run in ((np.nonzero(kernel)[0], _run_compiled), (np.nonzero(~kernel)[0], _run_python)):
-        if rows.size == n:
-            parts.append((rows, run(plant, commands, prop, *schedule, x, t, track_energy)))
-        elif rows.size:                  # a mixed batch: each part on its own plant, commands and propagators
-            part = Plant.build(vehicle, plant.gears[rows])
-            parts.append((rows, run(part, commands.take(rows), _Propagators(part, h[rows]),
-                                    *(a[rows] for a in schedule), x[rows], t, track_energy)))
-    return parts[0][1] if len(parts) == 1 else _merged(parts, n)
+
+def simulate_plants(vehicles: Sequence[Vehicle], cases: Sequence[Sequence[Case]], scenario: Scenario,
+                    models: dict[int, ThreeMassModel], max_step: float = MAX_STEP, track_energy: bool = False,
+                    compiled: bool | None = None, design_vehicle: Vehicle | None = None) -> list[Trace]:
+    """:func:`simulate` of several plants at once: ``vehicles[p]`` with its ``cases[p]``, one Trace per plant.
+
+    Trace p is bit for bit ``simulate(vehicles[p], cases[p], scenario, models, ...)``
+    (same parameters otherwise): each plant's batch is prepared exactly as simulate
+    prepares it (its plans, controllers, sub-step schedule and propagators), and
+    the kernel runs the cases of different plants as lanes of one call where their
+    sub-step counts, run lengths and law structures agree (kernel.py, "Per-lane
+    plants"); a lane's arithmetic does not depend on its neighbours. The cases
+    without a kernel form run in the numpy loop, per plant. This is what a Monte
+    Carlo study (robust.py) needs: many perturbed plants of a few cases each.
+    """
+    if len(vehicles) != len(cases):
+        raise ValueError(f"simulate_plants: {len(vehicles)} vehicles but {len(cases)} lists of cases")
+    batches = [_Batch(v, list(c), scenario, models, max_step, compiled, design_vehicle) for v, c in zip(vehicles, cases)]
+    kernel_parts = [part for batch in batches for part in batch.kernel_parts]
+    outputs = _run_groups([group for part in kernel_parts for group in part.groups], track_energy)
+    for part in kernel_parts:
+        part.trace = _compiled_trace(part, [outputs.pop(0) for _ in part.groups], track_energy)
+    return [batch.trace(track_energy) for batch in batches]
+
+
+class _Part:
+    """Some cases of a batch (``rows``) on one plant, with their commands, propagators and sub-steps."""
+
+    def __init__(self, rows, plant, commands, prop, schedule, x, t):
+        self.rows, self.plant, self.commands, self.prop, self.schedule, self.x, self.t = \
+            rows, plant, commands, prop, schedule, x, t
+        self.groups = []
+        self.trace = None
+
+    def run_python(self, track_energy: bool) -> Trace:
+        return _run_python(self.plant, self.commands, self.prop, *self.schedule, self.x, self.t, track_energy)
+
+
+class _Batch:
+    """One plant's batch as :func:`simulate` prepares it: the kernel's part and the numpy loop's."""
+
+    def __init__(self, vehicle, cases, scenario, models, max_step, compiled, design_vehicle):
+        t0 = vehicle.ecu.sample_time
+        self.n = n = len(cases)
+        samples = int(round(run_length(vehicle, scenario) / t0))
+        t = np.arange(samples + 1) * t0
+        plant = Plant.build(vehicle, [c.gear for c in cases])
+        tau_ms = np.array([c.measurement_dead_time for c in cases])
+        tau_act = np.array([c.actuator_dead_time for c in cases])
+        n_ms = np.array([whole_and_fraction(x, t0)[0] for x in tau_ms])
+        n_act = np.array([whole_and_fraction(x, t0)[0] for x in tau_act])
+        mu_act = np.array([whole_and_fraction(x, t0)[1] for x in tau_act])
+
+        commands = _Commands(vehicle, cases, scenario, models, t, design_vehicle)
+        cuts = max(int(whole_and_fraction(m, t0)[1] > 0) + int(whole_and_fraction(a, t0)[1] > 0)
+                   for m, a in zip(tau_ms, tau_act))
+        stick = plant.stick_frequency()
+        if stick > 0:                    # resolve the explicitly treated stick spring of any friction element
+            max_step = min(max_step, STICK_STEP / stick)
+        steps = int(np.ceil(t0 / max_step - 1e-9)) + cuts      # at least one step per piece of the cut interval
+        h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
+        prop = _Propagators(plant, h)
+        x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
+        kernel = commands.kernel_rows() if compiled is not False else np.zeros(n, dtype=bool)
+        if compiled and not kernel.all():
+            raise ValueError("a controller of this batch has no kernel form; simulate with compiled=False or None")
+        schedule = (h, after_switch, record, n_ms, n_act, mu_act)
+        self.kernel_parts, self.python_parts = [], []
+        for rows, parts in ((np.nonzero(kernel)[0], self.kernel_parts), (np.nonzero(~kernel)[0], self.python_parts)):
+            if rows.size == n:
+                parts.append(_Part(rows, plant, commands, prop, schedule, x, t))
+            elif rows.size:              # a mixed batch: each part on its own plant, commands and propagators
+                part = Plant.build(vehicle, plant.gears[rows])
+                parts.append(_Part(rows, part, commands.take(rows), _Propagators(part, h[rows]),
+                                   tuple(a[rows] for a in schedule), x[rows], t))
+        for part in self.kernel_parts:
+            part.groups = _kernel_groups(part)
+
+    def trace(self, track_energy: bool) -> Trace:
+        parts = [(part.rows, part.trace) for part in self.kernel_parts]
+        parts += [(part.rows, part.run_python(track_energy)) for part in self.python_parts]
+        return parts[0][1] if len(parts) == 1 else _merged(parts, self.n)
 
 
 def _run_python(plant: Plant, commands: _Commands, prop: _Propagators, h: np.ndarray, after_switch: np.ndarray,
@@ -561,33 +612,136 @@ class _Commands:
 
 
 
-def _run_compiled(plant: Plant, commands: _Commands, prop: _Propagators, h: np.ndarray, after_switch: np.ndarray,
-                  record: np.ndarray, n_ms: np.ndarray, n_act: np.ndarray, mu_act: np.ndarray, x0: np.ndarray,
-                  t: np.ndarray, track_energy: bool) -> Trace:
-    """:func:`simulate` on the compiled kernel, one group of cases (gear and sub-steps) at a time."""
-    from .kernel import ENERGY_TERMS, GroupInputs, run_group
+#: Lanes of one kernel call when the lanes have their own plants (robust.py's samples). Each lane reads its own
+#: matrices (about 12 KB of them per lane at 4 sub-steps); measured on the sedan's robust samples, CPU per
+#: sample: 16 lanes 0.060 s, 32 lanes 0.053 s, 64 lanes 0.049 s, 128 lanes 0.060 s (the matrices no longer
+#: stay in the core's 1.25 MB cache).
+PLANT_LANES = 64
 
-    n, samples = commands.u_ice.shape
+
+def _kernel_groups(part: _Part) -> list:
+    """The kernel's inputs of a part: one group of its cases per gear and sub-step schedule (shared plant)."""
+    from .kernel import GroupInputs
+
+    plant, commands, prop, t = part.plant, part.commands, part.prop, part.t
+    h, after_switch, record, n_ms, n_act, mu_act = part.schedule
     forms = commands.tapped_forms()
+    lash = plant.lash_coupling
+    step_starts = np.cumsum(h, axis=1) - h          # as the Python loop's LashRecorder is given them
+    laws = _chain_laws(plant)
+    limit = plant.vehicle.controller.em_torque_limit or np.inf
+    groups = []
+    for u, schedule in enumerate(prop.schedules):
+        rows = np.nonzero(prop.group == u)[0]
+        first = rows[0]
+        groups.append((rows, GroupInputs(
+            prop.matrices[u], np.array(schedule), after_switch[rows], record[rows], n_ms[rows], n_act[rows],
+            mu_act[rows] > 0, plant.inertias[first], plant.ratios[first], plant.stiffness[first],
+            plant.damping[first], float(plant.total_ratio[first]), EM_INDEX, commands.u_ice[rows], part.x[rows],
+            limit, laws, forms.take(rows), -1 if lash is None else lash, t, h[rows], step_starts[rows])))
+    return groups
+
+
+def _lane_key(g) -> tuple:
+    """Groups with equal keys can share a kernel call as per-lane plants (kernel.py, "Per-lane plants")."""
+    laws = g.laws
+    structure = (tuple(laws.nonlinear), tuple(laws.table_size > 0), tuple(laws.half_lash > 0),
+                 tuple(laws.hysteresis > 0))
+    return (g.step_lengths.size, g.u_ice.shape[1], structure, g.lash_coupling, g.em_index, g.controller.states,
+            g.sample_times.tobytes())
+
+
+def _run_groups(groups: list, track_energy: bool) -> list:
+    """kernel.run_group's outputs of every (rows, group), in order. Groups of one plant run alone (shared matrices);
+    groups of different plants with equal :func:`_lane_key` run together as per-lane plants, PLANT_LANES at a time."""
+    from . import kernel
+
+    plants = {id(g.laws) for _, g in groups}
+    if len(plants) <= 1:
+        return [kernel.run_group(g, track_energy) for _, g in groups]
+    outputs = [None] * len(groups)
+    by_key: dict[tuple, list[int]] = {}
+    for i, (_, g) in enumerate(groups):
+        by_key.setdefault(_lane_key(g), []).append(i)
+    for members in by_key.values():
+        lanes = [(i, lane) for i in members for lane in range(groups[i][1].u_ice.shape[0])]
+        for start in range(0, len(lanes), PLANT_LANES):
+            chunk = lanes[start:start + PLANT_LANES]
+            result = kernel.run_group(_per_lane_group([(groups[i][1], lane) for i, lane in chunk]), track_energy)
+            for i in dict.fromkeys(i for i, _ in chunk):
+                at = [j for j, (m, _) in enumerate(chunk) if m == i]
+                piece = _lanes_of(result, at)
+                outputs[i] = piece if outputs[i] is None else _joined(outputs[i], piece)
+    return outputs
+
+
+def _per_lane_group(lanes: list):
+    """One kernel group whose lane j is lane ``lanes[j][1]`` of group ``lanes[j][0]`` (each with its own plant)."""
+    from .kernel import ChainLaws, GroupInputs, TappedController
+
+    first = lanes[0][0]
+    per_case = {"after_switch", "record", "n_ms", "n_act", "fractional_act", "u_ice", "x0", "lane_steps",
+                "step_starts"}
+    per_plant = {"propagators", "step_lengths", "inertias", "ratios", "stiffness", "damping", "total_ratio",
+                 "em_limit"}
+    fields = {}
+    for name in GroupInputs.__dataclass_fields__:
+        if name in per_case:
+            fields[name] = np.stack([getattr(g, name)[lane] for g, lane in lanes])
+        elif name in per_plant:
+            fields[name] = np.stack([np.asarray(getattr(g, name), dtype=float) for g, _ in lanes])
+        else:
+            fields[name] = getattr(first, name)
+    fields["laws"] = ChainLaws.stack([g.laws for g, _ in lanes])
+    fields["controller"] = TappedController.concatenate([g.controller.take(np.array([lane])) for g, lane in lanes])
+    return GroupInputs(**fields)
+
+
+def _lanes_of(result, at: list[int]):
+    """The outputs of lanes ``at`` of a kernel call (kernel.GroupOutputs)."""
+    from .kernel import GroupOutputs
+
+    fields = {}
+    for name in GroupOutputs.__dataclass_fields__:
+        value = getattr(result, name)
+        fields[name] = None if value is None else (value[:, at] if name == "energy" else value[at])
+    return GroupOutputs(**fields)
+
+
+def _joined(a, b):
+    """Outputs ``a`` then ``b`` (kernel.GroupOutputs of one group run in two calls); events padded to the wider."""
+    from .kernel import GroupOutputs
+
+    fields = {}
+    for name in GroupOutputs.__dataclass_fields__:
+        x, y = getattr(a, name), getattr(b, name)
+        if x is None:
+            fields[name] = None
+        elif name == "energy":
+            fields[name] = np.concatenate([x, y], axis=1)
+        elif name in ("event_time", "event_speed", "event_made"):
+            width = max(x.shape[1], y.shape[1])
+            fields[name] = np.concatenate([np.pad(x, ((0, 0), (0, width - x.shape[1]))),
+                                           np.pad(y, ((0, 0), (0, width - y.shape[1])))])
+        else:
+            fields[name] = np.concatenate([x, y])
+    return GroupOutputs(**fields)
+
+
+def _compiled_trace(part: _Part, results: list, track_energy: bool) -> Trace:
+    """The Trace of a part from the kernel's outputs of its groups (:func:`_kernel_groups`)."""
+    from .kernel import ENERGY_TERMS
+
+    plant, commands, x0, t = part.plant, part.commands, part.x, part.t
+    n, samples = commands.u_ice.shape
     lash = plant.lash_coupling
     names = ("acceleration", "y", "u_em", "y_measured", "em_command") + (() if lash is None else
                                                                           ("lash_twist", "lash_torque"))
     contacts = [None] * n
-    step_starts = np.cumsum(h, axis=1) - h          # as the Python loop's LashRecorder is given them
     out = {name: np.empty((n, samples)) for name in names}
     x_end, friction_end = np.empty_like(x0), np.zeros((n, N_TWIST))
     energy = {k: np.zeros(n) for k in ENERGY_TERMS} if track_energy else None
-    laws = _chain_laws(plant)
-    limit = plant.vehicle.controller.em_torque_limit or np.inf
-    for u, schedule in enumerate(prop.schedules):
-        rows = np.nonzero(prop.group == u)[0]
-        first = rows[0]
-        group = GroupInputs(
-            prop.matrices[u], np.array(schedule), after_switch[rows], record[rows], n_ms[rows], n_act[rows],
-            mu_act[rows] > 0, plant.inertias[first], plant.ratios[first], plant.stiffness[first],
-            plant.damping[first], float(plant.total_ratio[first]), EM_INDEX, commands.u_ice[rows], x0[rows], limit,
-            laws, forms.take(rows), -1 if lash is None else lash, t, h[rows], step_starts[rows])
-        result = run_group(group, track_energy)
+    for (rows, _), result in zip(part.groups, results):
         for name in names:
             out[name][rows] = getattr(result, name)
         if lash is not None:

@@ -8,7 +8,10 @@ inputs (one group per gear and sub-step schedule); each group is then run again
 ``--repeat`` times (the chunks of a sweep, simulation.kernel_chunks) and the CPU time per
 case printed, with the lanes per group, as the
 kernel's own figure (a sweep also spends time outside it: designs, metrics). A second
-table runs the sedan's largest group at several lane counts (the first n lanes).
+table runs the sedan's largest group at several lane counts (the first n lanes). A third
+runs the per-lane-plant groups of ``ajcli robust`` (the sedan's Monte Carlo samples simulated
+together, robust.run_samples: every lane its own plant) at several lane counts, beside the
+same lanes given the plant of their first lane (shared matrices): what a lane's own plant costs.
 """
 
 from __future__ import annotations
@@ -25,7 +28,9 @@ import dataclasses  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ajcli import default_vehicle_path, kernel, load_vehicle, strategies  # noqa: E402
+from ajcli.robust import make_plan, run_samples  # noqa: E402
 from ajcli.simulation import Case, kernel_chunks, simulate  # noqa: E402
+from ajcli.uncertainty import DEFAULT_UNCERTAINTY, draw  # noqa: E402
 from ajcli.structure import gear_structure  # noqa: E402
 
 SUV = os.path.join(os.path.dirname(__file__), "..", "vehicles", "p2-suv-7at-lash.toml")
@@ -63,14 +68,45 @@ def cpu_per_case(groups, repeat: int) -> tuple[float, int]:
     return (time.process_time() - start) / (repeat * cases), cases
 
 
+PER_PLANT = ("propagators", "step_lengths", "inertias", "ratios", "stiffness", "damping", "total_ratio", "em_limit")
+
+
 def lanes(g: kernel.GroupInputs, n: int) -> kernel.GroupInputs:
     """The first ``n`` lanes of group ``g``."""
     per_lane = {"after_switch", "record", "n_ms", "n_act", "fractional_act", "u_ice", "x0", "lane_steps",
-                "step_starts"}
+                "step_starts"} | (set(PER_PLANT) if g.per_lane else set())
     fields = {f: (getattr(g, f)[:n] if f in per_lane and getattr(g, f) is not None else getattr(g, f))
               for f in g.__dataclass_fields__}
     fields["controller"] = g.controller.take(np.arange(n))
+    if g.per_lane:
+        fields["laws"] = dataclasses.replace(g.laws, **{f: getattr(g.laws, f)[:n]
+                                                        for f in g.laws.__dataclass_fields__})
     return kernel.GroupInputs(**fields)
+
+
+def shared(g: kernel.GroupInputs) -> kernel.GroupInputs:
+    """Per-lane group ``g`` with every lane given the plant of its first lane (shared layout)."""
+    fields = {f: getattr(g, f)[0] for f in PER_PLANT}
+    fields["laws"] = dataclasses.replace(g.laws, **{f: getattr(g.laws, f)[0] for f in g.laws.__dataclass_fields__})
+    return dataclasses.replace(g, **fields)
+
+
+def robust_groups(vehicle, samples: int) -> list[kernel.GroupInputs]:
+    """The kernel's inputs of ``samples`` Monte Carlo samples of ``vehicle`` simulated together (ajcli robust)."""
+    groups, original = [], kernel.run_group
+
+    def capture(g, *args, **kwargs):
+        groups.append(g)
+        return original(g, *args, **kwargs)
+
+    plan = make_plan(vehicle)
+    draws = draw(vehicle, vehicle.uncertainty or DEFAULT_UNCERTAINTY, samples, 1)
+    kernel.run_group = capture
+    try:
+        run_samples(plan, [draws.row(i) for i in range(samples)])
+    finally:
+        kernel.run_group = original
+    return groups
 
 
 def main() -> None:
@@ -95,6 +131,18 @@ def main() -> None:
             continue
         per_case, _ = cpu_per_case([lanes(biggest, n)], max(1, args.repeat * 32 // n))
         print(f"  {n:3d} lanes  {per_case * 1e3:7.3f} ms/case")
+    groups = [g for g in robust_groups(sedan, 8) if g.per_lane]
+    biggest = max(groups, key=lambda g: g.u_ice.shape[0])
+    print(f"sedan, ajcli robust's per-lane-plant groups (8 samples together, {biggest.step_lengths.shape[1]} "
+          f"sub-steps), CPU per case by lanes per call: each lane its own plant / every lane the first lane's")
+    for n in sorted({2, 8, 16, 32, 64, biggest.u_ice.shape[0]}):
+        if n > biggest.u_ice.shape[0]:
+            continue
+        part = lanes(biggest, n)
+        cpu_per_case([part], 1)
+        own, _ = cpu_per_case([part], max(1, args.repeat * 32 // n))
+        one, _ = cpu_per_case([shared(part)], max(1, args.repeat * 32 // n))
+        print(f"  {n:3d} lanes  {own * 1e3:7.3f} ms/case   {one * 1e3:7.3f} ms/case shared   ({own / one:.2f} x)")
 
 
 if __name__ == "__main__":

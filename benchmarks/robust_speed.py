@@ -3,9 +3,9 @@
 Run: python benchmarks/robust_speed.py [--samples 25,100] [--jobs N] [--cluster-samples 16]
 
 The issue's reference run is 1000 samples of the bundled sedan, 8 gears, both scenarios,
-p_feedback and compensated: 32,000 load changes. Each sample is simulated as its own batch
-(16 cases per scenario) so that results do not depend on the grouping; what one sample costs
-is therefore what the simulation kernel costs for a 16-case batch. The script times the
+p_feedback and compensated: 32,000 load changes. Each sample is its own batch (16 cases per
+scenario) so that results do not depend on the grouping; the samples of a task share the
+kernel's calls as lanes with their own plants (simulation.simulate_plants). The script times the
 given sample counts on local processes and (unless --cluster-samples 0) the same work on a
 LocalCluster of 1 and of 2 worker processes, and prints load changes per second, per core,
 and the peak memory of this process and of its finished children.

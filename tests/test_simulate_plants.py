@@ -1,0 +1,118 @@
+"""simulate_plants: several plants as lanes of the same kernel calls, each bit for bit its simulate() alone.
+
+The reference is simulate() of each plant on its own (the kernel with the plant's matrices
+broadcast to its lanes, itself held to the numpy loop in test_kernel.py); the plants are Monte
+Carlo samples (uncertainty.draw / perturbed: every inertia, stiffness, damping, the damper table,
+friction, lash, road and both dead times differ), so each lane has its own matrices, sub-step
+schedule, chain and laws. Nothing may differ in any bit: the kernel's per-lane layout does the
+same operations in the same order for a lane as the shared one.
+"""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ajcli import kernel
+from ajcli.robust import make_plan, run_one_sample, run_samples
+from ajcli.simulation import Case, simulate, simulate_plants
+from ajcli.structure import gear_structure
+from ajcli.uncertainty import DEFAULT_UNCERTAINTY, draw, perturbed
+from ajcli.vehicle import DamperCharacteristic, load_vehicle
+
+ROOT = Path(__file__).parent.parent
+#: An untuned vehicle: lash on the stiff gearbox coupling, a damper table, fractional dead times.
+PICKUP = ROOT / "tests" / "data" / "p2-pickup-6at-gearbox-lash.toml"
+ARRAYS = ("t", "acceleration", "y", "u_ice", "u_em", "transition_time", "window_start", "final_acceleration",
+          "y_measured", "em_command", "lash_twist", "lash_torque")
+
+
+def assert_identical(alone, together) -> None:
+    """Every array of the two Traces equal, energy terms, lash traces and contact events included."""
+    for name in ARRAYS:
+        a, b = getattr(alone, name), getattr(together, name)
+        assert (a is None) == (b is None), name
+        assert a is None or np.array_equal(a, b), name
+    assert alone.lash_width == together.lash_width
+    assert alone.energy.keys() == together.energy.keys()
+    for key in alone.energy:
+        assert np.array_equal(alone.energy[key], together.energy[key]), key
+    assert (alone.contacts is None) == (together.contacts is None)
+    for a, b in zip(alone.contacts or (), together.contacts or ()):
+        assert np.array_equal(a.time, b.time) and np.array_equal(a.speed, b.speed) and np.array_equal(a.made, b.made)
+
+
+def samples_of(vehicle, n: int, seed: int = 5) -> list:
+    """The nominal vehicle and ``n`` Monte Carlo samples of its default uncertainty."""
+    draws = draw(vehicle, vehicle.uncertainty or DEFAULT_UNCERTAINTY, n, seed)
+    return [vehicle] + [perturbed(vehicle, draws.row(i)) for i in range(n)]
+
+
+def check_plants(vehicle, plants, strategies, gears, monkeypatch) -> None:
+    models = {g: gear_structure(vehicle, g).three_mass for g in gears}
+    cases = [[Case(g, s, p.ecu.measurement_dead_time, p.ecu.actuator_dead_time, vehicle.controller.feedback_gain,
+                   vehicle.ecu.measurement_dead_time, vehicle.ecu.actuator_dead_time) for g in gears for s in strategies]
+             for p in plants]
+    calls, run_group = [], kernel.run_group
+    monkeypatch.setattr(kernel, "run_group", lambda g, *a: calls.append(g) or run_group(g, *a))
+    for scenario in vehicle.scenarios:
+        calls.clear()
+        together = simulate_plants(plants, cases, scenario, models, track_energy=True, design_vehicle=vehicle)
+        # not vacuous: the plants did share kernel calls, with a lane of each plant in one of them
+        assert any(g.per_lane and g.u_ice.shape[0] > len(cases[0]) for g in calls), scenario.name
+        for plant, plant_cases, trace in zip(plants, cases, together):
+            assert_identical(simulate(plant, plant_cases, scenario, models, track_energy=True,
+                                      design_vehicle=vehicle), trace)
+
+
+def test_samples_of_the_sedan_are_each_their_own_simulation(sedan, monkeypatch):
+    check_plants(sedan, samples_of(sedan, 3), ("none", "p_feedback", "compensated"), (1, 8), monkeypatch)
+
+
+def test_samples_of_the_suv_through_its_lash_with_lash_aware_in_numpy(suv, monkeypatch):
+    """The SUV's tip-out reverses the drive-shaft lash: lash_aware runs in the numpy loop per plant (mixed
+    batches), the contact events of the rest come from the per-lane kernel."""
+    check_plants(suv, samples_of(suv, 2)[1:], ("p_feedback", "compensated", "lash_aware"), (1,), monkeypatch)
+
+
+def test_samples_of_an_untuned_pickup_and_damper_tables_of_different_lengths(monkeypatch):
+    """The pickup's lash sits on the gearbox; one more plant has a damper table with two more knots (on the
+    same line segments), so the group's tables are zero-padded for the shorter ones."""
+    pickup = load_vehicle(PICKUP)
+    damper = next(c for c in pickup.couplings if c.characteristic is not None)
+    twist, torque = damper.characteristic.twist, damper.characteristic.torque
+    finer = DamperCharacteristic((2 * twist[0],) + twist + (2 * twist[-1],),
+                                 (torque[0] + (torque[0] - torque[1]) / (twist[0] - twist[1]) * twist[0],)
+                                 + torque + (torque[-1] + (torque[-1] - torque[-2]) / (twist[-1] - twist[-2])
+                                             * twist[-1],))
+    longer = dataclasses.replace(pickup, couplings=tuple(
+        dataclasses.replace(c, characteristic=finer) if c is damper else c for c in pickup.couplings))
+    check_plants(pickup, samples_of(pickup, 2) + [longer], ("p_feedback", "compensated"), (1, 6), monkeypatch)
+
+
+def test_a_kernel_group_refuses_lanes_of_different_law_structures(sedan):
+    """The laws' branches are the group's (kernel.py, "Per-lane plants"): lanes with friction next to lanes
+    without are refused, not computed with the wrong branch."""
+    captured, run_group = [], kernel.run_group
+    kernel.run_group = lambda g, *a: captured.append(g) or run_group(g, *a)
+    try:
+        plants = samples_of(sedan, 3)
+        models = {1: gear_structure(sedan, 1).three_mass}
+        cases = [[Case(1, "p_feedback", p.ecu.measurement_dead_time, p.ecu.actuator_dead_time, 20.0)] for p in plants]
+        simulate_plants(plants, cases, sedan.scenarios[0], models, design_vehicle=sedan)
+    finally:
+        kernel.run_group = run_group
+    group = next(g for g in captured if g.per_lane and g.u_ice.shape[0] > 1)
+    friction = group.laws.hysteresis.copy()
+    friction[0] = np.where(friction[0] > 0, 0.0, 1.0)    # lane 0 rubs where the others do not, and vice versa
+    with pytest.raises(ValueError, match="differ in their friction"):
+        kernel.run_group(dataclasses.replace(group, laws=dataclasses.replace(group.laws, hysteresis=friction)))
+
+
+def test_robust_samples_run_together_give_each_sample_s_rows_alone(sedan):
+    plan = make_plan(sedan, gears=(2, 5))
+    draws = draw(sedan, DEFAULT_UNCERTAINTY, 4, 11)
+    values = [draws.row(i) for i in range(4)]
+    for alone, together in zip([run_one_sample(plan, v) for v in values], run_samples(plan, values)):
+        assert np.array_equal(alone, together, equal_nan=True)
