@@ -11,6 +11,7 @@ everything is computed on a balanced, time-scaled copy of (A, b).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from functools import cached_property
 from math import comb
@@ -21,7 +22,7 @@ import scipy.linalg
 from .errors import DesignError
 from .reduction import ThreeMassModel
 
-__all__ = ["FlatOutput", "flat_output", "paper_flat_output", "transition", "Feedforward", "fit_transition",
+__all__ = ["FlatOutput", "flat_output", "model_flat_output", "paper_flat_output", "transition", "Feedforward", "fit_transition",
            "FeedforwardSignals"]
 
 
@@ -120,8 +121,8 @@ class Feedforward:
 
     @cached_property
     def flat(self) -> FlatOutput:
-        """The flat output of the model's ICE input (computed once)."""
-        return flat_output(self.model.A, self.model.B[:, 0])
+        """The flat output of the model's ICE input (computed once per model and process)."""
+        return model_flat_output(self.model)
 
     def flat_trajectory(self, t: np.ndarray, order: int = 4) -> np.ndarray:
         """z_ref and its derivatives 0..order at the times ``t``, shape (order + 1, len(t))."""
@@ -181,6 +182,16 @@ def fit_transition(model: ThreeMassModel, u0: float, u1: float, start: float, du
         if hi - lo < 1e-4 * hi:
             break
     return Feedforward(model, u0, u1, start, hi)
+
+
+@functools.lru_cache(maxsize=256)
+def model_flat_output(model: ThreeMassModel) -> FlatOutput:
+    """:func:`flat_output` of ``model``'s ICE input, shared by its feedforwards (the transition's fit
+    tries several durations); keyed by value, read-only."""
+    flat = flat_output(model.A, model.B[:, 0])
+    for array in (flat.lam, flat.T, flat.kappa):
+        array.flags.writeable = False
+    return flat
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ from math import factorial
 import numpy as np
 
 from .discretize import first_order_hold
-from .feedforward import FlatOutput, flat_output, transition
+from .feedforward import FlatOutput, model_flat_output, transition
 from .driveline import coupling_ratios
 from .plant import Plant
 from .reduction import ThreeMassModel
@@ -115,7 +115,7 @@ class LashModel:
 
     @cached_property
     def flat(self) -> FlatOutput:
-        return flat_output(self.model.A, self.model.B[:, 0])
+        return model_flat_output(self.model)
 
     def side(self, torque: float) -> float:
         """+1 or -1: the edge of the gap the chain rests on under a lash torque of this sign."""

@@ -67,14 +67,22 @@ def reversal_plan(context: StrategyContext, gear: int) -> ReversalPlan | None:
 
 
 def lash_aware_plan(context: StrategyContext, case) -> Plan:
-    """The reversal plan where the load change reverses the lash torque, else ``compensated``'s."""
+    """The reversal plan where the load change reverses the lash torque, else ``compensated``'s.
+
+    The samples of a gear's reversal plan are computed once per context (its cases share them, read-only).
+    """
     plan = reversal_plan(context, case.gear)
     if plan is None:
         return feedforward_plan(context, case)
-    t, t0 = context.t, context.sample_time
-    u0 = context.scenario.ice_torque[0]
-    held = np.where(context.known, plan.interval_means(t, t0)[0], u0)
-    return ReversalSamples(held, plan.evaluate(t)[2][:, 3], plan.duration, plan)
+    key = ("reversal samples", case.gear)
+    if key not in context.shared:
+        t, t0 = context.t, context.sample_time
+        held = np.where(context.known, plan.interval_means(t, t0)[0], context.scenario.ice_torque[0])
+        reference = np.array(plan.evaluate(t)[2][:, 3])
+        for array in (held, reference):
+            array.flags.writeable = False
+        context.shared[key] = ReversalSamples(held, reference, plan.duration, plan)
+    return context.shared[key]
 
 
 class LashAwareBatch:

@@ -75,3 +75,17 @@ def test_uncontrollable_pair_refused():
     a = np.diag([-1.0, -2.0])
     with pytest.raises(DesignError, match="flat output"):
         flat_output(a, np.array([1.0, 0.0]))
+
+
+def test_feedforwards_of_a_model_share_one_read_only_flat_output(model):
+    """The transition's fit tries several durations of one model: they share its flat output, equal to a
+    fresh computation, and nobody can change it under the others."""
+    from ajcli.feedforward import fit_transition
+
+    first, second = Feedforward(model, 0.0, 100.0, 0.1, 0.3), fit_transition(model, 0.0, 100.0, 0.1, 0.3, 500.0)
+    assert first.flat is second.flat and second.duration > 0.3              # the rate limit lengthened it
+    fresh = flat_output(model.A, model.B[:, 0])
+    for name in ("lam", "T", "kappa"):
+        assert np.array_equal(getattr(first.flat, name), getattr(fresh, name))
+        with pytest.raises(ValueError):
+            getattr(first.flat, name)[0] = 1.0
