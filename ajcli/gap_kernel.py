@@ -248,9 +248,8 @@ def ecu_terms(gap, k, q, u_own, u_ice, output, u_ff, observer):
     observer term (:func:`add_observer`). ``q`` (states, lanes) holds [xi, window, ...] of each lane's
     compensator; ``u_own``, ``u_ice`` (lanes, samples) its commands and the ICE torques."""
     active, feedforward, c = gap[0], gap[1], gap[12]
-    xi, window = np.empty(4), np.empty(4)
-    offset, terms = np.empty(4), np.empty(4)
-    x_s, x_l, step_s = np.empty(4), np.empty(4), np.empty(4)
+    work = np.empty((7, 4))
+    xi, window, offset, terms, x_s, x_l, step_s = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
     for lane in range(active.shape[0]):
         if not active[lane]:
             continue

@@ -59,6 +59,8 @@ import numpy as np
 from numba import njit, types
 from numba.extending import overload
 
+from .gap_kernel import GapForm, add_observer, ecu_terms, kernel_args
+
 __all__ = ["TappedController", "ChainLaws", "GroupInputs", "GroupOutputs", "run_group", "U_TAPS", "ICE_TAPS",
            "ENERGY_TERMS", "EVENT_CAPACITY"]
 
@@ -99,6 +101,8 @@ class TappedController:
     u_taps: np.ndarray
     ice_lags: np.ndarray
     ice_taps: np.ndarray
+    #: lash_aware's switched terms on some cases (gap_kernel.py), None: none.
+    gap: GapForm | None = None
 
     @property
     def size(self) -> int:
@@ -125,7 +129,12 @@ class TappedController:
         padded = {"a": (1, 2), "by": (1,), "bu": (1,), "c": (1,), "q0": (1,), "u_taps": (2,), "ice_taps": (2,)}
         ends = np.cumsum([p.size for p in parts])
         fields = {}
+        if any(p.gap is not None for p in parts):
+            samples = parts[0].reference.shape[1]
+            fields["gap"] = GapForm.concatenate([p.gap or GapForm.absent(p.size, samples) for p in parts])
         for name in TappedController.__dataclass_fields__:
+            if name == "gap":
+                continue
             arrays = [getattr(p, name) for p in parts]
             shape = list(arrays[0].shape)
             shape[0] = int(ends[-1])
@@ -143,7 +152,8 @@ class TappedController:
 
     def take(self, rows: np.ndarray) -> TappedController:
         """The controllers of cases ``rows``."""
-        return TappedController(**{f: getattr(self, f)[rows] for f in self.__dataclass_fields__})
+        return TappedController(**{f: getattr(self, f)[rows] for f in self.__dataclass_fields__ if f != "gap"},
+                                gap=None if self.gap is None else self.gap.take(rows))
 
 
 @dataclass(frozen=True)
@@ -357,7 +367,7 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
           t(c.ice_lags.T.astype(np.int64)), t(np.transpose(c.ice_taps, (1, 2, 0))),
           x, friction, out, bool(track_energy), energy,
           int(g.lash_coupling), t(times, dtype=float), t(starts.T, dtype=float), t(widths.T, dtype=float),
-          events[0], events[1], count)
+          events[0], events[1], count, kernel_args(c.gap, lanes, samples))
     traces = (out[0], out[1], out[2], out[3], out[4], x.T.copy(), friction.T.copy(), energy if track_energy else None)
     if not lash:
         return GroupOutputs(*traces)
@@ -626,7 +636,7 @@ def _contacts(x0, x1, k, half, ratios, t_k, starts, widths, events, made, count)
 def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, ratios,
           stiffness, damping, total_ratio, em_index, structure, law_k, law_d, size, tx, ty, hysteresis, stick, half,
           width, road, u_ice, em_limit, cgain, cref, cdy, climit, ca, cby, cbu, cc, q, u_lags, u_taps, ice_lags, ice_taps,
-          x, friction, out, track_energy, energy, lash_k, times, starts, widths, events, made, count):
+          x, friction, out, track_energy, energy, lash_k, times, starts, widths, events, made, count, gap):
     lanes, samples = u_ice.shape
     steps = mats.shape[0]
     nq = q.shape[0]
@@ -648,6 +658,9 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
     y_meas = np.empty(lanes)
     output = np.empty(lanes)
     u_k = np.empty(lanes)
+    u_ff = np.zeros(lanes)                 # lash_aware's planned EM torque (gap_kernel.ecu_terms), else 0
+    observer = np.zeros((4, lanes))
+    switched = gap[0].any()                # lanes with lash_aware's switched terms
     p0 = np.zeros((4, lanes))
     # the speed rows on which the explicit forces can be nonzero (ICE, EM, road load, both inertias of each
     # nonlinear coupling), ascending: the products with h phi1, h phi2 skip the others' exact zeros
@@ -670,8 +683,10 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
         for m in range(nq):
             for lane in range(lanes):
                 output[lane] += cc[m, lane] * q[m, lane]
+        if switched:
+            ecu_terms(gap, k, q, u_own, u_ice, output, u_ff, observer)
         for lane in range(lanes):
-            u = cgain[lane] * (cref[lane, k] - (output[lane] + cdy[lane] * y_meas[lane]))
+            u = cgain[lane] * (cref[lane, k] - (output[lane] + cdy[lane] * y_meas[lane])) + u_ff[lane]
             u = min(max(u, -climit[lane]), climit[lane])
             u_k[lane] = u
             u_own[lane, k] = u
@@ -694,6 +709,8 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
         for r in range(nq):
             for lane in range(lanes):
                 q[r, lane] = q_new[r, lane]
+        if switched:
+            add_observer(gap, q, observer)
         for lane in range(lanes):
             i = k - n_act[lane] - 1
             em_before[lane] = cmd_out[lane, i] if i >= 0 else 0.0

@@ -22,6 +22,7 @@ Two ways to use it were measured (the note of issue 11 has the figures):
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -103,6 +104,18 @@ class LashAwareBatch:
                                    self.variant) if self.rows_lash.size else None)
         if self.lash is None:                 # compensated alone: the compiled kernel may run it
             self.tapped_form = self.plain.tapped_form
+        elif self.variant == "hybrid":        # the kernel runs the switched terms too (gap_kernel.py)
+            self.tapped_form = self._tapped_form
+
+    def _tapped_form(self):
+        """Both parts in the kernel's form (kernel.TappedController), in case order, before the first step."""
+        from .kernel import TappedController
+
+        parts = [(rows, part.tapped_form()) for rows, part in ((self.rows_plain, self.plain), (self.rows_lash, self.lash))
+                 if part is not None]
+        order = np.empty(self.size, dtype=int)
+        order[np.concatenate([rows for rows, _ in parts])] = np.arange(self.size)
+        return TappedController.concatenate([form for _, form in parts]).take(order)
 
     def step(self, y_measured: np.ndarray) -> np.ndarray:
         u = np.zeros(self.size)
@@ -113,8 +126,12 @@ class LashAwareBatch:
         return u
 
 
-class _GapAwareBank:
-    """Compensated feedback with the switched (dead-zone) observer and predictor, for reversal cases."""
+class _GapAwareBank(CompensatedBatch):
+    """Compensated feedback with the switched (dead-zone) observer and predictor, for reversal cases.
+
+    A :class:`CompensatedBatch` whose reference, planned EM torque and observer start come from
+    the reversal plan, with the switched terms of gap_kernel.py added in each step.
+    """
 
     def __init__(self, context: StrategyContext, cases: Sequence, plans: Sequence[ReversalSamples], variant: str):
         ctrl, t0, t = context.design.controller, context.sample_time, context.t
@@ -181,6 +198,16 @@ class _GapAwareBank:
             self.hybrid.step(y_measured, plan, r, u, 0.0, offset, observer)      # holds the command given
         self.commands[:, k] = u
         return u
+
+    def tapped_form(self):
+        """The kernel's form (before the first :meth:`step`; variant "hybrid"): the compensator's tapped
+        form from the switched observer's start, with the switched terms (:class:`GapForm`)."""
+        if self.variant != "hybrid":
+            raise ValueError("only the hybrid gap feedback has a kernel form")
+        form = super().tapped_form()
+        q0 = form.q0.copy()
+        q0[:, :4] = self.hybrid.xi
+        return dataclasses.replace(form, q0=q0, gap=self.form)
 
 
 def _copy_bank(bank: CompensatedFeedbackBatch) -> CompensatedFeedbackBatch:

@@ -136,3 +136,28 @@ def test_gap_aware_commands_equal_a_plain_numpy_step_on_recorded_measurements(wh
     assert shortcut > 0 and looped > 0            # both paths of the switched prediction were exercised
     scale = np.max(np.abs(u_plain), axis=1)
     assert np.all(np.max(np.abs(u_compiled - u_plain), axis=1) <= 1e-12 * scale)
+
+
+def test_gap_forms_concatenate_and_take_by_case_with_inactive_cases_between():
+    rng = np.random.default_rng(11)
+    samples = 9
+
+    def form(n, plan_length):
+        shapes = {"feedforward": (n, samples), "ad": (n, 4, 4), "bd": (n, 4, 2), "gamma_w": (n, 4),
+                  "gamma_l": (n, 4), "half_gap": (n,), "c2": (n,), "d2": (n,), "contact": (n, 2, 4), "c": (n, 4),
+                  "e_horizon": (n, 4, 4), "plan_matrix": (n, 4, plan_length)}
+        fields = {k: rng.normal(size=v) for k, v in shapes.items()}
+        return gap_kernel.GapForm(np.ones(n, bool), n_ms=rng.integers(0, 5, n), horizon=rng.integers(0, 9, n),
+                                  known=rng.random((n, samples)) > 0.5, **fields)
+
+    first, second = form(2, 3), form(3, 5)
+    both = gap_kernel.GapForm.concatenate([first, gap_kernel.GapForm.absent(4, samples), second])
+    assert both.size == 9 and both.active.tolist() == [True] * 2 + [False] * 4 + [True] * 3
+    assert both.plan_matrix.shape == (9, 4, 5) and not both.plan_matrix[:2, :, 3:].any()
+    picked = both.take(np.array([7, 0]))
+    np.testing.assert_array_equal(picked.ad, np.stack([second.ad[1], first.ad[0]]))
+    np.testing.assert_array_equal(picked.plan_matrix[1, :, :3], first.plan_matrix[0])
+    np.testing.assert_array_equal(picked.known, np.stack([second.known[1], first.known[0]]))
+    arrays = picked.arrays()
+    assert [a.dtype for a in arrays[:2]] == [np.bool_, float] and arrays[9].dtype == np.int64
+    assert all(a.flags.c_contiguous for a in arrays)

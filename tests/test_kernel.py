@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ajcli import kernel, simulation, strategies
+from ajcli import kernel, lash_control, simulation, strategies
 from ajcli.simulation import Case, _Commands, simulate, trace_metrics
 from ajcli.structure import gear_structure
 from ajcli.vehicle import load_vehicle
@@ -28,6 +28,8 @@ from ajcli.vehicle import load_vehicle
 TOLERANCE = 1e-9
 #: An untuned vehicle of this test's own: lash on the gearbox coupling (not the drive shaft), fractional dead times.
 GEARBOX_LASH = Path(__file__).parent / "data" / "p2-pickup-6at-gearbox-lash.toml"
+#: i11's untuned van of issue 11: two lashes in series, a grade, fractional dead times.
+VAN = Path(__file__).parent / "data" / "p2-van-6at-lash.toml"
 
 
 def all_cases(vehicle) -> list[Case]:
@@ -45,7 +47,7 @@ def all_cases(vehicle) -> list[Case]:
 
 def assert_same_runs(v, cases, scenarios, tolerance: float = TOLERANCE) -> None:
     """simulate as by default (the kernel where a case's controller has a kernel form, the Python loop for the
-    rest: lash_aware where it crosses a lash) against the Python loop alone: traces, lash events and metrics."""
+    rest) against the Python loop alone: traces, lash events and metrics."""
     models = {g: gear_structure(v, g).three_mass for g in {c.gear for c in cases}}
     for scenario in scenarios:
         reference = simulate(v, cases, scenario, models, compiled=False)
@@ -149,9 +151,32 @@ def test_kernel_equals_the_python_loop_with_laws_on_any_coupling(suv, with_coupl
         assert np.all(error <= np.maximum(TOLERANCE * scale, 10 * spread)), name
 
 
+@pytest.mark.parametrize("path", [GEARBOX_LASH, VAN], ids=["pickup", "van"])
+def test_lash_aware_through_the_lash_runs_on_the_kernel_equal_to_the_python_loop(path):
+    """lash_aware where it crosses the lash (its switched observer and predictor, gap_kernel.py) on the kernel,
+    every gear and dead-time setting of the untuned lash vehicles, both scenarios (the SUV: all_cases above)."""
+    v = load_vehicle(path)
+    cases = [c for c in all_cases(v) if c.strategy == "lash_aware"]
+    models = {g: gear_structure(v, g).three_mass for g in v.gears}
+    t = np.arange(11) * v.ecu.sample_time
+    for scenario in v.scenarios:
+        batch = _Commands(v, cases, scenario, models, t).controllers[0][1]
+        assert batch.lash is not None and batch.rows_lash.size >= len(v.gears)     # reversal cases in both
+        reference = simulate(v, cases, scenario, models, compiled=False)
+        compiled = simulate(v, cases, scenario, models, compiled=True)              # no case left to Python
+        assert_same_traces(cases, scenario, reference, compiled)
+        for i in batch.rows_lash:
+            a, b = trace_metrics(v, scenario, reference, i), trace_metrics(v, scenario, compiled, i)
+            assert a.lash_crossings == b.lash_crossings
+            for key, value in a.to_dict().items():
+                if isinstance(value, float):
+                    assert b.to_dict()[key] == pytest.approx(value, rel=TOLERANCE, abs=1e-12), (key, cases[i])
+
+
 def test_a_mixed_batch_runs_on_the_kernel_but_the_cases_without_a_kernel_form(suv, monkeypatch):
-    """lash_aware crossing the lash (its switched observer) runs in Python, the rest of its batch on the kernel,
-    merged in case order (the equality of such batches to the Python loop: the tests above)."""
+    """A controller without a kernel form (lash_aware's "scheduled" gap feedback, crossing the lash) runs in
+    Python, the rest of its batch on the kernel, merged in case order."""
+    monkeypatch.setattr(lash_control, "GAP_FEEDBACK", "scheduled")
     models = {g: gear_structure(suv, g).three_mass for g in (1, 2)}
     scenario = next(s for s in suv.scenarios if s.name == "tip-out")
     cases = [Case(g, s, 0.012, 0.010, suv.controller.feedback_gain) for s in ("lash_aware", "p_feedback", "none")
@@ -171,12 +196,20 @@ def test_a_mixed_batch_runs_on_the_kernel_but_the_cases_without_a_kernel_form(su
         simulate(suv, cases, scenario, models, compiled=True)
 
 
-def test_every_registered_strategy_runs_compiled(sedan):
-    """The registry's controllers all have a kernel form, so design and sweep never fall back to Python."""
-    models = {3: gear_structure(sedan, 3).three_mass}
+@pytest.mark.parametrize("vehicle", ["sedan", "suv"])
+def test_every_registered_strategy_runs_compiled(vehicle, request):
+    """The registry's controllers all have a kernel form, so design and sweep never fall back to Python
+    (on the SUV's tip-out, lash_aware crosses the lash)."""
+    v = request.getfixturevalue(vehicle)
+    models = {3: gear_structure(v, 3).three_mass}
     cases = [Case(3, s, 0.0123, 0.0071, 30.0) for s in strategies.names()]
-    t = np.arange(11) * sedan.ecu.sample_time
-    assert _Commands(sedan, cases, sedan.scenarios[0], models, t).tapped_forms() is not None
+    t = np.arange(11) * v.ecu.sample_time
+    reversing = 0
+    for scenario in v.scenarios:
+        commands = _Commands(v, cases, scenario, models, t)
+        assert commands.tapped_forms() is not None
+        reversing += sum(getattr(c, "lash", None) is not None for _, c in commands.controllers)
+    assert reversing == (vehicle == "suv")
 
 
 def test_concatenated_controllers_keep_each_part_in_its_corner_and_zero_the_padding():
