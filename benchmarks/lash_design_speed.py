@@ -14,11 +14,17 @@ robustness section.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
-from ajcli import load_vehicle, strategies
-from ajcli.pipeline import design
+# BLAS on one thread, as the ajcli command runs it: the matrices are small, and threads that
+# contend for a shared machine's cores tripled the planner's time (its matrix exponentials)
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
+from ajcli import load_vehicle, strategies  # noqa: E402
+from ajcli.pipeline import design  # noqa: E402
 
 SUV = Path(__file__).resolve().parents[1] / "vehicles" / "p2-suv-7at-lash.toml"
 
