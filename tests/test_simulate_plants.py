@@ -70,9 +70,9 @@ def test_samples_of_the_sedan_are_each_their_own_simulation(sedan, monkeypatch):
     check_plants(sedan, samples_of(sedan, 3), ("none", "p_feedback", "compensated"), (1, 8), monkeypatch)
 
 
-def test_samples_of_the_suv_through_its_lash_with_lash_aware_in_numpy(suv, monkeypatch):
-    """The SUV's tip-out reverses the drive-shaft lash: lash_aware runs in the numpy loop per plant (mixed
-    batches), the contact events of the rest come from the per-lane kernel."""
+def test_samples_of_the_suv_through_its_lash_with_lash_aware(suv, monkeypatch):
+    """The SUV's tip-out reverses the drive-shaft lash: lash_aware's switched terms (gap_kernel.py) and the
+    contact events run on the per-lane kernel as well."""
     check_plants(suv, samples_of(suv, 2)[1:], ("p_feedback", "compensated", "lash_aware"), (1,), monkeypatch)
 
 
