@@ -367,8 +367,9 @@ def simulate(vehicle: Vehicle, cases: list[Case], scenario: Scenario,
     compiled : bool, optional
         Run the compiled kernel (kernel.py) or step the arrays in Python (the
         reference it is tested against). Default: the kernel for the cases whose
-        EM controller has a kernel form (strategies.KernelController), the numpy
-        loop for the others (lash_aware crossing a lash), merged in case order.
+        EM controller has a kernel form (strategies.KernelController: every registered
+        strategy's, lash_aware's switched terms included), the numpy loop for the
+        others, merged in case order.
         True: every case on the kernel (ValueError if a controller has no form).
         Both record the lash's contact events and traces (``Trace.contacts``).
     design_vehicle : Vehicle, optional
