@@ -34,7 +34,7 @@ from .metrics import METRIC_NAMES
 from .pipeline import DesignResult, select_gears
 from .reduction import ThreeMassModel
 from .reversal import REVERSAL_NAMES
-from .simulation import PLANT_LANES, Case, simulate_plants, trace_metrics
+from .simulation import PLANT_LANES, Case, batch_metrics, simulate_plants
 from .structure import gear_structure
 from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, perturbed
 from .vehicle import Scenario, Vehicle
@@ -48,6 +48,10 @@ DEFAULT_STRATEGIES = ("p_feedback", "compensated")
 DEFAULT_SEED = 1
 #: A task holds enough samples to take about this long (s): Dask's overhead stays small.
 TASK_SECONDS = 0.5
+#: A sample costs about this many times less CPU when its cases share the kernel's calls with other samples' (a
+#: task's samples, :func:`run_samples`) than alone (the timed nominal sample); measured: sedan 0.173 -> 0.049 s.
+#: Only the task sizes depend on it, not the results.
+GROUPED_SPEEDUP = 3.5
 PERCENTILES = (5, 50, 95)
 #: Two-sided 95 % normal quantile.
 Z95 = 1.959963984540054
@@ -128,7 +132,7 @@ def run_samples(plan: _Plan, samples: list[dict[str, float]]) -> list[np.ndarray
     for scenario in plan.scenarios:
         traces = simulate_plants(plants, cases, scenario, plan.models, design_vehicle=plan.vehicle)
         for out, plant, trace in zip(rows, plants, traces):
-            out += [_metric_row(trace_metrics(plant, scenario, trace, i)) for i in range(len(plan.cases))]
+            out += [_metric_row(m) for m in batch_metrics(plant, scenario, trace)]
     return [np.array(r) for r in rows]
 
 
@@ -323,11 +327,7 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
         if csv_out is not None:
             csv_out.write(",".join(csv_header(draws)) + "\n")
         results = np.empty((samples,) + nominal.shape)
-        # the nominal sample ran alone (2 lanes per kernel call); a task's samples share kernel calls and cost
-        # about a third of that each, so a task is at least enough samples to fill a call's lanes
-        size = (max(1, math.ceil(TASK_SECONDS / per_sample), math.ceil(PLANT_LANES / len(plan.cases)))
-                if per_sample else samples)
-        size = min(size, max(1, math.ceil(samples / executor.workers)))
+        size = _task_size(per_sample, len(plan.cases), samples, executor.workers)
         for chunk in executor.map(_run_chunk, _tasks(plan, draws, size), work):
             for index, metrics in chunk:
                 results[index] = metrics
@@ -338,6 +338,21 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
                 progress(len(chunk))
     summaries = tuple(_summary(label, nominal[j], results[:, j], draws) for j, label in enumerate(labels))
     return RobustResult(vehicle, uncertainty, draws, seed, summaries)
+
+
+def _task_size(per_sample: float | None, cases: int, samples: int, workers: int) -> int:
+    """Samples per task: about TASK_SECONDS of work, whole kernel calls, at most an equal share per worker.
+
+    ``per_sample`` is the nominal sample's time alone (None: not timed, the share per worker). A task's samples
+    share the kernel's calls (PLANT_LANES lanes of ``cases`` per sample), where each costs about
+    1 / GROUPED_SPEEDUP of its time alone; the size is rounded up to fill the calls' lanes.
+    """
+    share = max(1, math.ceil(samples / workers))
+    if per_sample is None:
+        return share
+    per_call = max(1, math.ceil(PLANT_LANES / cases))
+    size = math.ceil(TASK_SECONDS * GROUPED_SPEEDUP / per_sample / per_call) * per_call
+    return min(max(size, per_call), share)
 
 
 def _tasks(plan: _Plan, draws: Draws, size: int) -> Iterator[tuple[_Plan, tuple]]:

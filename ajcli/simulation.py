@@ -668,7 +668,11 @@ def _run_groups(groups: list, track_energy: bool) -> list:
         lanes = [(i, lane) for i in members for lane in range(groups[i][1].u_ice.shape[0])]
         for start in range(0, len(lanes), PLANT_LANES):
             chunk = lanes[start:start + PLANT_LANES]
-            result = kernel.run_group(_per_lane_group([(groups[i][1], lane) for i, lane in chunk]), track_energy)
+            parts = {}                   # the chunk's lanes of each group, in order
+            for i, lane in chunk:
+                parts.setdefault(i, []).append(lane)
+            result = kernel.run_group(_per_lane_group([(groups[i][1], np.array(at)) for i, at in parts.items()]),
+                                      track_energy)
             for i in dict.fromkeys(i for i, _ in chunk):
                 at = [j for j, (m, _) in enumerate(chunk) if m == i]
                 piece = _lanes_of(result, at)
@@ -676,11 +680,12 @@ def _run_groups(groups: list, track_energy: bool) -> list:
     return outputs
 
 
-def _per_lane_group(lanes: list):
-    """One kernel group whose lane j is lane ``lanes[j][1]`` of group ``lanes[j][0]`` (each with its own plant)."""
+def _per_lane_group(parts: list):
+    """One kernel group of lanes ``rows`` of each group of ``parts`` ((group, rows), each group of one plant), in
+    order: every lane with its own plant."""
     from .kernel import ChainLaws, GroupInputs, TappedController
 
-    first = lanes[0][0]
+    first = parts[0][0]
     per_case = {"after_switch", "record", "n_ms", "n_act", "fractional_act", "u_ice", "x0", "lane_steps",
                 "step_starts"}
     per_plant = {"propagators", "step_lengths", "inertias", "ratios", "stiffness", "damping", "total_ratio",
@@ -688,13 +693,15 @@ def _per_lane_group(lanes: list):
     fields = {}
     for name in GroupInputs.__dataclass_fields__:
         if name in per_case:
-            fields[name] = np.stack([getattr(g, name)[lane] for g, lane in lanes])
+            fields[name] = np.concatenate([getattr(g, name)[rows] for g, rows in parts])
         elif name in per_plant:
-            fields[name] = np.stack([np.asarray(getattr(g, name), dtype=float) for g, _ in lanes])
+            fields[name] = np.concatenate([np.broadcast_to(np.asarray(getattr(g, name), dtype=float),
+                                                           (rows.size,) + np.shape(getattr(g, name)))
+                                           for g, rows in parts])
         else:
             fields[name] = getattr(first, name)
-    fields["laws"] = ChainLaws.stack([g.laws for g, _ in lanes])
-    fields["controller"] = TappedController.concatenate([g.controller.take(np.array([lane])) for g, lane in lanes])
+    fields["laws"] = ChainLaws.stack([g.laws for g, rows in parts for _ in rows])
+    fields["controller"] = TappedController.concatenate([g.controller.take(rows) for g, rows in parts])
     return GroupInputs(**fields)
 
 

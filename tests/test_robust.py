@@ -420,3 +420,17 @@ def test_the_reversal_metrics_are_summarised_where_a_lash_is_crossed(suv):
     assert q["p5"] <= q["p50"] <= q["p95"] and s.percentiles["gap_time"]["p50"] > 0
     assert result.crosses_lash and "impact p95" in summary_table(result)
     assert "impact speed p95 rad/s" in _summary_rows(result)["headers"]
+
+
+def test_tasks_fill_whole_kernel_calls_and_share_the_work():
+    """A task's samples share the kernel's calls (PLANT_LANES lanes): sizes are whole calls' worth of samples,
+    about TASK_SECONDS of grouped work, never more than an equal share per worker."""
+    from ajcli.robust import GROUPED_SPEEDUP, TASK_SECONDS, _task_size
+    from ajcli.simulation import PLANT_LANES
+    per_call = PLANT_LANES // 16
+    size = _task_size(0.17, 16, 1000, 2)
+    assert size % per_call == 0 and (size - per_call) * 0.17 / GROUPED_SPEEDUP < TASK_SECONDS <= size * 0.17 / GROUPED_SPEEDUP
+    assert _task_size(30.0, 16, 1000, 2) == per_call          # a slow sample: still one call's worth
+    assert _task_size(1e-4, 16, 1000, 2) == 500                # a fast one: at most the share of a worker
+    assert _task_size(None, 16, 16, 2) == 8                    # untimed (the design's nominal rows): the share
+    assert _task_size(0.17, 16, 3, 2) == 2
