@@ -18,8 +18,8 @@ from .executor import Executor, shared_pool
 from .jsonout import envelope
 from .export.cost import PRECISIONS, StepCost, step_cost
 from .rating import Rating, Recommendation, rate, recommend
-from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, affordable_gain, analyse_p_loop, default_gain_grid,
-                    loop_response, margin_curve, sampled_plant)
+from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, SampledVerdict, affordable_gain, analyse_p_loop,
+                    default_gain_grid, loop_response, margin_curve, sampled_plant)
 from .reduction import ThreeMassModel
 from . import strategies
 from .simulation import Case, Trace, run_length, simulate, trace_metrics
@@ -94,14 +94,25 @@ def gear_control(vehicle: Vehicle, structure: GearStructure, gains: Iterable[flo
     k = vehicle.controller.feedback_gain
     with design_step(f"gear {structure.gear}"):
         zoh = sampled_plant(structure, vehicle.ecu.sample_time)          # shared by every gain's sampled loop
+        p_control = analyse_p_loop(structure, k, vehicle.ecu, zoh=zoh)
         return GearControl(
             structure=structure,
-            p_control=analyse_p_loop(structure, k, vehicle.ecu, zoh=zoh),
-            by_gain=tuple(analyse_p_loop(structure, g, vehicle.ecu, scan=scan_gains, zoh=zoh) for g in gains),
+            p_control=p_control,
+            by_gain=tuple(_at_file_gain(p_control, scan_gains) if g == k else
+                          analyse_p_loop(structure, g, vehicle.ecu, scan=scan_gains, zoh=zoh) for g in gains),
             affordable_gain=affordable_gain(structure, vehicle.ecu.total_dead_time, safety_factor),
             safety_factor=safety_factor,
             curve=margin_curve(structure, default_gain_grid(k)) if curve else None,
         )
+
+
+def _at_file_gain(p_control: PLoopAnalysis, scan: bool) -> PLoopAnalysis:
+    """``analyse_p_loop`` at the file's gain again (the first of the paper's gains K, 10 K, 20 K):
+    the same numbers, taken from ``p_control`` (without the stable intervals unless ``scan``)."""
+    if scan:
+        return p_control
+    s = p_control.sampled
+    return dataclasses.replace(p_control, sampled=SampledVerdict(s.stable, s.spectral_radius, (), 0.0))
 
 
 @dataclass(frozen=True)

@@ -90,10 +90,21 @@ def average_ranks(x: np.ndarray) -> np.ndarray:
 def rank_correlation(x: np.ndarray, y: np.ndarray) -> float | None:
     """Spearman's rank correlation of finite ``x`` and ``y`` (ties averaged); None when either side is
     constant or too short."""
+    return _correlation(_centred_ranks(x), _centred_ranks(y))
+
+
+def _centred_ranks(x: np.ndarray) -> np.ndarray | None:
+    """``average_ranks(x)`` minus their mean (None for fewer than 3 values): one side of :func:`rank_correlation`,
+    computed once where a side is shared (a parameter's draws, by every gear, strategy and scenario)."""
     if x.size < 3:
         return None
-    rx, ry = average_ranks(x), average_ranks(y)
-    rx, ry = rx - rx.mean(), ry - ry.mean()
+    r = average_ranks(x)
+    return r - r.mean()
+
+
+def _correlation(rx: np.ndarray | None, ry: np.ndarray | None) -> float | None:
+    if rx is None or ry is None:
+        return None
     norm = math.sqrt(float(rx @ rx) * float(ry @ ry))
     return float(rx @ ry) / norm if norm > 0 else None
 
@@ -336,7 +347,8 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
                                              [repr(float(v)) for v in draws.values[index]]))
             if progress:
                 progress(len(chunk))
-    summaries = tuple(_summary(label, nominal[j], results[:, j], draws) for j, label in enumerate(labels))
+    ranks = [_centred_ranks(draws.values[:, i]) for i in range(len(draws.parameters))]
+    summaries = tuple(_summary(label, nominal[j], results[:, j], draws, ranks) for j, label in enumerate(labels))
     return RobustResult(vehicle, uncertainty, draws, seed, summaries)
 
 
@@ -367,7 +379,9 @@ def _metric_dict(row: np.ndarray) -> dict[str, float | bool | None]:
     return out
 
 
-def _summary(label: tuple[int, str, str], nominal: np.ndarray, rows: np.ndarray, draws: Draws) -> CaseSummary:
+def _summary(label: tuple[int, str, str], nominal: np.ndarray, rows: np.ndarray, draws: Draws,
+             ranks: list[np.ndarray | None]) -> CaseSummary:
+    """``ranks``: the centred ranks of every parameter's draws (shared by every case's summary)."""
     gear, strategy, scenario = label
     stable = rows[:, 0] > 0.5
     unstable = int(np.count_nonzero(~stable))
@@ -383,11 +397,12 @@ def _summary(label: tuple[int, str, str], nominal: np.ndarray, rows: np.ndarray,
     else:
         worst = int(np.nanargmax(oscillation)) if np.isfinite(oscillation).any() else 0
     finite = stable & np.isfinite(oscillation)
+    every = bool(finite.all())
+    by_oscillation, by_instability = _centred_ranks(oscillation[finite]), _centred_ranks((~stable).astype(float))
     sensitivity = {
-        "oscillation": {p.name: rank_correlation(draws.values[finite, i], oscillation[finite])
-                        for i, p in enumerate(draws.parameters)},
-        "instability": {p.name: rank_correlation(draws.values[:, i], (~stable).astype(float))
-                        for i, p in enumerate(draws.parameters)},
+        "oscillation": {p.name: _correlation(ranks[i] if every else _centred_ranks(draws.values[finite, i]),
+                                             by_oscillation) for i, p in enumerate(draws.parameters)},
+        "instability": {p.name: _correlation(ranks[i], by_instability) for i, p in enumerate(draws.parameters)},
     }
     return CaseSummary(gear, strategy, scenario, rows.shape[0], unstable, wilson_interval(unstable, rows.shape[0]),
                        _metric_dict(nominal), percentiles,

@@ -4,10 +4,12 @@ import numpy as np
 import pytest
 
 from ajcli.errors import DesignError
-from ajcli.pipeline import design
+from ajcli.pipeline import design, gear_control
 from ajcli.reversal import REVERSAL_NAMES
 from ajcli.strategies import names
 from ajcli.jsonout import dumps
+from ajcli.ploop import analyse_p_loop
+from ajcli.structure import gear_structure
 from ajcli.vehicle import parse_vehicle
 
 from references import SUV, edited
@@ -155,3 +157,15 @@ def test_transition_lengthened_past_the_run_is_a_design_error(sedan_text):
                 r"rate limit of 5 N m/s.*too late for a run of 2 s")
     with pytest.raises(DesignError, match=expected):
         design(vehicle, gears=[1], jobs=1)
+
+
+def test_the_file_gain_among_the_extra_gains_is_its_own_analysis(sedan):
+    """gear_control takes the file's gain in ``gains`` from p_control: the numbers analyse_p_loop gives."""
+    structure = gear_structure(sedan, 2)
+    k = sedan.controller.feedback_gain
+    control = gear_control(sedan, structure, (k, 10 * k), scan_gains=False)
+    assert control.by_gain[0] == analyse_p_loop(structure, k, sedan.ecu, scan=False)
+    assert control.by_gain[1] == analyse_p_loop(structure, 10 * k, sedan.ecu, scan=False)
+    scanned = gear_control(sedan, structure, (k,))
+    assert scanned.by_gain[0] == scanned.p_control == analyse_p_loop(structure, k, sedan.ecu)
+    assert scanned.p_control.sampled.stable_delay_intervals

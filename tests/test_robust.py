@@ -175,6 +175,27 @@ def test_rank_correlation_equals_scipy_spearman_with_ties():
     assert rank_correlation(np.array([1.0, 1.0, 1.0]), np.array([1.0, 2.0, 3.0])) is None
 
 
+def test_sensitivities_from_the_shared_ranks_equal_rank_correlation_of_the_rows(coupe):
+    """The summaries rank each parameter's draws once per run; with unstable and non-finite samples
+    (the oscillation over a subset) every value is still ``rank_correlation`` of the rows themselves."""
+    import ajcli.robust as robust_module
+
+    d = draw(coupe, DEFAULT_UNCERTAINTY, 12, 3)
+    rows = np.random.default_rng(1).random((12, 1 + len(robust_module.VALUE_METRICS)))
+    osc = 1 + robust_module.VALUE_METRICS.index("oscillation")
+    for unstable, non_finite in (([], []), ([2, 5], [7])):
+        rows[:, 0] = 1.0
+        rows[unstable, 0], rows[non_finite, osc] = 0.0, np.nan
+        ranks = [robust_module._centred_ranks(d.values[:, i]) for i in range(len(d.parameters))]
+        summary = robust_module._summary((1, "p_feedback", "tip-in"), rows[0], rows, d, ranks)
+        finite = (rows[:, 0] > 0.5) & np.isfinite(rows[:, osc])
+        for i, p in enumerate(d.parameters):
+            assert summary.sensitivity["oscillation"][p.name] == rank_correlation(d.values[finite, i], rows[finite, osc])
+            assert summary.sensitivity["instability"][p.name] == rank_correlation(
+                d.values[:, i], (rows[:, 0] <= 0.5).astype(float))
+        assert (summary.sensitivity["instability"][d.parameters[0].name] is None) == (not unstable)
+
+
 # ------------------------------------------------------------------ the Monte Carlo
 
 def test_zero_spreads_give_the_nominal_design_exactly(coupe):
