@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,7 +36,8 @@ from .lash import LashModel, ReversalPlan, lash_model, plan_reversal, reverses
 from .plant import Plant
 from .strategies import CompensatedBatch, Plan, StrategyContext, feedforward_plan
 
-__all__ = ["GAP_FEEDBACK", "ReversalSamples", "lash_aware_plan", "LashAwareBatch", "reversal_plan"]
+__all__ = ["GAP_FEEDBACK", "ReversalSamples", "lash_aware_plan", "LashAwareBatch", "reversal_plan",
+           "compensated_twins"]
 
 #: Which gap-aware feedback ``lash_aware`` uses: "hybrid" or "scheduled" (module docstring).
 GAP_FEEDBACK = "hybrid"
@@ -84,6 +86,25 @@ def lash_aware_plan(context: StrategyContext, case) -> Plan:
             array.flags.writeable = False
         context.shared[key] = ReversalSamples(held, reference, plan.duration, plan)
     return context.shared[key]
+
+
+def compensated_twins(context: StrategyContext, cases: Sequence) -> dict[int, int]:
+    """Rows of ``cases`` whose ``lash_aware`` result is exactly a ``compensated`` row's of the same batch.
+
+    Where the load change reverses no lash in a gear, ``lash_aware`` is ``compensated``: the same
+    plans, designs and controller arrays. When the batch's ``lash_aware`` cases are, in order, its
+    ``compensated`` cases with the other name and none of their gears reverses, each simulates to the
+    same bits as its twin (same kernel group, same sub-steps, the same batch controller arrays), so
+    {lash_aware row: compensated row}; otherwise {} (a batch cut between twins keeps both).
+    """
+    lash = [i for i, c in enumerate(cases) if c.strategy == "lash_aware"]
+    plain = [i for i, c in enumerate(cases) if c.strategy == "compensated"]
+    if not lash or len(lash) != len(plain) or any(dataclasses.replace(cases[i], strategy="compensated") != cases[j]
+                                                  for i, j in zip(lash, plain)):
+        return {}
+    if any(reversal_plan(context, g) is not None for g in {cases[i].gear for i in lash}):
+        return {}
+    return dict(zip(lash, plain))
 
 
 class LashAwareBatch:

@@ -3,7 +3,9 @@
 Rows per (gear, measurement dead time, actuator dead time, gain, strategy). A
 strategy is simulated once per combination of the swept values it depends on
 (its registry entry's ``swept``): ``none`` and ``feedforward`` once per gear,
-reported in every row. The rows of the P-loop strategy (``p_feedback``) also
+reported in every row; a ``lash_aware`` case that is exactly ``compensated`` (no lash
+reversed in its gear) takes its twin's metrics where both are simulated in the same chunk
+(:func:`ajcli.lash_control.compensated_twins`). The rows of the P-loop strategy (``p_feedback``) also
 carry the exact verdict of the sampled detailed loop (spectral radius) at their
 dead time, which the simulation can be checked against.
 """
@@ -14,6 +16,8 @@ import itertools
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, fields
 
+import numpy as np
+
 from .errors import DesignError
 from .executor import open_executor, split
 from .jsonout import envelope
@@ -23,7 +27,7 @@ from .pipeline import select_gears
 from .discretize import SampledPLoop
 from .ploop import detailed_margin, sampled_loop
 from . import strategies
-from .simulation import Case, batch_metrics, kernel_chunks, simulate
+from .simulation import Case, batch_metrics, kernel_chunks, run_length, simulate
 from .structure import gear_structure
 from .vehicle import Scenario, Vehicle
 
@@ -88,10 +92,21 @@ class SweepResult:
 
 
 def _simulate_chunk(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict]) -> list:
-    """Simulate one chunk of cases and return their metrics (a parallel work item)."""
+    """Simulate one chunk of cases and return their metrics (a parallel work item).
+
+    A ``lash_aware`` case that is exactly its ``compensated`` twin in this chunk
+    (lash_control.compensated_twins) is not simulated again: it gets the twin's metrics.
+    """
     vehicle, cases, scenario, models = job
-    trace = simulate(vehicle, list(cases), scenario, models)
-    return batch_metrics(vehicle, scenario, trace)
+    from .lash_control import compensated_twins      # lash_control builds on strategies
+
+    t0 = vehicle.ecu.sample_time
+    grid = np.arange(int(round(run_length(vehicle, scenario) / t0)) + 1) * t0
+    twins = compensated_twins(strategies.StrategyContext(vehicle, scenario, models, grid), cases)
+    simulated = [i for i in range(len(cases)) if i not in twins]
+    metrics = dict(zip(simulated, batch_metrics(vehicle, scenario,
+                                                simulate(vehicle, [cases[i] for i in simulated], scenario, models))))
+    return [metrics[twins.get(i, i)] for i in range(len(cases))]
 
 
 def _analyse_chunk(job: tuple[dict[int, SampledPLoop], tuple[tuple[int, float, float], ...]]) -> list[float]:

@@ -113,5 +113,27 @@ def test_sweep_simulates_in_bounded_chunks(sedan, monkeypatch):
     monkeypatch.setattr(sweeps, "simulate", spy)
     args = dict(measurement_dead_times=[0.001 * i for i in range(20)], gains=[30.0, 100.0], gears=[2])
     result = sweep(sedan, jobs=1, **args)
-    assert sum(sizes) == len(sweeps.sweep_cases(sedan, **args)) > 2 * CHUNK_CASES
+    cases = sweeps.sweep_cases(sedan, **args)
+    twins = sum(c.strategy == "lash_aware" for c in cases)           # at most these are not simulated again
+    assert len(cases) - twins <= sum(sizes) <= len(cases) and len(cases) > 2 * CHUNK_CASES
     assert max(sizes) <= CHUNK_CASES and len(result.rows) == 20 * 2 * len(strategies.names())
+
+
+def test_lash_aware_twins_of_compensated_cases_are_not_simulated_again(suv, monkeypatch):
+    """Where no lash is reversed, a chunk's lash_aware cases are its compensated cases: their rows are the
+    same whether they are simulated or take their twins' metrics (tip-in has twins, tip-out reverses)."""
+    from ajcli import lash_control, sweeps
+
+    args = dict(measurement_dead_times=[0.003 * i for i in range(10)], gears=[2], scenario="all", jobs=1)
+    calls = []
+    real = lash_control.compensated_twins
+
+    def counted(*a):
+        calls.append(real(*a))
+        return calls[-1]
+
+    monkeypatch.setattr(lash_control, "compensated_twins", counted)
+    shared = sweep(suv, **args)
+    assert any(calls) and not all(calls)                      # some chunks took twins' metrics, some did not
+    monkeypatch.setattr(lash_control, "compensated_twins", lambda *a: {})
+    assert sweep(suv, **args).rows == shared.rows
