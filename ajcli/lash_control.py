@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .discretize import propagate, whole_and_fraction
-from .feedback import CompensatedFeedback, CompensatedFeedbackBatch
+from .feedback import CompensatedFeedback, CompensatedFeedbackBatch, _shared_design
 from .gap_kernel import GapForm, contact_offsets, gap_terms
 from .lash import LashModel, ReversalPlan, lash_model, plan_reversal, reverses
 from .plant import Plant
@@ -92,19 +92,29 @@ def compensated_twins(context: StrategyContext, cases: Sequence) -> dict[int, in
     """Rows of ``cases`` whose ``lash_aware`` result is exactly a ``compensated`` row's of the same batch.
 
     Where the load change reverses no lash in a gear, ``lash_aware`` is ``compensated``: the same
-    plans, designs and controller arrays. When the batch's ``lash_aware`` cases are, in order, its
-    ``compensated`` cases with the other name and none of their gears reverses, each simulates to the
-    same bits as its twin (same kernel group, same sub-steps, the same batch controller arrays), so
-    {lash_aware row: compensated row}; otherwise {} (a batch cut between twins keeps both).
+    plans, designs and controller arrays. A batch controller pads its cases' histories and ICE plans
+    to its longest, so a ``lash_aware`` case simulates to the same bits as its ``compensated`` twin
+    (same kernel group and sub-steps) when both batches pad to the same lengths; the ``lash_aware``
+    cases left keep theirs when their longest is the one before. Returns {lash_aware row:
+    compensated row} of the cases that need not be simulated; {} when that does not hold.
     """
+    plain = {dataclasses.replace(c, strategy="lash_aware"): j for j, c in enumerate(cases) if c.strategy == "compensated"}
     lash = [i for i, c in enumerate(cases) if c.strategy == "lash_aware"]
-    plain = [i for i, c in enumerate(cases) if c.strategy == "compensated"]
-    if not lash or len(lash) != len(plain) or any(dataclasses.replace(cases[i], strategy="compensated") != cases[j]
-                                                  for i, j in zip(lash, plain)):
+    twins = {i: plain[cases[i]] for i in lash if cases[i] in plain and reversal_plan(context, cases[i].gear) is None}
+    if not twins:
         return {}
-    if any(reversal_plan(context, g) is not None for g in {cases[i].gear for i in lash}):
+    ctrl, t0 = context.design.controller, context.sample_time
+
+    def padded(rows) -> tuple[int, int, int]:
+        designs = [_shared_design(context.models[cases[r].gear], cases[r].design_ecu(t0),
+                                  float(ctrl.observer_bandwidth)).design for r in rows]
+        return (max(d.ice_length for d in designs), max(d.em_length for d in designs),
+                max(d.plan_length for d in designs))
+
+    left = [i for i in lash if i not in twins]
+    if padded(lash) != padded(plain.values()) or (left and padded(left) != padded(lash)):
         return {}
-    return dict(zip(lash, plain))
+    return twins
 
 
 class LashAwareBatch:
