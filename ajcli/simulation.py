@@ -117,23 +117,33 @@ CHUNK_CASES = 32
 def kernel_chunks(cases: Sequence[Case], sample_time: float, size: int = CHUNK_CASES) -> list[tuple[Case, ...]]:
     """``cases`` cut into work items of at most ``size`` cases, sized for the kernel.
 
-    Cases that share a gear and the fractional parts of their dead times (one group
-    of the kernel, the same matrix exponentials) are put next to each other. The
-    items do not depend on the number of workers, so neither do the results. A
-    case's result does depend on its item: :func:`simulate` cuts every sample of a
-    batch into as many sub-steps as its case with the most cuts needs (fractional
-    dead times) and takes the finest step any of its gears' friction needs, so a
-    whole-sample case next to fractional ones is integrated with one sub-step more
-    (measured on the SUV's reference sweep with 64 instead of 32 cases per item: 72 of
-    735 rows differ, by up to 2e-3 relative in ``oscillation``; the sedan's are equal).
-    The order of the cases changes: key the results by case.
+    An item never mixes gears, nor cases with and without a fractional part in either
+    dead time: :func:`simulate` cuts every sample of a batch into as many sub-steps as
+    its case with the most cuts needs and takes the finest step any of its gears'
+    friction needs, so a case next to other kinds would be integrated with other
+    sub-steps than on its own (measured on the SUV's reference sweep when items could
+    mix them: up to 2e-3 relative in ``oscillation`` between `--gear 2` and the full
+    sweep). Within one kind the cases that share the fractional parts of their dead
+    times (one group of the kernel, the same matrix exponentials) are next to each
+    other, and a kind's cases are spread evenly over its items (no item of 1 case
+    beside full ones). The items do not depend on the number of workers, so neither
+    do the results; within a kind, the item changes only the last bits of a case
+    (padded histories). The order of the cases changes: key the results by case.
     """
     def group(case: Case) -> tuple:
         return (case.gear, whole_and_fraction(case.measurement_dead_time, sample_time)[1],
                 whole_and_fraction(case.actuator_dead_time, sample_time)[1])
 
-    ordered = sorted(cases, key=group)
-    return [tuple(ordered[i:i + size]) for i in range(0, len(ordered), size)]
+    kinds: dict[tuple, list[Case]] = {}
+    for case in sorted(cases, key=group):
+        gear, mu_ms, mu_act = group(case)
+        kinds.setdefault((gear, mu_ms > 0, mu_act > 0), []).append(case)
+    items = []
+    for members in kinds.values():
+        count = -(-len(members) // size)
+        bounds = [i * len(members) // count for i in range(count + 1)]
+        items += [tuple(members[lo:hi]) for lo, hi in zip(bounds[:-1], bounds[1:])]
+    return items
 
 
 @dataclass(frozen=True)

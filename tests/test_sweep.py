@@ -137,3 +137,44 @@ def test_lash_aware_twins_of_compensated_cases_are_not_simulated_again(suv, monk
     assert any(calls) and not all(calls)                      # some chunks took twins' metrics, some did not
     monkeypatch.setattr(lash_control, "compensated_twins", lambda *a: {})
     assert sweep(suv, **args).rows == shared.rows
+
+
+def test_kernel_chunks_never_mix_gears_or_whole_with_fractional_dead_times(suv):
+    """Each item holds one gear and one kind of dead time (whole or fractional, each), evenly filled."""
+    from ajcli.discretize import whole_and_fraction
+    from ajcli.simulation import CHUNK_CASES, kernel_chunks
+    from ajcli import sweeps
+
+    t0 = suv.ecu.sample_time
+    cases = sweeps.sweep_cases(suv, measurement_dead_times=[0.001 * i for i in range(23)], gears=[1, 2, 3])
+
+    def kind(c):
+        return (c.gear, whole_and_fraction(c.measurement_dead_time, t0)[1] > 0,
+                whole_and_fraction(c.actuator_dead_time, t0)[1] > 0)
+
+    items = kernel_chunks(cases, t0)
+    assert sorted(map(repr, (c for item in items for c in item))) == sorted(map(repr, cases))
+    assert all(len({kind(c) for c in item}) == 1 for item in items)
+    for k in {kind(c) for c in cases}:
+        sizes = [len(item) for item in items if kind(item[0]) == k]
+        assert max(sizes) <= CHUNK_CASES and max(sizes) - min(sizes) <= 1
+
+
+def test_a_sweep_row_does_not_depend_on_what_else_is_swept(suv):
+    """`--gear 2` alone and beside gear 1 give gear 2's rows to the last bits (whole and fractional dead times
+    mixed: a batch integrates all its cases with the sub-steps of its most demanding one; measured 2.3e-4
+    relative when items could mix them)."""
+    from ajcli.simulation import CHUNK_CASES
+
+    taus = [0.002 * j for j in range(16)] + [0.003]     # 2 ms samples: 16 whole dead times, 1 fractional
+    alone = sweep(suv, measurement_dead_times=taus, gears=[2], jobs=1)
+    beside = [r for r in sweep(suv, measurement_dead_times=taus, gears=[1, 2], jobs=1).rows if r.gear == 2]
+    assert len(alone.rows) == len(beside) > CHUNK_CASES           # more than one item of gear 2
+    for a, b in zip(alone.rows, beside):
+        assert (a.strategy, a.measurement_dead_time) == (b.strategy, b.measurement_dead_time)
+        for name, x in a.to_dict().items():
+            y = b.to_dict()[name]
+            if isinstance(x, float) and isinstance(y, float):
+                assert y == pytest.approx(x, rel=1e-9, abs=1e-12), (a.strategy, a.measurement_dead_time, name)
+            else:
+                assert x == y, (a.strategy, a.measurement_dead_time, name)
