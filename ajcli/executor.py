@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import gc
 import logging
 import multiprocessing
 import os
@@ -254,12 +255,30 @@ def open_executor(jobs: int | None = None, scheduler: str | None = None,
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_worker_start,
                              initargs=(os.getpid(),)) as pool:
         try:
-            with deferred():                # start the workers now, with Ctrl-C and SIGTERM held back
+            with deferred(), _frozen_heap():    # start the workers now, with Ctrl-C and SIGTERM held back
                 pool.submit(int).result()
             yield _LocalProcesses(pool, jobs)
         except BaseException:              # an error or an interrupt: stop the workers now, not after their task
             _terminate(pool)
             raise
+
+
+@contextlib.contextmanager
+def _frozen_heap() -> Iterator[None]:
+    """Fork workers with the parent's objects out of their collector's reach (``gc.freeze``).
+
+    A forked worker inherits the parent's garbage, e.g. a finished ProcessPoolExecutor of an
+    earlier batch; had the worker's collector freed it, its weakref callback would take a lock
+    that the fork copied in its held state, and the worker would hang (seen once in the test
+    suite: a design's worker stuck in concurrent.futures' ``weakref_cb``, the command waiting on
+    it). The garbage is collected here first; what is frozen is never collected in a worker.
+    """
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:

@@ -139,3 +139,22 @@ def test_local_cluster_gives_the_same_results_in_order():
         assert list(ex.map(slow_first, range(6))) == list(range(6))
     assert [v for v, _ in out] == [x * x for x in range(8)]
     assert os.getpid() not in {p for _, p in out}
+
+
+def frozen_objects(_: int) -> int:
+    import gc
+    return gc.get_freeze_count()
+
+
+def test_workers_never_collect_what_they_inherited_from_the_parent():
+    """Forked workers start with the parent's objects frozen (gc.freeze): a worker that collected a stale
+    executor inherited from the parent could hang in its weakref callback on a lock copied held."""
+    import gc
+    import multiprocessing
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        pytest.skip("workers are spawned here, not forked: they inherit no objects")
+    with open_executor(2, work=10.0) as executor:
+        counts = list(executor.map(frozen_objects, range(2)))
+    assert min(counts) > 1000                     # the parent's heap, out of the workers' collector's reach
+    assert gc.get_freeze_count() == 0             # the parent collects its own objects again
