@@ -30,14 +30,16 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .jit import KERNEL_COMPILE
+
 __all__ = ["CONTACT_MARGIN", "GapForm", "dead_zone_torque", "contact_offsets", "gap_terms", "kernel_args",
            "ecu_terms", "add_observer"]
 
 #: The prediction takes the constant contact offset when the observer's and the predicted gap
 #: position are beyond the gap by this share of its half width (firm contact over the horizon).
 CONTACT_MARGIN = 0.5
-#: Compiled once per install (cached next to the package), FMA contraction allowed.
-_COMPILE = dict(cache=True, error_model="numpy", fastmath={"contract"})
+#: Compiled as the kernel is (jit.py).
+_COMPILE = KERNEL_COMPILE
 
 
 @dataclass(frozen=True)

@@ -60,6 +60,7 @@ from numba import njit, types
 from numba.extending import overload
 
 from .gap_kernel import GapForm, add_observer, ecu_terms, kernel_args
+from .jit import KERNEL_COMPILE
 
 __all__ = ["TappedController", "ChainLaws", "GroupInputs", "GroupOutputs", "run_group", "U_TAPS", "ICE_TAPS",
            "ENERGY_TERMS", "EVENT_CAPACITY"]
@@ -67,9 +68,8 @@ __all__ = ["TappedController", "ChainLaws", "GroupInputs", "GroupOutputs", "run_
 N_TWIST, N_STATE = 7, 15
 #: Taps of the tapped linear form on the controller's own commands and on the ICE torque.
 U_TAPS, ICE_TAPS = 2, 3
-#: How every function of the kernel is compiled: cached machine code, numpy's division semantics,
-#: and fused multiply-adds allowed (the module docstring says why).
-_COMPILE = dict(cache=True, error_model="numpy", fastmath={"contract"})
+#: How every function of the kernel is compiled (jit.py; the module docstring says why).
+_COMPILE = KERNEL_COMPILE
 _OVERLOAD = {k: v for k, v in _COMPILE.items() if k != "cache"}     # the layout helpers compile into their callers
 #: Energy balance terms accumulated per case (J), in this order.
 ENERGY_TERMS = ("work_ice", "work_em", "damping", "road", "friction")
