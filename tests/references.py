@@ -4,6 +4,7 @@ or from conftest (which only turns these into fixtures)."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,17 @@ def edited(text: str, old: str, new: str) -> str:
     """``text`` with the single occurrence of ``old`` replaced; fails loudly if absent."""
     assert text.count(old) == 1, f"{old!r} occurs {text.count(old)} times"
     return text.replace(old, new)
+
+
+def assert_headed_tables(html: str) -> int:
+    """Every table of ``html`` that has header cells has them in one ``<thead>`` row before a ``<tbody>``
+    (so that a PDF repeats them on every page the table runs over); returns how many such tables."""
+    headed = 0
+    for table in re.findall(r"<table\b.*?</table>", html, re.S):
+        if "<th>" in table:
+            assert re.search(r"<table[^>]*>\s*<thead><tr>(<th>[^<]*</th>)+</tr></thead>\s*<tbody>", table), table[:200]
+            headed += 1
+    return headed
 
 
 def stiffness_by_hand(c, r):

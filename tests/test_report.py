@@ -16,7 +16,7 @@ from ajcli.report.render import html_to_pdf
 from ajcli.sweeps import sweep
 from ajcli.vehicle import parse_vehicle
 
-from references import ROOT, SEDAN, edited
+from references import ROOT, SEDAN, assert_headed_tables, edited
 
 NASTY = '<script>alert("x")</script> & Co'
 
@@ -111,6 +111,41 @@ def test_pdf_pages_and_text(html):
         assert any("Bode" in pages[i] and "P feedback on the EM" in pages[i] for i in range(first, last))
 
 
+def _row_pages(html: str) -> tuple[dict, dict]:
+    """The pages (0-based) on which each body row and each header row of ``html``'s tables is laid out, by WeasyPrint."""
+    from weasyprint import HTML
+
+    body, head = {}, {}
+    for n, page in enumerate(HTML(string=html).render().pages):
+        parents = {}
+        for box in page._page_box.descendants():          # WeasyPrint's layout boxes of the page
+            for child in getattr(box, "children", ()):
+                parents[id(child)] = box
+            if getattr(box, "element_tag", None) == "tr":
+                group = parents.get(id(box))
+                kind = head if getattr(group, "element_tag", None) == "thead" else body
+                kind.setdefault(box.element, set()).add(n)
+    return body, head
+
+
+def test_table_rows_are_not_split_across_pages_and_headers_repeat():
+    from importlib import resources
+
+    css = resources.files("ajcli.templates").joinpath("report.css").read_text()
+    cell = "<td>" + "<br>".join(["several lines"] * 4) + "</td>"
+    html = (f"<html><head><style>{css}</style></head><body><table><thead><tr><th>a</th><th>b</th></tr></thead>"
+            f"<tbody>{''.join(f'<tr><td>row {i}</td>{cell}</tr>' for i in range(60))}</tbody></table></body></html>")
+    body, head = _row_pages(html)
+    pages = set().union(*body.values())
+    assert len(pages) >= 3                                         # the table runs over several pages
+    assert all(len(on) == 1 for on in body.values())               # no row is cut by a page break
+    assert set().union(*head.values()) == pages                    # the header row is on every page of it
+
+
+def test_every_report_table_has_its_header_row_in_thead(html):
+    assert assert_headed_tables(html) >= 5
+
+
 def test_plots_are_deterministic(result):
     gear = result.gears[0]
     cases, trace = result.traces["tip-in"]
@@ -139,6 +174,7 @@ def test_sweep_page(sedan):
     page.feed(page_html)
     # the gear x dead time overview, then per gear and gain the map and the comfort
     assert page.urls == [] and page_html.count("<svg") == 3 and 'gear 1, K = 300' in page_html
+    assert assert_headed_tables(page_html) == 1
 
 
 @pytest.mark.slow

@@ -30,7 +30,7 @@ from ajcli.uncertainty import (DEFAULT_UNCERTAINTY, MIN_FACTOR, Uncertainty, dra
 from ajcli.vehicle import load_vehicle, parse_vehicle
 from ajcli.reversal import REVERSAL_NAMES
 
-from references import ROOT
+from references import ROOT, assert_headed_tables
 
 COUPE = ROOT / "tests" / "data" / "robust-coupe.toml"
 ONLY = ["inertias = 0.0", "stiffnesses = 0.0", "dampings = 0.0", "road = 0.0", "mass = 0.0", "dead_times = 0.0"]
@@ -244,6 +244,7 @@ def test_instability_probability_of_a_p_loop_whose_radius_crosses_one():
     assert s.sensitivity["instability"]["measurement_dead_time"] > 0.5
     html = robust_report_html(result)              # a report with unstable samples draws too
     assert html.count("<svg") == 3 and "P(unstable)" in html
+    assert assert_headed_tables(html) == 2
 
 
 def test_every_sample_gives_finite_metrics_or_unstable(coupe):
