@@ -178,3 +178,19 @@ def test_a_sweep_row_does_not_depend_on_what_else_is_swept(suv):
                 assert y == pytest.approx(x, rel=1e-9, abs=1e-12), (a.strategy, a.measurement_dead_time, name)
             else:
                 assert x == y, (a.strategy, a.measurement_dead_time, name)
+
+
+def test_lash_aware_takes_no_twin_where_a_chunk_pads_its_strategies_differently(suv, monkeypatch):
+    """compensated_twins refuses a chunk whose lash_aware and compensated controllers pad their histories to
+    different lengths: there a twin's metrics differ in the last bits (without the check, gear 2's tip-in row
+    at tau_ms = 26 ms has another overshoot at 1e-12 relative and another oscillation)."""
+    from ajcli import lash_control
+
+    args = dict(measurement_dead_times=[0.001 * i for i in range(41)], gears=[2], scenario="tip-in", jobs=1)
+    calls = []
+    real = lash_control.compensated_twins
+    monkeypatch.setattr(lash_control, "compensated_twins", lambda *a: calls.append(real(*a)) or calls[-1])
+    shared = sweep(suv, **args)
+    assert any(calls)                                          # twins were taken in some chunks
+    monkeypatch.setattr(lash_control, "compensated_twins", lambda *a: {})
+    assert sweep(suv, **args).rows == shared.rows
