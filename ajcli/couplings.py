@@ -26,6 +26,7 @@ floats and small arrays only.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -320,10 +321,28 @@ class CouplingLaw:
         return e + np.sign(torque) * self.half_lash if self.has_lash else e
 
 
+#: Coupling laws kept per process (:func:`coupling_law`): every plant of a vehicle (a sweep builds one per
+#: work item and lash check) has the same seven; a lash's corner table alone is 64 KB and 0.5 ms.
+LAW_CACHE = 256
+
+
 def coupling_law(coupling: Coupling) -> CouplingLaw:
-    """The law of a coupling read from a vehicle file."""
+    """The law of a coupling read from a vehicle file.
+
+    Built once per process for equal couplings (the couplings are frozen values), so
+    plants of the same vehicle share their laws; the law's arrays are read-only.
+    """
+    return _coupling_law(coupling)
+
+
+@functools.lru_cache(maxsize=LAW_CACHE)
+def _coupling_law(coupling: Coupling) -> CouplingLaw:
     ch = coupling.characteristic
-    return CouplingLaw(coupling.name, coupling.stiffness, coupling.damping,
-                       None if ch is None else np.array(ch.twist, dtype=float),
-                       None if ch is None else np.array(ch.torque, dtype=float),
-                       coupling.hysteresis, coupling.backlash)
+    law = CouplingLaw(coupling.name, coupling.stiffness, coupling.damping,
+                      None if ch is None else np.array(ch.twist, dtype=float),
+                      None if ch is None else np.array(ch.torque, dtype=float),
+                      coupling.hysteresis, coupling.backlash)
+    for arr in (law.table_twist, law.table_torque, law._table_energy, law._corner):
+        if arr is not None:
+            arr.flags.writeable = False
+    return law

@@ -9,6 +9,7 @@ ever rounded to whole samples (docs/method.md section 5).
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,7 +93,7 @@ class DelayedInput:
 def whole_and_fraction(tau: float, t: float) -> tuple[int, float]:
     """``tau = (n + mu) t`` with ``0 <= mu < 1``, robust to rounding (9.999999 -> 10)."""
     ratio = tau / t
-    n = int(np.floor(ratio + 1e-9))
+    n = math.floor(ratio + 1e-9)
     mu = ratio - n
     return n, (0.0 if abs(mu) < 1e-9 else float(mu))
 

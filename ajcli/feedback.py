@@ -159,18 +159,22 @@ class CompensatorDesign:
     em_limit: np.ndarray      # (...) inf when unlimited
 
     @staticmethod
-    def stack(designs: list[CompensatorDesign]) -> CompensatorDesign:
-        """One design whose leading axis runs over ``designs`` (padded)."""
-        def pad(arr: np.ndarray, length: int) -> np.ndarray:
-            return np.concatenate([arr, np.zeros(arr.shape[:-1] + (length - arr.shape[-1],))], axis=-1)
-
-        fields = {}
+    def stack(designs: list[CompensatorDesign], **given: np.ndarray) -> CompensatorDesign:
+        """One design whose leading axis runs over ``designs`` (padded with zeros); ``given``: fields
+        already stacked (e.g. ``gain``), which the designs' own values do not override."""
+        fields = dict(given)
         for name in CompensatorDesign.__dataclass_fields__:
-            values = [np.asarray(getattr(d, name)) for d in designs]
+            if name in fields:
+                continue
+            values = [getattr(d, name) for d in designs]
             if name in ("plan_matrix", "history_ice", "history_em"):
                 length = max(v.shape[-1] for v in values)
-                values = [pad(v, length) for v in values]
-            fields[name] = np.stack(values)
+                out = np.zeros((len(values),) + values[0].shape[:-1] + (length,))
+                for row, v in zip(out, values):
+                    row[..., :v.shape[-1]] = v
+                fields[name] = out
+            else:
+                fields[name] = np.stack(values)
         return CompensatorDesign(**fields)
 
     @property
@@ -214,16 +218,32 @@ class CompensatedFeedbackBatch:
         The design model's state at rest per N m of ICE torque (:meth:`reset`).
     """
 
-    def __init__(self, design: CompensatorDesign, unit_equilibrium: np.ndarray):
+    def __init__(self, design: CompensatorDesign, unit_equilibrium: np.ndarray,
+                 plan_lengths: np.ndarray | None = None):
         self.design = design
         self.unit_equilibrium = np.asarray(unit_equilibrium, dtype=float)
+        #: Each case's own plan length (the batch pads shorter plans with zero columns).
+        self.plan_lengths = (np.full(design.gain.shape, self.plan_length) if plan_lengths is None
+                             else np.asarray(plan_lengths))
         self.reset(0.0)
 
     @classmethod
     def of(cls, controllers: Sequence[CompensatedFeedbackBatch]) -> CompensatedFeedbackBatch:
         """One batch that advances all ``controllers`` together (axis 0 = controller)."""
         return cls(CompensatorDesign.stack([c.design for c in controllers]),
-                   np.stack([c.unit_equilibrium for c in controllers]))
+                   np.stack([c.unit_equilibrium for c in controllers]),
+                   np.concatenate([np.ravel(c.plan_lengths) for c in controllers]))
+
+    @classmethod
+    def designed(cls, models: Sequence[ThreeMassModel], ecus: Sequence[Ecu], gains: Sequence[float],
+                 observer_bandwidth: float = 60.0, em_limit: float | None = None) -> CompensatedFeedbackBatch:
+        """:meth:`of` the :class:`CompensatedFeedback` of each (model, ecu, gain), from the shared designs
+        directly (the same arrays, without a controller per case)."""
+        shared = [_shared_design(m, e, float(observer_bandwidth)) for m, e in zip(models, ecus)]
+        limit = np.inf if em_limit is None else float(em_limit)
+        design = CompensatorDesign.stack([s.design for s in shared], gain=np.array([float(g) for g in gains]),
+                                         em_limit=np.full(len(shared), limit))
+        return cls(design, np.stack([s.unit_equilibrium for s in shared]), [s.design.plan_length for s in shared])
 
     @property
     def gain(self) -> np.ndarray:
@@ -319,6 +339,9 @@ class CompensatedFeedbackBatch:
         two delays of the EM torque and on the ICE torque at its two delays and now.
         ``reference`` (cases, samples) is ``rho = r - c plan_matrix plan`` of each step's
         reference and ICE plan; ``u_ice0`` the torque :meth:`reset` starts from.
+
+        A case's form does not depend on the batch it is in: the window's start ``q0`` is
+        computed over the case's own ICE history, not the batch's padded one.
         """
         from .kernel import TappedController
 
@@ -335,7 +358,11 @@ class CompensatedFeedbackBatch:
         a[:, 4:, 4:] = d.ad
         zero = np.zeros((n, 4))
         u0 = np.asarray(u_ice0, dtype=float)
-        window0 = _mv(d.history_ice, np.repeat(u0[:, None], self.ice_length, axis=1))
+        window0 = np.empty((n, 4))
+        own = np.asarray(d.ice_n) + 2                   # each case's own ICE history (the rest is padding)
+        for length in np.unique(own):
+            rows = np.nonzero(own == length)[0]
+            window0[rows] = _mv(d.history_ice[rows, :, :length], np.repeat(u0[rows, None], length, axis=1))
         return TappedController(
             gain=np.asarray(d.gain, float), reference=np.asarray(reference, float), dy=np.zeros(n),
             limit=np.asarray(d.em_limit, float), a=a, by=np.concatenate([d.observer_gain, zero], 1),
@@ -443,12 +470,75 @@ def _shared_design(model: ThreeMassModel, ecu: Ecu, observer_bandwidth: float) -
     dead times share the same arrays; they are made read-only because they are shared.
     """
     poles = _observer_poles(model, observer_bandwidth, ecu.sample_time)
-    shared = _SharedDesign(_design(model, ecu, np.nan, poles, None), poles,
-                           propagate(model.A, model.B, ecu.sample_time)[1], model.equilibrium(1.0))
-    arrays = [getattr(shared.design, f) for f in CompensatorDesign.__dataclass_fields__]
-    for arr in arrays + [shared.poles, shared.bd, shared.unit_equilibrium]:
-        arr.flags.writeable = False
+    parts = _model_parts(model, ecu.sample_time)
+    shared = _SharedDesign(_design(model, ecu, np.nan, poles, None), poles, parts.bd, parts.unit_equilibrium)
+    for f in CompensatorDesign.__dataclass_fields__:
+        getattr(shared.design, f).flags.writeable = False
     return shared
+
+
+@dataclass(frozen=True)
+class _ModelParts:
+    """What every design of a model at one sample time shares (read-only): its matrices as
+    :func:`ajcli.discretize.propagate` keys them, ``(Ad, Bd)`` and the unit equilibrium."""
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    ad: np.ndarray
+    bd: np.ndarray
+    unit_equilibrium: np.ndarray
+
+    def propagate(self, which: int | None, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``propagate(a, b, t)`` (``which`` None) or ``propagate(a, b[:, which], t)``: the same cache."""
+        return propagate(self.a, self.b if which is None else self.b[:, which], t)
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE)
+def _model_parts(model: ThreeMassModel, sample_time: float) -> _ModelParts:
+    a, b = model.A, model.B
+    ad, bd = propagate(a, b, sample_time)
+    unit = model.equilibrium(1.0)
+    for arr in (a, b, unit):
+        arr.flags.writeable = False
+    c = np.ravel(model.C)
+    c.flags.writeable = False
+    return _ModelParts(a, b, c, ad, bd, unit)
+
+
+@dataclass(frozen=True)
+class _ActuatorParts:
+    """What every design of a model with one actuator dead time shares (read-only): the plan
+    matrix, the ICE step and ``e^{A tau_act}``."""
+
+    plan_matrix: np.ndarray
+    ice_step: np.ndarray
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE)
+def _actuator_parts(model: ThreeMassModel, sample_time: float, tau_act: float) -> _ActuatorParts:
+    parts, t = _model_parts(model, sample_time), sample_time
+    ad, bd = parts.ad, parts.bd
+    e_act, _ = parts.propagate(0, tau_act)
+    n_act, mu_act = whole_and_fraction(tau_act, t)
+    # planned ICE: whole samples j < n_act seen after tau_act - (j+1) T = (mu_act + n_act-1-j) T, then the part
+    e_mu, g_mu = parts.propagate(0, mu_act * t)
+    cols, seen = [], e_mu @ bd[:, 0]
+    for _ in range(n_act):
+        cols.append(seen)
+        seen = ad @ seen
+    cols = cols[::-1] + [g_mu]
+    out = _ActuatorParts(np.column_stack(cols), e_act @ bd[:, 0])
+    for arr in (out.plan_matrix, out.ice_step):
+        arr.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE)
+def _delayed(model: ThreeMassModel, which: int, sample_time: float, tau: float) -> DelayedInput:
+    """:func:`ajcli.discretize.delayed_input` of input ``which`` of ``model`` (as MeasuredTimeModel.build), once."""
+    parts = _model_parts(model, sample_time)
+    return delayed_input(parts.a, parts.b[:, which], sample_time, tau)
 
 
 class _SeenPowers:
@@ -511,21 +601,17 @@ def _observer(model: ThreeMassModel, sample_time: float, poles: bytes) -> np.nda
 
 def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
             em_limit: float | None) -> CompensatorDesign:
-    """The arrays of :class:`CompensatorDesign` for one model and one pair of dead times."""
-    a, b, c = model.A, model.B, np.ravel(model.C)
+    """The arrays of :class:`CompensatorDesign` for one model and one pair of dead times.
+
+    What the designs of a model share (its sampled matrices, the plan matrix of an actuator
+    dead time, the delayed inputs of a fraction, the powers of Ad) is computed once per
+    process; each design's own work is e^{A (tau_ms + tau_act)} and its two history windows.
+    """
     t, tau_ms, tau_act = ecu.sample_time, ecu.measurement_dead_time, ecu.actuator_dead_time
-    plant = MeasuredTimeModel.build(a, b, c, ecu)
-    ad, bd = propagate(a, b, t)
-    e_horizon, _ = propagate(a, b[:, 0], tau_ms + tau_act)
-    e_act, _ = propagate(a, b[:, 0], tau_act)
-    n_act, mu_act = whole_and_fraction(tau_act, t)
-    # planned ICE: whole samples j < n_act seen after tau_act - (j+1) T = (mu_act + n_act-1-j) T, then the part
-    e_mu, g_mu = propagate(a, b[:, 0], mu_act * t)
-    cols, seen = [], e_mu @ bd[:, 0]
-    for _ in range(n_act):
-        cols.append(seen)
-        seen = ad @ seen
-    cols = cols[::-1] + [g_mu]
+    parts = _model_parts(model, t)
+    ice, em = _delayed(model, 0, t, tau_ms), _delayed(model, 1, t, tau_ms + tau_act)   # MeasuredTimeModel.build
+    e_horizon, _ = parts.propagate(0, tau_ms + tau_act)
+    act = _actuator_parts(model, t, tau_act)
 
     def history(which: int, length: int, offset: float) -> np.ndarray:
         """Column i: effect at t_k + tau_act of the input ``which`` of sample k-1-i inside the window.
@@ -536,28 +622,35 @@ def _design(model: ThreeMassModel, ecu: Ecu, gain: float, poles: np.ndarray,
         """
         out = np.zeros((4, length))
         powers = _seen_powers(model, which, t, tau_act - offset)
-        full, part = 0, None              # whole samples inside the window, then the one it cuts
-        for i in range(length):
-            end = offset - i * t
-            start = end - t
-            if end <= -tau_ms + 1e-12 * t:
-                break
-            if start >= -tau_ms:
-                full = i + 1
-            else:
-                part = (i, end)
+        full, part = _window(length, offset, t, tau_ms)
         out[:, :full] = powers.full(full)
         if part is not None:
-            out[:, part[0]] = powers.seen(part[0]) @ propagate(a, b[:, which], part[1] + tau_ms)[1]
+            out[:, part[0]] = powers.seen(part[0]) @ parts.propagate(which, part[1] + tau_ms)[1]
         return out
 
-    ice_length, em_length = plant.ice.n + 2, plant.em.n + 2
+    ice_length, em_length = ice.n + 2, em.n + 2
     gain_l = _observer(model, t, np.asarray(poles, dtype=complex).tobytes())
     return CompensatorDesign(
-        ad=ad, c=c, observer_gain=gain_l,
-        e_horizon=e_horizon, plan_matrix=np.column_stack(cols), ice_step=e_act @ bd[:, 0], em_step=bd[:, 1],
+        ad=parts.ad, c=parts.c, observer_gain=gain_l,
+        e_horizon=e_horizon, plan_matrix=act.plan_matrix, ice_step=act.ice_step, em_step=parts.bd[:, 1],
         history_ice=history(0, ice_length, 0.0), history_em=history(1, em_length, tau_act),
-        ice_n=np.array(plant.ice.n), em_n=np.array(plant.em.n),
-        ice_before=plant.ice.before, ice_after=plant.ice.after, em_before=plant.em.before, em_after=plant.em.after,
+        ice_n=np.array(ice.n), em_n=np.array(em.n),
+        ice_before=ice.before, ice_after=ice.after, em_before=em.before, em_after=em.after,
         gain=np.array(gain), em_limit=np.array(np.inf if em_limit is None else float(em_limit)),
     )
+
+
+def _window(length: int, offset: float, t: float, tau_ms: float) -> tuple[int, tuple[int, float] | None]:
+    """The samples of a history window: how many lie wholly inside ``[-tau_ms, offset)`` (the first
+    ones), and (index, end) of the one the window's start cuts, if any."""
+    full, part = 0, None              # whole samples inside the window, then the one it cuts
+    for i in range(length):
+        end = offset - i * t
+        start = end - t
+        if end <= -tau_ms + 1e-12 * t:
+            break
+        if start >= -tau_ms:
+            full = i + 1
+        else:
+            part = (i, end)
+    return full, part

@@ -23,14 +23,14 @@ Two ways to use it were measured (the note of issue 11 has the figures):
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from .discretize import propagate, whole_and_fraction
-from .feedback import CompensatedFeedback, CompensatedFeedbackBatch, _shared_design
+from .feedback import CompensatedFeedbackBatch
 from .gap_kernel import GapForm, contact_offsets, gap_terms
 from .lash import LashModel, ReversalPlan, lash_model, plan_reversal, reverses
 from .plant import Plant
@@ -55,18 +55,26 @@ class ReversalSamples(Plan):
 def reversal_plan(context: StrategyContext, gear: int) -> ReversalPlan | None:
     """The reversal plan of ``gear`` in the context's scenario; None when it does not reverse the lash.
 
-    Computed once per context and gear.
+    Computed once per context and gear, and once per process for equal design vehicles, models and scenarios.
     """
     key = ("reversal", gear)
     if key not in context.shared:
-        plan = None
-        vehicle, scenario = context.design, context.scenario
-        if reverses(Plant.build(vehicle, [gear]), scenario, PLAN_SPEED)[0]:
-            lm = lash_model(vehicle, gear, context.models[gear], PLAN_SPEED)
-            if lm is not None:
-                plan = plan_reversal(lm, *scenario.ice_torque, scenario.start, vehicle.controller)
-        context.shared[key] = plan
+        context.shared[key] = _reversal_plan(context.design, gear, context.models[gear], context.scenario)
     return context.shared[key]
+
+
+#: Reversal plans kept per process (:func:`reversal_plan`): the work items of a sweep and the
+#: scenarios of a design each have their own context.
+REVERSAL_CACHE = 64
+
+
+@functools.lru_cache(maxsize=REVERSAL_CACHE)
+def _reversal_plan(vehicle, gear: int, model, scenario) -> ReversalPlan | None:
+    """:func:`reversal_plan` of ``vehicle`` (the design's) with ``model`` of ``gear``, once per process."""
+    if not reverses(Plant.build(vehicle, [gear]), scenario, PLAN_SPEED)[0]:
+        return None
+    lm = lash_model(vehicle, gear, model, PLAN_SPEED)
+    return None if lm is None else plan_reversal(lm, *scenario.ice_torque, scenario.start, vehicle.controller)
 
 
 def lash_aware_plan(context: StrategyContext, case) -> Plan:
@@ -89,32 +97,18 @@ def lash_aware_plan(context: StrategyContext, case) -> Plan:
 
 
 def compensated_twins(context: StrategyContext, cases: Sequence) -> dict[int, int]:
-    """Rows of ``cases`` whose ``lash_aware`` result is exactly a ``compensated`` row's of the same batch.
+    """Rows of ``cases`` whose ``lash_aware`` result is exactly a ``compensated`` row's.
 
     Where the load change reverses no lash in a gear, ``lash_aware`` is ``compensated``: the same
-    plans, designs and controller arrays. A batch controller pads its cases' histories and ICE plans
-    to its longest, so a ``lash_aware`` case simulates to the same bits as its ``compensated`` twin
-    (same kernel group and sub-steps) when both batches pad to the same lengths; the ``lash_aware``
-    cases left keep theirs when their longest is the one before. Returns {lash_aware row:
-    compensated row} of the cases that need not be simulated; {} when that does not hold.
+    plans, designs and controller arrays. A case's kernel form does not depend on the batch it runs
+    in (:meth:`ajcli.feedback.CompensatedFeedbackBatch.tapped_form` starts from its own history) and
+    neither do its sub-steps within a work item of one kind of dead time (kernel_chunks), so such a
+    ``lash_aware`` case simulates to the bits of its ``compensated`` twin wherever the twin runs.
+    Returns {lash_aware row: compensated row} of the cases that need not be simulated.
     """
     plain = {dataclasses.replace(c, strategy="lash_aware"): j for j, c in enumerate(cases) if c.strategy == "compensated"}
-    lash = [i for i, c in enumerate(cases) if c.strategy == "lash_aware"]
-    twins = {i: plain[cases[i]] for i in lash if cases[i] in plain and reversal_plan(context, cases[i].gear) is None}
-    if not twins:
-        return {}
-    ctrl, t0 = context.design.controller, context.sample_time
-
-    def padded(rows) -> tuple[int, int, int]:
-        designs = [_shared_design(context.models[cases[r].gear], cases[r].design_ecu(t0),
-                                  float(ctrl.observer_bandwidth)).design for r in rows]
-        return (max(d.ice_length for d in designs), max(d.em_length for d in designs),
-                max(d.plan_length for d in designs))
-
-    left = [i for i in lash if i not in twins]
-    if padded(lash) != padded(plain.values()) or (left and padded(left) != padded(lash)):
-        return {}
-    return twins
+    return {i: plain[c] for i, c in enumerate(cases)
+            if c.strategy == "lash_aware" and c in plain and reversal_plan(context, c.gear) is None}
 
 
 class LashAwareBatch:
@@ -172,9 +166,8 @@ class _GapAwareBank(CompensatedBatch):
         self.reference = np.array([p.reference for p in plans])
         ecus = [c.design_ecu(t0) for c in cases]
         models = [context.models[c.gear] for c in cases]
-        self.bank = CompensatedFeedbackBatch.of([
-            CompensatedFeedback(m, ecu, c.gain, ctrl.observer_bandwidth, ctrl.em_torque_limit)
-            for m, c, ecu in zip(models, cases, ecus)])
+        self.bank = CompensatedFeedbackBatch.designed(models, ecus, [c.gain for c in cases], ctrl.observer_bandwidth,
+                                                      ctrl.em_torque_limit)
         self.bank.reset(self.ice[:, 0])
         lashes: list[LashModel] = [p.reversal.lash for p in plans]
         # the ECU's own command ahead: the planned EM torque over [t_k + tau_act, t_k+1 + tau_act]

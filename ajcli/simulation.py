@@ -127,8 +127,10 @@ def kernel_chunks(cases: Sequence[Case], sample_time: float, size: int = CHUNK_C
     times (one group of the kernel, the same matrix exponentials) are next to each
     other, and a kind's cases are spread evenly over its items (no item of 1 case
     beside full ones). The items do not depend on the number of workers, so neither
-    do the results; within a kind, the item changes only the last bits of a case
-    (padded histories). The order of the cases changes: key the results by case.
+    do the results; within a kind, a case's bits do not depend on the other cases of
+    its item either (each case's kernel form starts from its own history, not the padded one,
+    strategies.CompensatedBatch.tapped_form). The order of the cases changes: key the
+    results by case.
     """
     def group(case: Case) -> tuple:
         return (case.gear, whole_and_fraction(case.measurement_dead_time, sample_time)[1],

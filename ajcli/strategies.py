@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from .feedback import CompensatedFeedback, CompensatedFeedbackBatch
+from .feedback import CompensatedFeedbackBatch
 from .feedforward import Feedforward, fit_transition
 from .reduction import ThreeMassModel
 from .vehicle import Scenario, Vehicle
@@ -282,9 +282,9 @@ class CompensatedBatch:
         self.ice = np.array([p.ice_torque for p in plans])
         self.reference = np.array([p.reference for p in plans])
         ecus = [c.design_ecu(t0) for c in cases]
-        self.bank = CompensatedFeedbackBatch.of([
-            CompensatedFeedback(context.models[c.gear], ecu, c.gain, ctrl.observer_bandwidth, ctrl.em_torque_limit)
-            for c, ecu in zip(cases, ecus)])
+        self.bank = CompensatedFeedbackBatch.designed([context.models[c.gear] for c in cases], ecus,
+                                                      [c.gain for c in cases], ctrl.observer_bandwidth,
+                                                      ctrl.em_torque_limit)
         self.bank.reset(self.ice[:, 0])
         samples = t.size
         self.reference_ahead = np.empty((len(cases), samples))
@@ -317,9 +317,15 @@ class CompensatedBatch:
         # value repeated (known or not), so its product is the same: computed once, repeated
         changes = np.nonzero(np.any(self.ice != self.ice[:, -1:], axis=0))[0]
         held = int(changes[-1]) + 1 if changes.size else 0
-        plan = np.where(known[:, :held + 1, None], self.ice_plan[:, :held + 1], self.ice[:, :held + 1, None])
+        # each case's product over its own plan (the batch pads shorter ones), so that it does not depend on its batch
+        weights = np.einsum("ni,nip->np", d.c, d.plan_matrix)
         planned = np.empty_like(r)
-        planned[:, :held + 1] = np.einsum("nkp,np->nk", plan, np.einsum("ni,nip->np", d.c, d.plan_matrix))
+        own = self.bank.plan_lengths
+        for length in np.unique(own):
+            rows = np.nonzero(own == length)[0]
+            plan = np.where(known[:, :held + 1, None], self.ice_plan[rows, :held + 1, :length],
+                            self.ice[rows, :held + 1, None])
+            planned[rows, :held + 1] = np.einsum("nkp,np->nk", plan, weights[rows, :length])
         planned[:, held + 1:] = planned[:, held:held + 1]
         return self.bank.tapped_form(r - planned, self.ice[:, 0])
 

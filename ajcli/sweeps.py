@@ -4,7 +4,7 @@ Rows per (gear, measurement dead time, actuator dead time, gain, strategy). A
 strategy is simulated once per combination of the swept values it depends on
 (its registry entry's ``swept``): ``none`` and ``feedforward`` once per gear,
 reported in every row; a ``lash_aware`` case that is exactly ``compensated`` (no lash
-reversed in its gear) takes its twin's metrics where both are simulated in the same chunk
+reversed in its gear) is not simulated: it takes its twin's metrics
 (:func:`ajcli.lash_control.compensated_twins`). The rows of the P-loop strategy (``p_feedback``) also
 carry the exact verdict of the sampled detailed loop (spectral radius) at their
 dead time, which the simulation can be checked against.
@@ -92,21 +92,20 @@ class SweepResult:
 
 
 def _simulate_chunk(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict]) -> list:
-    """Simulate one chunk of cases and return their metrics (a parallel work item).
-
-    A ``lash_aware`` case that is exactly its ``compensated`` twin in this chunk
-    (lash_control.compensated_twins) is not simulated again: it gets the twin's metrics.
-    """
+    """Simulate one chunk of cases and return their metrics (a parallel work item)."""
     vehicle, cases, scenario, models = job
-    from .lash_control import compensated_twins      # lash_control builds on strategies
+    return batch_metrics(vehicle, scenario, simulate(vehicle, list(cases), scenario, models))
+
+
+def _twins(vehicle: Vehicle, scenario: Scenario, models: dict, cases: list[Case]) -> dict[Case, Case]:
+    """{lash_aware case: its compensated twin} of the cases that are exactly their twin in this scenario
+    (:func:`ajcli.lash_control.compensated_twins`): they take the twin's metrics instead of being simulated."""
+    from . import lash_control      # lash_control builds on strategies
 
     t0 = vehicle.ecu.sample_time
     grid = np.arange(int(round(run_length(vehicle, scenario) / t0)) + 1) * t0
-    twins = compensated_twins(strategies.StrategyContext(vehicle, scenario, models, grid), cases)
-    simulated = [i for i in range(len(cases)) if i not in twins]
-    metrics = dict(zip(simulated, batch_metrics(vehicle, scenario,
-                                                simulate(vehicle, [cases[i] for i in simulated], scenario, models))))
-    return [metrics[twins.get(i, i)] for i in range(len(cases))]
+    twins = lash_control.compensated_twins(strategies.StrategyContext(vehicle, scenario, models, grid), cases)
+    return {cases[i]: cases[j] for i, j in twins.items()}
 
 
 def _analyse_chunk(job: tuple[dict[int, SampledPLoop], tuple[tuple[int, float, float], ...]]) -> list[float]:
@@ -214,14 +213,18 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     by_case = {}
     with open_executor(jobs, scheduler) as executor:
         for sc in chosen:
+            twins = _twins(vehicle, sc, models, cases)
             # chunks sized for the kernel; each comes back as metrics only (memory flat in the cases)
-            chunks = kernel_chunks(cases, ecu.sample_time)
-            by_case[sc.name] = {}
+            chunks = kernel_chunks([c for c in cases if c not in twins], ecu.sample_time)
+            by_case[sc.name] = found = {}
             for chunk, chunk_metrics in zip(chunks, executor.map(_simulate_chunk, [(vehicle, c, sc, models)
                                                                                      for c in chunks])):
-                by_case[sc.name].update(zip(chunk, chunk_metrics))
+                found.update(zip(chunk, chunk_metrics))
                 if progress:
                     progress(len(chunk_metrics))
+            found.update((case, found[twin]) for case, twin in twins.items())
+            if progress and twins:
+                progress(len(twins))
         loops = {g: sampled_loop(s, ecu.sample_time) for g, s in structures.items()}
         # rows with the same gear, gain and total dead time (tau_ms + tau_act) share one loop
         distinct = list(dict.fromkeys(triples))

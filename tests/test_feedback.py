@@ -191,7 +191,7 @@ def test_designs_are_shared_across_gains_and_equal_an_uncached_design(sedan3):
 
     def clear():
         for cached in (feedback._shared_design, feedback._seen_powers, feedback._observer, feedback._observer_poles,
-                       discretize._propagate):
+                       feedback._model_parts, feedback._actuator_parts, feedback._delayed, discretize._propagate):
             cached.cache_clear()
 
     model, ecu = sedan3.three_mass, Ecu(0.001, 0.0123, 0.0071)

@@ -120,8 +120,9 @@ def test_sweep_simulates_in_bounded_chunks(sedan, monkeypatch):
 
 
 def test_lash_aware_twins_of_compensated_cases_are_not_simulated_again(suv, monkeypatch):
-    """Where no lash is reversed, a chunk's lash_aware cases are its compensated cases: their rows are the
-    same whether they are simulated or take their twins' metrics (tip-in has twins, tip-out reverses)."""
+    """Where no lash is reversed, the lash_aware cases are the compensated cases: their rows are the
+    same whether they are simulated or take their twins' metrics, wherever the twins are simulated
+    (tip-in has twins, tip-out reverses)."""
     from ajcli import lash_control, sweeps
 
     args = dict(measurement_dead_times=[0.003 * i for i in range(10)], gears=[2], scenario="all", jobs=1)
@@ -137,6 +138,54 @@ def test_lash_aware_twins_of_compensated_cases_are_not_simulated_again(suv, monk
     assert any(calls) and not all(calls)                      # some chunks took twins' metrics, some did not
     monkeypatch.setattr(lash_control, "compensated_twins", lambda *a: {})
     assert sweep(suv, **args).rows == shared.rows
+
+
+@pytest.mark.parametrize("vehicle", ["sedan", "suv"])
+def test_a_cases_rows_do_not_depend_on_the_work_item_it_is_simulated_in(vehicle, request, monkeypatch):
+    """Rows are equal, bit for bit, whether the cases run in work items of 3 cases or of CHUNK_CASES:
+    whole and fractional dead times of both kinds, several gains, the SUV's reversal (tip-out) too.
+
+    A batch pads its cases' histories and plans to its longest; each case's kernel form starts from
+    its own (CompensatedFeedbackBatch.tapped_form, CompensatedBatch.tapped_form). Before, a case's
+    window start was summed over the padded history and its rows moved by up to 3.4e-11 relative
+    with the cases beside it."""
+    import functools
+
+    from ajcli import simulation, sweeps
+
+    v = request.getfixturevalue(vehicle)
+    for args in (dict(measurement_dead_times=[0.005 * i for i in range(21)], gears=[1, 2, 8][:len(v.gears) - 5]),
+                 dict(measurement_dead_times=[0.0, 0.003, 0.0075, 0.03], actuator_dead_times=[0.0, 0.004, 0.012],
+                      gains=[15.0, 60.0], gears=[2, 5], scenario="all")):
+        monkeypatch.setattr(sweeps, "kernel_chunks", simulation.kernel_chunks)
+        default = sweep(v, jobs=1, **args).rows
+        monkeypatch.setattr(sweeps, "kernel_chunks", functools.partial(simulation.kernel_chunks, size=7))
+        assert sweep(v, jobs=1, **args).rows == default
+
+
+def test_compensated_kernel_forms_of_a_batch_are_each_cases_own(suv):
+    """The kernel form of each case of a compensated batch (window start, planned reference and every
+    other array) equals, bit for bit, that of the case in a batch of its own, though the batch pads
+    histories and plans to its longest case."""
+    from ajcli.simulation import Case, run_length
+    from ajcli.strategies import CompensatedBatch, StrategyContext
+
+    models = {g: gear_structure(suv, g).three_mass for g in (1, 4)}
+    scenario = suv.scenarios[0]
+    t0 = suv.ecu.sample_time
+    t = np.arange(int(round(run_length(suv, scenario) / t0)) + 1) * t0
+    context = StrategyContext(suv, scenario, models, t)
+    cases = [Case(g, "compensated", m, a, k) for g, m, a, k in
+             [(1, 0.0, 0.0, 30.0), (4, 0.031, 0.012, 60.0), (1, 0.005, 0.004, 15.0), (4, 0.1, 0.0071, 30.0)]]
+    plans = [strategies.get("compensated").plan(context, c) for c in cases]
+    bank = CompensatedBatch(context, cases, plans)
+    assert len(set(bank.bank.plan_lengths)) > 1 and len(set(bank.bank.design.ice_n)) > 1      # padded
+    batch = bank.tapped_form()
+    for row, (case, plan) in enumerate(zip(cases, plans)):
+        alone = CompensatedBatch(context, [case], [plan]).tapped_form()
+        for name, value in vars(alone).items():
+            if isinstance(value, np.ndarray) and value.ndim:
+                assert np.array_equal(getattr(batch, name)[row], value[0]), (row, name)
 
 
 def test_kernel_chunks_never_mix_gears_or_whole_with_fractional_dead_times(suv):
@@ -161,29 +210,23 @@ def test_kernel_chunks_never_mix_gears_or_whole_with_fractional_dead_times(suv):
 
 
 def test_a_sweep_row_does_not_depend_on_what_else_is_swept(suv):
-    """`--gear 2` alone and beside gear 1 give gear 2's rows to the last bits (whole and fractional dead times
+    """`--gear 2` alone and beside gear 1 give gear 2's rows bit for bit (whole and fractional dead times
     mixed: a batch integrates all its cases with the sub-steps of its most demanding one; measured 2.3e-4
-    relative when items could mix them)."""
+    relative when items could mix them, and last-bit differences while a case's kernel form started from
+    its batch's padded history)."""
     from ajcli.simulation import CHUNK_CASES
 
     taus = [0.002 * j for j in range(16)] + [0.003]     # 2 ms samples: 16 whole dead times, 1 fractional
     alone = sweep(suv, measurement_dead_times=taus, gears=[2], jobs=1)
     beside = [r for r in sweep(suv, measurement_dead_times=taus, gears=[1, 2], jobs=1).rows if r.gear == 2]
     assert len(alone.rows) == len(beside) > CHUNK_CASES           # more than one item of gear 2
-    for a, b in zip(alone.rows, beside):
-        assert (a.strategy, a.measurement_dead_time) == (b.strategy, b.measurement_dead_time)
-        for name, x in a.to_dict().items():
-            y = b.to_dict()[name]
-            if isinstance(x, float) and isinstance(y, float):
-                assert y == pytest.approx(x, rel=1e-9, abs=1e-12), (a.strategy, a.measurement_dead_time, name)
-            else:
-                assert x == y, (a.strategy, a.measurement_dead_time, name)
+    assert alone.rows == tuple(beside)
 
 
 def test_lash_aware_takes_no_twin_where_a_chunk_pads_its_strategies_differently(suv, monkeypatch):
-    """compensated_twins refuses a chunk whose lash_aware and compensated controllers pad their histories to
-    different lengths: there a twin's metrics differ in the last bits (without the check, gear 2's tip-in row
-    at tau_ms = 26 ms has another overshoot at 1e-12 relative and another oscillation)."""
+    """Twins' metrics are exact wherever the work items cut (gear 2's tip-in row at tau_ms = 26 ms had another
+    overshoot at 1e-12 relative and another oscillation while a case's kernel form started from its batch's
+    padded history and a twin was taken from another padding)."""
     from ajcli import lash_control
 
     args = dict(measurement_dead_times=[0.001 * i for i in range(41)], gears=[2], scenario="tip-in", jobs=1)
