@@ -508,10 +508,13 @@ def sweep_command(file: str, measurement_dead_times: list[float] | None, actuato
     total = len(sweep_cases(vehicle, measurement_dead_times, actuator_dead_times, gains, chosen, mode)) * \
         swept_scenarios
     with _progress(total, Path(file).name) as bar:
-        result = run_sweep(vehicle, measurement_dead_times=measurement_dead_times,
-                           actuator_dead_times=actuator_dead_times, gains=gains,
-                           gears=chosen, mode=mode, scenario=scenario, jobs=jobs or _jobs(),
-                           progress=bar.update, scheduler=scheduler)
+        try:
+            result = run_sweep(vehicle, measurement_dead_times=measurement_dead_times,
+                               actuator_dead_times=actuator_dead_times, gains=gains,
+                               gears=chosen, mode=mode, scenario=scenario, jobs=jobs or _jobs(),
+                               progress=bar.update, scheduler=scheduler)
+        except DesignError as err:                     # e.g. a scenario too short for its transition
+            raise DesignError(f"{file}: {err}") from err
     if out_dir:
         from .report.build import sweep_report_html
         outputs = {"sweep.json": dumps(result.to_dict()) + "\n", "sweep.csv": to_csv(result),
@@ -609,12 +612,17 @@ def robust_command(file: str, samples: int, seed: int, gears: tuple[int, ...], s
       ajcli robust car.toml --samples 10000 --scheduler tcp://10.0.0.5:8786 --format csv > rows.csv
     """
     from .jsonout import dumps
+    from .pipeline import select_gears
     from .robust import one_sample, robust
     from .robust_table import sample_table, summary_table
 
     vehicle = load_vehicle(file)
+    select_gears(vehicle, gears)                       # its error names the file already
     if sample is not None:
-        values, rows = one_sample(vehicle, samples, sample, seed, gears, strategies, scenarios)
+        try:
+            values, rows = one_sample(vehicle, samples, sample, seed, gears, strategies, scenarios)
+        except DesignError as err:
+            raise DesignError(f"{file}: {err}") from err
         if fmt == "table":
             click.echo(sample_table(sample, values, rows), nl=False)
         else:
@@ -628,8 +636,11 @@ def robust_command(file: str, samples: int, seed: int, gears: tuple[int, ...], s
         if out_dir:
             sinks.append(stack.enter_context(pending_file(Path(out_dir) / "robust.csv")))
         with _progress(samples, Path(file).name) as bar:
-            result = robust(vehicle, samples, seed, gears, strategies, scenarios, jobs, scheduler,
-                            csv_out=_Tee(sinks) if sinks else None, progress=bar.update)
+            try:
+                result = robust(vehicle, samples, seed, gears, strategies, scenarios, jobs, scheduler,
+                                csv_out=_Tee(sinks) if sinks else None, progress=bar.update)
+            except DesignError as err:                 # e.g. a scenario too short for its transition
+                raise DesignError(f"{file}: {err}") from err
         if out_dir:                                    # everything is built before the csv is renamed
             from .report.build import robust_report_html
             from .report.render import html_to_pdf

@@ -328,3 +328,18 @@ def test_max_cases_can_be_raised(run, short_sedan):
 
 def test_check_dev_zero(run):
     assert_clean_error(run("check", "/dev/zero"), "larger than")
+
+
+@pytest.mark.parametrize("command", [["sweep", "--tau-ms", "5,10"], ["robust", "--samples", "2"],
+                                     ["robust", "--samples", "2", "--sample", "1"]])
+def test_sweep_and_robust_errors_name_the_file(run, tmp_path, command):
+    """A scenario too short for its rate-limited transition: the message names the file and the keys to change,
+    as ajcli design's does (it named neither the file nor where before)."""
+    slow = tmp_path / "slow.toml"
+    slow.write_text(edited(SEDAN.read_text(), "ice_torque_rate_limit = 2000.0", "ice_torque_rate_limit = 5.0"))
+    result = run(command[0], slow, "--gear", "1", *command[1:], "--jobs", "1")
+    assert_clean_error(result, f"Error: {slow}: the transition, lengthened", "controller.ice_torque_rate_limit")
+    assert result.output.count(str(slow)) == 1
+    gear = run(command[0], slow, "--gear", "9", *command[1:])
+    assert_clean_error(gear, "gear 9 does not exist")
+    assert gear.output.count(str(slow)) == 1                    # named once, not twice
