@@ -8,7 +8,8 @@ of the detailed chain's first two modes.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -129,7 +130,7 @@ class Identification:
         Relative error of the two frequencies of each (0.05 = 5 %).
     frf_error, shortcut_frf_error : float
         max |G_reduced - G_detailed| / max |G_detailed| of u_EM -> y over
-        FRF_BAND_HZ.
+        FRF_BAND_HZ (computed when first read: a sweep never reads them).
     damping_error : float
         Largest relative error of the model's damping ratios against the
         targets (zero up to rounding unless the two cannot both be met); for
@@ -141,11 +142,24 @@ class Identification:
     target_frequencies_hz: tuple[float, float]
     target_damping_ratios: tuple[float, float]
     shortcut_frequency_error: tuple[float, float]
-    frf_error: float
-    shortcut_frf_error: float
     damping_error: float
     lumped_shortcut: ThreeMassModel
     lumped_shortcut_frequency_error: tuple[float, float]
+    #: The detailed chain the models are compared with (frf_error).
+    driveline: LinearDriveline = field(repr=False, compare=False, default=None)
+
+    @cached_property
+    def _detailed_response(self) -> tuple[np.ndarray, np.ndarray]:
+        """The frequencies s of the comparison and the detailed chain's u_EM -> y there."""
+        return _detailed_response(self.driveline)
+
+    @cached_property
+    def frf_error(self) -> float:
+        return frequency_response_error(self.driveline, self.model, detailed=self._detailed_response)
+
+    @cached_property
+    def shortcut_frf_error(self) -> float:
+        return frequency_response_error(self.driveline, self.shortcut, detailed=self._detailed_response)
 
     def to_dict(self) -> dict:
         """The identification's fit figures (results.json ``identification``)."""
@@ -197,12 +211,21 @@ def _stiffness_pairs(w2: tuple[float, float], j: tuple[float, float, float], ig:
     return [(c1, c2) for c1, c2 in pairs if c1 > 0 and c2 > 0]
 
 
-def frequency_response_error(driveline: LinearDriveline, model: ThreeMassModel,
-                             band_hz: tuple[float, float] = FRF_BAND_HZ, points: int = 600) -> float:
-    """max |G_model - G_detailed| / max |G_detailed| of u_EM -> y over ``band_hz``."""
+def _detailed_response(driveline: LinearDriveline, band_hz: tuple[float, float] = FRF_BAND_HZ,
+                       points: int = 600) -> tuple[np.ndarray, np.ndarray]:
     s = 1j * TWO_PI * np.geomspace(*band_hz, points)
     a, b, c = driveline.relative_state_space()
-    detailed = siso_response(a, b[:, 1], c[0], s)
+    return s, siso_response(a, b[:, 1], c[0], s)
+
+
+def frequency_response_error(driveline: LinearDriveline, model: ThreeMassModel,
+                             band_hz: tuple[float, float] = FRF_BAND_HZ, points: int = 600,
+                             detailed: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """max |G_model - G_detailed| / max |G_detailed| of u_EM -> y over ``band_hz``.
+
+    ``detailed``: the driveline's ``(s, G_detailed)`` for this band, if already known.
+    """
+    s, detailed = _detailed_response(driveline, band_hz, points) if detailed is None else detailed
     reduced = siso_response(model.A, model.B[:, 1], model.C[0], s)
     return float(np.max(np.abs(reduced - detailed)) / np.max(np.abs(detailed)))
 
@@ -247,9 +270,7 @@ def identify(driveline: LinearDriveline, modal: ModalAnalysis, vehicle_inertia: 
         model=model, shortcut=shortcut, lumped_shortcut=lumped,
         lumped_shortcut_frequency_error=errors(lumped),
         target_frequencies_hz=tuple(map(float, targets)), target_damping_ratios=tuple(map(float, zeta)),
-        shortcut_frequency_error=errors(shortcut),
-        frf_error=frequency_response_error(driveline, model),
-        shortcut_frf_error=frequency_response_error(driveline, shortcut),
+        shortcut_frequency_error=errors(shortcut), driveline=driveline,
         damping_error=float(np.max(np.abs(model.damping_ratios() - zeta) / np.maximum(zeta, ZETA_FLOOR))),
     )
 

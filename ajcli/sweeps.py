@@ -207,8 +207,10 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     ecu = vehicle.ecu
     structures = {g: gear_structure(vehicle, g) for g in grid.gears}
     models = {g: s.three_mass for g, s in structures.items()}
-    cases = grid.cases()
     points = grid.points()
+    entries = strategies.strategies()
+    row_cases = [[grid.case(g, e.name, m, a, k) for e in entries] for g, m, a, k in points]
+    cases = list(dict.fromkeys(c for group in row_cases for c in group))         # grid.cases()
     triples = [(g, k, m + a) for g, m, a, k in points]
     by_case = {}
     with open_executor(jobs, scheduler) as executor:
@@ -237,13 +239,12 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     for sc in chosen:
         # the metrics are scalars: a flat dict per case (no deep copy per row)
         metrics_of = {case: {f: getattr(m, f) for f in names} for case, m in by_case[sc.name].items()}
-        for (g, m, a, k), rho in zip(points, radii):
+        for (g, m, a, k), rho, group in zip(points, radii, row_cases):
             total = m + a + 0.5 * ecu.sample_time
-            for entry in strategies.strategies():
+            for entry, case in zip(entries, group):
                 analysis = dict(analysis_stable=bool(rho < 1.0), spectral_radius=rho,
                                 delay_margin_detailed=margins[(g, k)]) if entry.p_loop else {}
-                rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name,
-                                     **metrics_of[grid.case(g, entry.name, m, a, k)], **analysis))
+                rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name, **metrics_of[case], **analysis))
     return SweepResult(vehicle, mode, ", ".join(sc.name for sc in chosen), tuple(rows))
 
 
