@@ -73,19 +73,19 @@ def paper_flat_output(m: ThreeMassModel) -> tuple[np.ndarray, float]:
     return lam, beta
 
 
-def transition(tau: np.ndarray, order: int = 4) -> np.ndarray:
-    """The degree-9 step s(tau) and its derivatives 0..order, s^(1..4) = 0 at tau = 0 and 1.
+def transition(tau: np.ndarray, order: int = 4, first: int = 0) -> np.ndarray:
+    """The degree-9 step s(tau) and its derivatives first..order, s^(1..4) = 0 at tau = 0 and 1.
 
     Derivatives are zero outside [0, 1] (the step is flat there).
 
     ``s = sum_k 630 C(4,k) (-1)^k tau^(5+k) / (5+k)``, i.e. s' = 630 tau^4 (1 - tau)^4,
-    clipped outside [0, 1]. Returns an array of shape (order + 1, len(tau)).
+    clipped outside [0, 1]. Returns an array of shape (order + 1 - first, len(tau)).
     """
     raw = np.asarray(tau, dtype=float)
     tau = np.clip(raw, 0.0, 1.0)
     inside = (raw > 0.0) & (raw < 1.0)
     return np.array([np.where(inside, p(tau), 0.0) if m else p(tau)
-                     for m, p in enumerate(_TRANSITION_DERIVATIVES[:order + 1])])
+                     for m, p in enumerate(_TRANSITION_DERIVATIVES[:order + 1]) if m >= first])
 
 
 def _transition_polynomials(order: int = 6) -> tuple[np.polynomial.Polynomial, ...]:
@@ -124,15 +124,16 @@ class Feedforward:
         """The flat output of the model's ICE input (computed once per model and process)."""
         return model_flat_output(self.model)
 
-    def flat_trajectory(self, t: np.ndarray, order: int = 4) -> np.ndarray:
-        """z_ref and its derivatives 0..order at the times ``t``, shape (order + 1, len(t))."""
+    def flat_trajectory(self, t: np.ndarray, order: int = 4, first: int = 0) -> np.ndarray:
+        """z_ref and its derivatives first..order at the times ``t``, shape (order + 1 - first, len(t))."""
         flat = self.flat
         z0 = flat.lam @ self.model.equilibrium(self.u0)
         z1 = flat.lam @ self.model.equilibrium(self.u1)
-        s = transition((np.asarray(t, dtype=float) - self.start) / self.duration, order)
+        s = transition((np.asarray(t, dtype=float) - self.start) / self.duration, order, first)
         scale = (z1 - z0) / self.duration ** np.arange(order + 1)
-        out = s * scale[:, None]
-        out[0] += z0
+        out = s * scale[first:, None]
+        if first == 0:
+            out[0] += z0
         return out
 
     def evaluate(self, t: np.ndarray) -> FeedforwardSignals:
@@ -149,8 +150,8 @@ class Feedforward:
     def max_rate(self, points: int = 4001) -> float:
         """Largest |du_FW/dt| over the transition (N m/s)."""
         t = self.start + self.duration * np.linspace(0.0, 1.0, points)
-        zeta = self.flat_trajectory(t, order=5)
-        rate = (zeta[5] + self.flat.kappa @ zeta[1:5]) / self.flat.beta
+        zeta = self.flat_trajectory(t, order=5, first=1)               # z' .. z^(5): z itself is not needed
+        rate = (zeta[4] + self.flat.kappa @ zeta[:4]) / self.flat.beta
         return float(np.max(np.abs(rate)))
 
     def interval_means(self, t0: np.ndarray, length: float) -> np.ndarray:

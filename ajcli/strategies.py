@@ -146,11 +146,15 @@ class StrategyContext:
         return _reference_ahead(self._feedforward_key(gear), float(horizon))
 
     def _feedforward_key(self, gear: int) -> tuple:
-        ctrl = self.design.controller
-        u0, u1 = self.scenario.ice_torque
-        return (self.models[gear], float(u0), float(u1), float(self.scenario.start), float(ctrl.transition_time),
-                ctrl.ice_torque_rate_limit, float(self.sample_time),
-                np.ascontiguousarray(self.t, dtype=float).tobytes())
+        """The key of the gear's plan in the process-wide caches (built once per context and gear)."""
+        key = ("feedforward key", gear)
+        if key not in self.shared:
+            ctrl = self.design.controller
+            u0, u1 = self.scenario.ice_torque
+            self.shared[key] = (self.models[gear], float(u0), float(u1), float(self.scenario.start),
+                                float(ctrl.transition_time), ctrl.ice_torque_rate_limit, float(self.sample_time),
+                                np.ascontiguousarray(self.t, dtype=float).tobytes())
+        return self.shared[key]
 
 
 #: Feedforward plans kept per process: one per model, scenario and time grid (a few 10 KB each).
