@@ -343,3 +343,26 @@ def test_sweep_and_robust_errors_name_the_file(run, tmp_path, command):
     gear = run(command[0], slow, "--gear", "9", *command[1:])
     assert_clean_error(gear, "gear 9 does not exist")
     assert gear.output.count(str(slow)) == 1                    # named once, not twice
+
+
+def test_the_script_exits_with_its_status_without_the_interpreter_teardown(tmp_path):
+    """python -m ajcli (the ``ajcli`` script's entry) ends through __main__._exit: the same statuses,
+    messages and files, the atexit handlers run, buffered output flushed."""
+    def script(*args):
+        return subprocess.run([sys.executable, "-m", "ajcli", *map(str, args)], capture_output=True, text=True,
+                              cwd=tmp_path)
+    done = script("check", SEDAN)
+    assert done.returncode == 0 and done.stdout.strip() and not done.stderr
+    done = script("check", tmp_path / "missing.toml")
+    assert done.returncode == 1 and "Error: " in done.stderr
+    assert script("design", "--no-such-option").returncode == 2
+    done = script("design", SEDAN, "--gear", "1", "--out", tmp_path, "--format", "json", "--robust-samples", "0",
+                  "--jobs", "1")
+    assert done.returncode == 0, done.stderr
+    assert json.loads((tmp_path / SEDAN.stem / "results.json").read_text())["gears"][0]["gear"] == 1
+    code = ("import atexit, sys\nfrom ajcli.__main__ import _exit\natexit.register(print, 'handler ran')\n"
+            "sys.stdout.write('buffered ')\n_exit(sys.argv[1] if sys.argv[1] == 'text' else int(sys.argv[1]))\n")
+    for argument, status in (("0", 0), ("3", 3), ("text", 1)):
+        done = subprocess.run([sys.executable, "-c", code, argument], capture_output=True, text=True)
+        assert done.returncode == status and done.stdout == "buffered handler ran\n"
+        assert done.stderr == ("text\n" if argument == "text" else "")
