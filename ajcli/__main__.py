@@ -3,7 +3,7 @@
 Sets what must be set before numpy loads, installs the interrupt handlers
 (Ctrl-C and SIGTERM are one ``Error:`` line from the very start, see
 :mod:`ajcli.interrupts`), then runs :func:`ajcli.cli.run` and ends the process
-without the interpreter's teardown (:func:`_exit`).
+(when it succeeds) without the interpreter's teardown (:func:`_exit`).
 """
 
 import atexit
@@ -32,32 +32,27 @@ def main() -> None:
     try:
         run()
     except SystemExit as done:
-        _exit(done.code)
-    _exit(0)
+        if done.code not in (None, 0):
+            raise
+    _exit()
 
 
-def _exit(code: object) -> None:
-    """End the process as ``sys.exit(code)`` would, without tearing the interpreter down.
+def _exit() -> None:
+    """End a successful run (status 0) without tearing the interpreter down.
 
     Everything is written by now (every output file is closed, the worker processes have
-    stopped); what is left is the atexit handlers, run here, and freeing every module and
-    object, which with numpy, scipy and numba loaded took 0.1-0.25 s of wall time after
-    ``ajcli design`` had finished (measured; 0.03 s with numpy alone). The script's own
-    exit status and messages are unchanged.
+    stopped and been joined); what is left is the atexit handlers, run here, and freeing every
+    module and object, which with numpy, scipy and numba loaded took 0.1-0.25 s of wall time
+    after ``ajcli design`` had finished (measured; 0.03 s with numpy alone). A failed or
+    interrupted run ends the ordinary way (its workers may still be finishing a task).
     """
-    if code is None:
-        status = 0
-    elif isinstance(code, int):
-        status = code
-    else:                                   # sys.exit("message"): the message on stderr, status 1
-        sys.stderr.write(f"{code}\n")
-        status = 1
+    status = 0
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
-        except (OSError, ValueError):        # a closed pipe: nothing more can be written anyway
-            status = status or 1
+        except (OSError, ValueError):        # a closed pipe: as the interpreter's own flush at exit
+            status = 120
     os._exit(status)
 
 

@@ -375,35 +375,61 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
     Example:
       ajcli design vehicles/p2-suv-7at-lash.toml --out reports --format json
     """
-    from .executor import shared_pool
-    from .pipeline import load_compiled_code, select_gears
+    from .executor import Prefetch
 
     paths = list(files) or [str(default_vehicle_path())]
     targets = output_folders(out_dir, paths)              # no stem that leaves OUT, no two files in one folder
     vehicles = [load_vehicle(p) for p in paths]          # every file is checked before any work
-    for vehicle in vehicles:
-        select_gears(vehicle, gears)
     jobs = jobs or _jobs()
-    with shared_pool(jobs) as executor:                  # one set of workers for every stage and file
+    with contextlib.ExitStack() as stack:
+        draws = None
+        if robust_samples and jobs > 1:
+            # the robustness sections' samples are drawn on the second core, before any worker runs, while
+            # this process imports the rest of the numerical stack (numba, about 0.4 s with its compiler
+            # target): forked after what scipy.stats shares with the design, the child imports only the
+            # rest of scipy.stats (about 0.3 s) and draws
+            import scipy.linalg  # noqa: F401
+            import scipy.optimize  # noqa: F401
+            draws = Prefetch(_robust_draws, vehicles, robust_samples)
+            stack.callback(draws.close)
+        from .executor import shared_pool
+        from .pipeline import load_compiled_code, select_gears
+
+        for vehicle in vehicles:
+            select_gears(vehicle, gears)
+        executor = stack.enter_context(shared_pool(jobs))   # one set of workers for every stage and file
         if jobs > 1 and (robust_samples or any(len(v.scenarios) > 1 for v in vehicles)):
             # a batch of several scenarios, and the robustness section, start processes anyway
             # (executor.worth_processes); started before the gear analyses, they analyse the first gear too
             load_compiled_code()
             executor.start()
-        for path, vehicle, target in zip(paths, vehicles, targets):
-            _design_one(path, vehicle, target, formats, gears, template_dir, jobs, robust_samples, executor)
+        for i, (path, vehicle, target) in enumerate(zip(paths, vehicles, targets)):
+            _design_one(path, vehicle, target, formats, gears, template_dir, jobs, robust_samples, executor,
+                        None if draws is None else (draws, i))
+
+
+def _robust_draws(vehicles: list[Vehicle], samples: int) -> list:
+    """The samples of each vehicle's robustness section (robust.robust's own draws, its default seed)."""
+    from .robust import DEFAULT_SEED
+    from .uncertainty import DEFAULT_UNCERTAINTY, draw
+
+    return [draw(v, v.uncertainty or DEFAULT_UNCERTAINTY, samples, DEFAULT_SEED) for v in vehicles]
 
 
 def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, ...], gears: tuple[int, ...],
-                template_dir: str | None, jobs: int, robust_samples: int, executor: SharedPool) -> None:
-    """``ajcli design`` of one file into its folder."""
+                template_dir: str | None, jobs: int, robust_samples: int, executor: SharedPool,
+                prefetched: tuple | None = None) -> None:
+    """``ajcli design`` of one file into its folder; ``prefetched``: (a Prefetch of every file's draws, this
+    file's index)."""
     from .jsonout import dumps
     from .pipeline import design as run_design, select_gears
     from .uncertainty import import_in_background
 
     chosen = select_gears(vehicle, gears)
-    # the robustness section's sampler loads while the workers analyse the gears (no fork after it)
-    loading = import_in_background() if robust_samples and executor.started else None
+    # without prefetched draws, the robustness section's sampler loads while the workers analyse the gears
+    # (no fork after it)
+    loading = (import_in_background() if robust_samples and prefetched is None and executor.started
+               else None)
     with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
         try:
             result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), executor=executor)
@@ -414,7 +440,8 @@ def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, .
         from .robust import robust
         if loading is not None:
             loading.join()
-        robustness = robust(vehicle, robust_samples, gears=chosen, executor=executor, design=result)
+        draws = None if prefetched is None else prefetched[0].result()[prefetched[1]]
+        robustness = robust(vehicle, robust_samples, gears=chosen, executor=executor, design=result, draws=draws)
     outputs = {}                                   # everything is built before anything is written
     if "json" in formats:
         data = result.to_dict()

@@ -33,6 +33,9 @@ import gc
 import logging
 import multiprocessing
 import os
+import pickle
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor as _FuturesExecutor
@@ -43,7 +46,7 @@ from .errors import AjcliError
 from .interrupts import deferred, worker_init
 
 __all__ = ["Executor", "SchedulerError", "default_jobs", "open_executor", "parallel_map", "parse_scheduler",
-           "SharedPool", "shared_pool", "split", "worth_processes", "CONNECT_TIMEOUT", "DASK_EXTRA", "PROCESS_MIN_SECONDS"]
+           "Prefetch", "SharedPool", "shared_pool", "split", "worth_processes", "CONNECT_TIMEOUT", "DASK_EXTRA", "PROCESS_MIN_SECONDS"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -358,6 +361,65 @@ def shared_pool(jobs: int | None = None) -> Iterator[SharedPool]:
     """
     with contextlib.ExitStack() as stack:
         yield SharedPool(jobs or default_jobs(), stack)
+
+
+class Prefetch:
+    """``func(*args)`` computed in a forked process while this one goes on; :meth:`result` returns it.
+
+    For work that needs modules this process does not (yet) have and that can run on a core
+    this process leaves idle: ``ajcli design`` draws its robustness section's samples (which
+    need scipy.stats, about 0.3 s of import) while the command itself imports the numerical
+    stack, before any worker exists. ``func``, ``args`` and the result must be picklable. Where
+    fork is unavailable, this process has other threads, or the child fails in any way,
+    :meth:`result` computes ``func(*args)`` here instead: the result is the same either way.
+    """
+
+    def __init__(self, func: Callable[..., R], *args: Any):
+        self._func, self._args = func, args
+        self._child: tuple[int, int] | None = None
+        self._value: tuple[R] | None = None
+        if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
+            return
+        parent = os.getpid()
+        read, write = os.pipe()
+        pid = os.fork()
+        if pid == 0:                                       # the child: compute, send, leave at once
+            code = 1
+            try:
+                os.close(read)
+                worker_init(parent)
+                data = pickle.dumps(func(*args), protocol=pickle.HIGHEST_PROTOCOL)
+                with os.fdopen(write, "wb") as pipe:
+                    pipe.write(data)
+                code = 0
+            finally:
+                os._exit(code)
+        os.close(write)
+        self._child = (pid, read)
+
+    def result(self) -> R:
+        """The value, waiting for the child if it is still at work (computed once, then kept)."""
+        if self._child is not None:
+            pid, read = self._child
+            self._child = None
+            with os.fdopen(read, "rb") as pipe:
+                data = pipe.read()
+            _, status = os.waitpid(pid, 0)
+            if status == 0 and data:
+                self._value = (pickle.loads(data),)
+        if self._value is None:
+            self._value = (self._func(*self._args),)
+        return self._value[0]
+
+    def close(self) -> None:
+        """Stop a child whose result is not wanted (any more)."""
+        if self._child is not None:
+            pid, read = self._child
+            self._child = None
+            os.close(read)
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGTERM)
+                os.waitpid(pid, 0)
 
 
 def parallel_map(func: Callable[[T], R], items: Iterable[T], jobs: int | None = None,

@@ -36,7 +36,7 @@ from .reduction import ThreeMassModel
 from .reversal import REVERSAL_NAMES
 from .simulation import PLANT_LANES, Case, batch_metrics, simulate_plants
 from .structure import gear_structure
-from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, perturbed
+from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, parameters, perturbed
 from .vehicle import Scenario, Vehicle
 
 __all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "run_samples", "wilson_interval",
@@ -283,7 +283,7 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
            strategies: Iterable[str] | None = None, scenarios: Iterable[str] | None = None,
            jobs: int | None = None, scheduler: str | None = None, csv_out: TextIO | None = None,
            progress: Callable[[int], None] | None = None, executor: Executor | None = None,
-           design: DesignResult | None = None) -> RobustResult:
+           design: DesignResult | None = None, draws: Draws | None = None) -> RobustResult:
     """Monte Carlo of the nominal design over the vehicle's ``[uncertainty]``.
 
     Parameters
@@ -311,6 +311,10 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
         The design of ``vehicle`` (:func:`ajcli.pipeline.design`), whose load changes are
         the nominal sample where it has them all (:func:`nominal_rows`); otherwise the
         nominal sample is simulated.
+    draws : Draws, optional
+        ``uncertainty.draw(vehicle, uncertainty, samples, seed)`` if already drawn (``ajcli
+        design`` draws them in another process while it starts, :class:`~ajcli.executor.Prefetch`);
+        ValueError if they are not ``samples`` draws of the vehicle's uncertain parameters.
 
     Returns
     -------
@@ -320,7 +324,11 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
         raise DesignError(f"the number of samples must be at least 1, got {samples}")
     plan = make_plan(vehicle, gears, strategies, scenarios)
     uncertainty = vehicle.uncertainty or DEFAULT_UNCERTAINTY
-    draws = draw(vehicle, uncertainty, samples, seed)
+    if draws is None:
+        draws = draw(vehicle, uncertainty, samples, seed)
+    elif draws.values.shape != (samples, len(parameters(vehicle, uncertainty))):
+        raise ValueError(f"robust: {draws.values.shape[0]} draws of {draws.values.shape[1]} parameters given "
+                         f"for {samples} samples of {len(parameters(vehicle, uncertainty))}")
     labels = _labels(plan)
     with contextlib.ExitStack() as stack:
         # a cluster first, so that an unreachable one fails fast; local processes after the timed

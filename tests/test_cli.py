@@ -346,8 +346,8 @@ def test_sweep_and_robust_errors_name_the_file(run, tmp_path, command):
 
 
 def test_the_script_exits_with_its_status_without_the_interpreter_teardown(tmp_path):
-    """python -m ajcli (the ``ajcli`` script's entry) ends through __main__._exit: the same statuses,
-    messages and files, the atexit handlers run, buffered output flushed."""
+    """python -m ajcli (the ``ajcli`` script's entry) ends a successful run through __main__._exit: the same
+    statuses, messages and files, the atexit handlers run, buffered output flushed."""
     def script(*args):
         return subprocess.run([sys.executable, "-m", "ajcli", *map(str, args)], capture_output=True, text=True,
                               cwd=tmp_path)
@@ -361,8 +361,6 @@ def test_the_script_exits_with_its_status_without_the_interpreter_teardown(tmp_p
     assert done.returncode == 0, done.stderr
     assert json.loads((tmp_path / SEDAN.stem / "results.json").read_text())["gears"][0]["gear"] == 1
     code = ("import atexit, sys\nfrom ajcli.__main__ import _exit\natexit.register(print, 'handler ran')\n"
-            "sys.stdout.write('buffered ')\n_exit(sys.argv[1] if sys.argv[1] == 'text' else int(sys.argv[1]))\n")
-    for argument, status in (("0", 0), ("3", 3), ("text", 1)):
-        done = subprocess.run([sys.executable, "-c", code, argument], capture_output=True, text=True)
-        assert done.returncode == status and done.stdout == "buffered handler ran\n"
-        assert done.stderr == ("text\n" if argument == "text" else "")
+            "sys.stdout.write('buffered ')\n_exit()\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout == "buffered handler ran\n" and not done.stderr

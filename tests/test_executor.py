@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from ajcli.executor import (CONNECT_TIMEOUT, PROCESS_MIN_SECONDS, SchedulerError, open_executor, parallel_map,
-                            parse_scheduler, shared_pool, split, worth_processes)
+from ajcli.executor import (CONNECT_TIMEOUT, PROCESS_MIN_SECONDS, Prefetch, SchedulerError, open_executor,
+                            parallel_map, parse_scheduler, shared_pool, split, worth_processes)
 
 
 def square_and_pid(x: int) -> tuple[int, int]:
@@ -158,3 +158,37 @@ def test_workers_never_collect_what_they_inherited_from_the_parent():
         counts = list(executor.map(frozen_objects, range(2)))
     assert min(counts) > 1000                     # the parent's heap, out of the workers' collector's reach
     assert gc.get_freeze_count() == 0             # the parent collects its own objects again
+
+
+def pid_and_value(x: int, fail_in_child_of: int | None = None) -> tuple[int, list[int]]:
+    if fail_in_child_of is not None and os.getpid() != fail_in_child_of:
+        raise RuntimeError("only in the child")
+    return os.getpid(), list(range(x))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="Prefetch computes in this process without fork")
+def test_prefetch_computes_in_a_child_or_else_here():
+    import threading
+
+    here = os.getpid()
+    ahead = Prefetch(pid_and_value, 5)
+    first = ahead.result()
+    assert first[1] == [0, 1, 2, 3, 4] and first[0] != here       # in the forked child
+    assert ahead.result() is first                                 # kept, not computed again
+    # the child failed: computed here, the same value
+    assert Prefetch(pid_and_value, 3, here).result() == (here, [0, 1, 2])
+    # another thread runs (forking would copy its locks): computed here, when asked
+    stop = threading.Event()
+    thread = threading.Thread(target=stop.wait)
+    thread.start()
+    try:
+        assert Prefetch(pid_and_value, 2).result() == (here, [0, 1])
+    finally:
+        stop.set()
+        thread.join()
+    # not wanted: the child is stopped and reaped, result() then computes here
+    unwanted = Prefetch(time.sleep, 30)
+    started = time.monotonic()
+    unwanted.close()
+    assert time.monotonic() - started < 5
+    assert unwanted.result() is None

@@ -350,6 +350,27 @@ def test_cli_writes_every_file_and_one_sample_reruns(run, tmp_path, local_files)
     assert table.exit_code == 0 and "stiffness_drive_shaft" in table.output and "sample 3" in table.output
 
 
+def test_given_draws_are_the_drawn_ones(coupe):
+    uncertainty = coupe.uncertainty or DEFAULT_UNCERTAINTY
+    kwargs = dict(gears=[1], strategies=["p_feedback"], scenarios=[coupe.scenarios[0].name], jobs=1)
+    drawn = robust(coupe, 4, 3, **kwargs)
+    given = robust(coupe, 4, 3, draws=draw(coupe, uncertainty, 4, 3), **kwargs)
+    assert dumps(given.to_dict()) == dumps(drawn.to_dict())
+    with pytest.raises(ValueError, match="5 samples"):
+        robust(coupe, 5, 3, draws=draw(coupe, uncertainty, 4, 3), **kwargs)
+
+
+def test_design_s_robustness_section_is_the_same_for_any_jobs(run, tmp_path):
+    """With --jobs 2 the samples are drawn in a forked process while the command starts (executor.Prefetch)."""
+    files = []
+    for jobs in (1, 2):
+        result = run("design", COUPE, "--gear", 1, "--robust-samples", 3, "--format", "json", "--jobs", jobs,
+                     "--out", tmp_path / str(jobs))
+        assert result.exit_code == 0, result.output
+        files.append((tmp_path / str(jobs) / COUPE.stem / "results.json").read_text())
+    assert files[0] == files[1] and json.loads(files[1])["robustness"]["samples"] == 3
+
+
 def test_design_report_has_a_robustness_section(run, tmp_path):
     result = run("design", COUPE, "--gear", 1, "--robust-samples", 3, "--format", "json,html", "--out", tmp_path)
     assert result.exit_code == 0, result.output
