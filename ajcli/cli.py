@@ -423,23 +423,29 @@ def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, .
     file's index)."""
     from .jsonout import dumps
     from .pipeline import design as run_design, select_gears
-    from .uncertainty import import_in_background
 
     chosen = select_gears(vehicle, gears)
-    # without prefetched draws, the robustness section's sampler loads while the workers analyse the gears
-    # (no fork after it)
-    loading = (import_in_background() if robust_samples and prefetched is None and executor.started
-               else None)
+    queued = []
+
+    def queue_robustness() -> None:
+        """The robustness section's samples, handed to the workers behind the gear analyses and before the
+        scenarios (robust.queue): no worker waits for the design's last gear or scenario to start them."""
+        from .robust import queue
+        queued.append(queue(vehicle, robust_samples, executor, gears=chosen,
+                            draws=prefetched[0].result()[prefetched[1]]))
+
+    early = bool(robust_samples) and prefetched is not None and executor.started
     with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
         try:
-            result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), executor=executor)
+            result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), executor=executor,
+                                while_gears=queue_robustness if early else None)
         except DesignError as err:
             raise DesignError(f"{path}: {err}") from err
     robustness = None
-    if robust_samples:
+    if queued:
+        robustness = queued[0](result)
+    elif robust_samples:
         from .robust import robust
-        if loading is not None:
-            loading.join()
         draws = None if prefetched is None else prefetched[0].result()[prefetched[1]]
         robustness = robust(vehicle, robust_samples, gears=chosen, executor=executor, design=result, draws=draws)
     outputs = {}                                   # everything is built before anything is written

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import functools
 import gc
 import logging
 import multiprocessing
@@ -122,6 +123,11 @@ class Executor:
         """
         return map(func, items)
 
+    def submit(self, func: Callable[[T], R], item: T) -> Callable[[], R]:
+        """Hand ``func(item)`` over now, to run where :meth:`map` would run it; the returned function waits
+        for the result and returns it (raises what the task raised). Here: computed when asked for."""
+        return functools.partial(func, item)
+
     def _window(self) -> int:
         return 2 * self.workers + 2
 
@@ -134,6 +140,9 @@ class _FuturesBackend(Executor):
 
     def _result(self, future: Any) -> Any:
         return future.result()
+
+    def submit(self, func: Callable[[T], R], item: T) -> Callable[[], R]:
+        return functools.partial(self._result, self._submit(func, item))
 
     def map(self, func: Callable[[T], R], items: Iterable[T], work: float | None = None) -> Iterator[R]:
         pending: collections.deque = collections.deque()
@@ -286,11 +295,12 @@ def _frozen_heap() -> Iterator[None]:
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
     """End every worker of ``pool`` at once (shutdown alone would wait for the running tasks)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())   # shutdown() forgets them
     pool.shutdown(wait=False, cancel_futures=True)
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
+    for process in processes:
         with contextlib.suppress(OSError, ValueError, AttributeError):
             process.terminate()
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
+    for process in processes:
         with contextlib.suppress(OSError, ValueError, AttributeError):
             process.join(5.0)
 
@@ -326,6 +336,10 @@ class SharedPool(Executor):
         """Start the processes now (more than one job), for a caller that knows its batches will pay."""
         if self._processes is None and self.workers > 1:
             self._processes = self._stack.enter_context(open_executor(self.workers))
+
+    def submit(self, func: Callable[[T], R], item: T) -> Callable[[], R]:
+        """On the processes if they run (:meth:`start`), else computed here when asked for."""
+        return (self._processes or Executor()).submit(func, item)
 
     def map(self, func: Callable[[T], R], items: Iterable[T], work: float | None = None) -> Iterator[R]:
         if self._processes is None:

@@ -281,7 +281,7 @@ def load_compiled_code() -> None:
 
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
            progress: Callable[[str], None] | None = None, jobs: int | None = None,
-           executor: Executor | None = None) -> DesignResult:
+           executor: Executor | None = None, while_gears: Callable[[], object] | None = None) -> DesignResult:
     """Run the whole pipeline for ``vehicle``.
 
     Per gear: modal analysis, three-mass identification, P-loop margins (file's
@@ -302,6 +302,10 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         Where to run the gear analyses and the scenarios instead (``jobs`` is then
         ignored): e.g. a command's :func:`~ajcli.executor.shared_pool`, whose workers
         later batches reuse.
+    while_gears : callable, optional
+        Called once, when the first gear's analysis has returned and the others are handed to
+        the executor: what it hands to the same executor runs before the scenarios (which wait
+        for every gear), e.g. ``ajcli design``'s robustness section (robust.queue).
     """
     chosen = select_gears(vehicle, gears)
     k = vehicle.controller.feedback_gain
@@ -311,6 +315,8 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         analysed = []
         for g, result in zip(chosen, executor.map(_analyse_gear, [(vehicle, g) for g in chosen])):
             analysed.append(result)
+            if while_gears is not None and len(analysed) == 1:
+                while_gears()
             if progress:
                 progress(f"gear {g}")
         models = {c.structure.gear: c.structure.three_mass for c, _, _ in analysed}

@@ -42,7 +42,7 @@ from .vehicle import Scenario, Vehicle
 __all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "run_samples", "wilson_interval",
            "rank_correlation", "average_ranks", "nominal_rows", "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS",
            "PERCENTILES", "VALUE_METRICS", "csv_header",
-           "make_plan", "one_sample"]
+           "make_plan", "one_sample", "queue"]
 
 DEFAULT_STRATEGIES = ("p_feedback", "compensated")
 DEFAULT_SEED = 1
@@ -324,11 +324,7 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
         raise DesignError(f"the number of samples must be at least 1, got {samples}")
     plan = make_plan(vehicle, gears, strategies, scenarios)
     uncertainty = vehicle.uncertainty or DEFAULT_UNCERTAINTY
-    if draws is None:
-        draws = draw(vehicle, uncertainty, samples, seed)
-    elif draws.values.shape != (samples, len(parameters(vehicle, uncertainty))):
-        raise ValueError(f"robust: {draws.values.shape[0]} draws of {draws.values.shape[1]} parameters given "
-                         f"for {samples} samples of {len(parameters(vehicle, uncertainty))}")
+    draws = _checked_draws(vehicle, uncertainty, samples, seed, draws)
     labels = _labels(plan)
     with contextlib.ExitStack() as stack:
         # a cluster first, so that an unreachable one fails fast; local processes after the timed
@@ -355,9 +351,58 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
                                              [repr(float(v)) for v in draws.values[index]]))
             if progress:
                 progress(len(chunk))
+    return _result(vehicle, uncertainty, draws, seed, labels, nominal, results)
+
+
+def _result(vehicle: Vehicle, uncertainty: Uncertainty, draws: Draws, seed: int, labels: list, nominal: np.ndarray,
+            results: np.ndarray) -> RobustResult:
     ranks = [_centred_ranks(draws.values[:, i]) for i in range(len(draws.parameters))]
     summaries = tuple(_summary(label, nominal[j], results[:, j], draws, ranks) for j, label in enumerate(labels))
     return RobustResult(vehicle, uncertainty, draws, seed, summaries)
+
+
+def queue(vehicle: Vehicle, samples: int, executor: Executor, seed: int = DEFAULT_SEED,
+          gears: Iterable[int] | None = None, strategies: Iterable[str] | None = None,
+          scenarios: Iterable[str] | None = None, draws: Draws | None = None
+          ) -> Callable[[DesignResult | None], RobustResult]:
+    """:func:`robust` with its samples handed to ``executor`` now (:meth:`Executor.submit`, one task per
+    worker's share, as :func:`robust` cuts them for a given design); the returned function takes the
+    design of ``vehicle`` (its load changes are the nominal sample, :func:`nominal_rows`; without them
+    the nominal sample is simulated here), waits for the samples and returns what :func:`robust` returns.
+
+    For ``ajcli design``: queued while the workers analyse the gears, the samples run before the
+    scenarios, so no worker waits for the design's last gear or scenario before its robustness task.
+    """
+    if samples < 1:
+        raise DesignError(f"the number of samples must be at least 1, got {samples}")
+    plan = make_plan(vehicle, gears, strategies, scenarios)
+    uncertainty = vehicle.uncertainty or DEFAULT_UNCERTAINTY
+    draws = _checked_draws(vehicle, uncertainty, samples, seed, draws)
+    size = _task_size(None, len(plan.cases), samples, executor.workers)
+    pending = [executor.submit(_run_chunk, task) for task in _tasks(plan, draws, size)]
+
+    def finish(design: DesignResult | None) -> RobustResult:
+        nominal = nominal_rows(plan, design)
+        if nominal is None:
+            nominal = run_one_sample(plan, {})
+        results = np.empty((samples,) + nominal.shape)
+        for wait in pending:
+            for index, metrics in wait():
+                results[index] = metrics
+        return _result(vehicle, uncertainty, draws, seed, _labels(plan), nominal, results)
+    return finish
+
+
+def _checked_draws(vehicle: Vehicle, uncertainty: Uncertainty, samples: int, seed: int,
+                   draws: Draws | None) -> Draws:
+    """``draws``, or drawn when None; ValueError if they are not ``samples`` draws of the vehicle's parameters."""
+    if draws is None:
+        return draw(vehicle, uncertainty, samples, seed)
+    count = len(parameters(vehicle, uncertainty))
+    if draws.values.shape != (samples, count):
+        raise ValueError(f"robust: {draws.values.shape[0]} draws of {draws.values.shape[1]} parameters given "
+                         f"for {samples} samples of {count}")
+    return draws
 
 
 def _task_size(per_sample: float | None, cases: int, samples: int, workers: int) -> int:

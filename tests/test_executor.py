@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from ajcli.executor import (CONNECT_TIMEOUT, PROCESS_MIN_SECONDS, Prefetch, SchedulerError, open_executor,
+from ajcli.executor import (CONNECT_TIMEOUT, PROCESS_MIN_SECONDS, Executor, Prefetch, SchedulerError, open_executor,
                             parallel_map, parse_scheduler, shared_pool, split, worth_processes)
 
 
@@ -160,6 +160,18 @@ def test_workers_never_collect_what_they_inherited_from_the_parent():
     assert gc.get_freeze_count() == 0             # the parent collects its own objects again
 
 
+def test_submit_runs_where_map_would():
+    here = os.getpid()
+    wait = Executor().submit(square_and_pid, 3)          # here, when asked for
+    assert wait() == (9, here)
+    with shared_pool(2) as pool:
+        assert pool.submit(square_and_pid, 4)() == (16, here)    # not started: here
+        pool.start()
+        waits = [pool.submit(square_and_pid, x) for x in range(5)]
+        results = [w() for w in waits]
+    assert [r for r, _ in results] == [0, 1, 4, 9, 16] and here not in {pid for _, pid in results}
+
+
 def pid_and_value(x: int, fail_in_child_of: int | None = None) -> tuple[int, list[int]]:
     if fail_in_child_of is not None and os.getpid() != fail_in_child_of:
         raise RuntimeError("only in the child")
@@ -171,9 +183,10 @@ def test_prefetch_computes_in_a_child_or_else_here():
     import threading
 
     here = os.getpid()
+    alone = threading.active_count() == 1            # an earlier test's thread (a cluster's) may still run
     ahead = Prefetch(pid_and_value, 5)
     first = ahead.result()
-    assert first[1] == [0, 1, 2, 3, 4] and first[0] != here       # in the forked child
+    assert first[1] == [0, 1, 2, 3, 4] and (first[0] != here) == alone     # in the forked child
     assert ahead.result() is first                                 # kept, not computed again
     # the child failed: computed here, the same value
     assert Prefetch(pid_and_value, 3, here).result() == (here, [0, 1, 2])

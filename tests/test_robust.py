@@ -22,8 +22,9 @@ from ajcli.jsonout import dumps
 from ajcli.pipeline import design
 from ajcli.report.build import robust_report_html
 from ajcli.ploop import sampled_radius
-from ajcli.executor import shared_pool
-from ajcli.robust import make_plan, nominal_rows, rank_correlation, robust, run_one_sample, wilson_interval
+from ajcli.executor import Executor, shared_pool
+from ajcli.robust import (make_plan, nominal_rows, queue, rank_correlation, robust, run_one_sample,
+                          wilson_interval)
 from ajcli.structure import gear_structure
 from ajcli.uncertainty import (DEFAULT_UNCERTAINTY, MIN_FACTOR, Uncertainty, draw, parameters, perturbed,
                                unit_draws)
@@ -307,6 +308,21 @@ def test_a_design_s_load_changes_are_the_nominal_sample_bit_for_bit(request, nam
     assert nominal_rows(make_plan(vehicle, gears, scenarios=[vehicle.scenarios[0].name]), result) is not None
     other = dataclasses.replace(vehicle, mass=vehicle.mass * 1.01)
     assert nominal_rows(make_plan(other, gears), result) is None
+
+
+def test_queued_samples_give_what_robust_gives(coupe, local_files):
+    """robust.queue (ajcli design's robustness section, handed to the workers during the gear analyses) with
+    and without a design, here and on a started pool: robust.json byte for byte robust's."""
+    summary, _ = local_files
+    nominal = design(coupe, gears=ARGS["gears"], jobs=1)
+    with shared_pool(2) as executor:
+        executor.start()
+        queued = [queue(coupe, 6, executor, seed=5, **ARGS) for _ in range(2)]
+        assert dumps(queued[0](nominal).to_dict()) == summary
+        assert dumps(queued[1](None).to_dict()) == summary
+    assert dumps(queue(coupe, 6, Executor(), seed=5, **ARGS)(nominal).to_dict()) == summary
+    with pytest.raises(DesignError, match="at least 1"):
+        queue(coupe, 0, Executor())
 
 
 def test_a_design_s_nominal_and_a_shared_pool_change_no_byte(coupe, local_files):
