@@ -294,15 +294,20 @@ def _frozen_heap() -> Iterator[None]:
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
-    """End every worker of ``pool`` at once (shutdown alone would wait for the running tasks)."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())   # shutdown() forgets them
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
-        with contextlib.suppress(OSError, ValueError, AttributeError):
-            process.terminate()
-    for process in processes:
-        with contextlib.suppress(OSError, ValueError, AttributeError):
-            process.join(5.0)
+    """End every worker of ``pool`` at once (shutdown alone would wait for the running tasks).
+
+    With Ctrl-C and SIGTERM held back: a second signal (Ctrl-C pressed twice, a signal sent to the
+    whole process group) arrives after every worker is stopped, not between shutdown and terminate.
+    """
+    with deferred():
+        processes = list((getattr(pool, "_processes", None) or {}).values())   # shutdown() forgets them
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                process.terminate()
+        for process in processes:
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                process.join(5.0)
 
 
 def _worker_start(parent: int | None = None) -> None:

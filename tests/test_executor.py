@@ -205,3 +205,23 @@ def test_prefetch_computes_in_a_child_or_else_here():
     unwanted.close()
     assert time.monotonic() - started < 5
     assert unwanted.result() is None
+
+
+def test_terminate_stops_workers_in_the_middle_of_a_task():
+    """executor._terminate (an error or an interrupt in a batch): every worker is stopped at once, not after its
+    task; ProcessPoolExecutor.shutdown forgets its processes, so they are taken before it."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ajcli.executor import _terminate
+
+    context = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+    pool = ProcessPoolExecutor(max_workers=2, mp_context=context)
+    for _ in range(2):
+        pool.submit(time.sleep, 30)
+    processes = list(pool._processes.values())
+    time.sleep(0.5)
+    started = time.monotonic()
+    _terminate(pool)
+    assert time.monotonic() - started < 10
+    assert not any(p.is_alive() for p in processes)
