@@ -16,10 +16,13 @@ mapped to the imaginary axis by the bilinear transform z = (1 + s) / (1 - s).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
+from numba import njit
 from scipy.optimize import brentq
 
 from .freqresp import TransferFunction
@@ -223,19 +226,34 @@ def _frequency_grid(loop: _Loop) -> np.ndarray:
     return np.unique(w)
 
 
-def _polish(f, w: np.ndarray, values: np.ndarray) -> list[float]:
-    """Roots of ``f`` at every sign change of ``values`` on the grid ``w``."""
+#: Root finding tolerances of every crossover (scipy.optimize.brentq's xtol and rtol).
+XTOL, RTOL = 1e-14, 4 * np.finfo(float).eps
+#: brentq's default iteration limit.
+MAXITER = 100
+
+
+def _brentq_of(f: Callable[[float], float]) -> Callable[[float, float], float]:
+    """The root of ``f`` in a bracket, by scipy.optimize.brentq."""
+    return lambda lo, hi: brentq(f, lo, hi, xtol=XTOL, rtol=RTOL)
+
+
+def _polish(f, w: np.ndarray, values: np.ndarray, root: Callable[[float, float], float] | None = None
+            ) -> list[float]:
+    """Roots of ``f`` at every sign change of ``values`` on the grid ``w`` (``root``: f's root finder,
+    default brentq)."""
+    root = root or _brentq_of(f)
     roots = []
     idx = np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]
     for i in idx:
         try:
-            roots.append(brentq(f, w[i], w[i + 1], xtol=1e-14, rtol=4 * np.finfo(float).eps))
+            roots.append(root(w[i], w[i + 1]))
         except ValueError:
             continue
     return roots
 
 
-def _refine_candidate(f, w0: float, nyquist: float) -> float | None:
+def _refine_candidate(f, w0: float, nyquist: float, root: Callable[[float, float], float] | None = None
+                      ) -> float | None:
     """A root of ``f`` in a small bracket around a Hamiltonian candidate ``w0``."""
     for rel in (1e-9, 1e-7, 1e-5, 1e-3):
         lo, hi = w0 * (1 - rel), min(w0 * (1 + rel), nyquist)
@@ -243,8 +261,148 @@ def _refine_candidate(f, w0: float, nyquist: float) -> float | None:
         if flo == 0:
             return lo
         if flo * fhi < 0:
-            return brentq(f, lo, hi, xtol=1e-14, rtol=4 * np.finfo(float).eps)
+            return (root or _brentq_of(f))(lo, hi)
     return None
+
+
+@njit(cache=True, error_model="numpy")
+def _log_gain_error(w, log_gain, pole_re, pole_im, residue_re, residue_im, d):
+    """``log_gain + log|L(j w)|`` of a continuous loop in modal form, ``L(s) = sum r_k / (s - p_k) + d``.
+
+    The same arithmetic as ``TransferFunction.at(1j * w)`` (numpy's complex division, the
+    pairwise sum of ``ndarray.sum``, tested bit for bit); the logarithm and |.| are the C
+    library's, which can differ from numpy's ``log`` in the last bit.
+    """
+    n = pole_re.size
+    q_re = np.empty(n)
+    q_im = np.empty(n)
+    for k in range(n):                  # r_k / (j w - p_k), numpy's complex division
+        b_re = 0.0 - pole_re[k]
+        b_im = w - pole_im[k]
+        if abs(b_re) >= abs(b_im):
+            if b_re == 0.0 and b_im == 0.0:
+                q_re[k] = residue_re[k] / abs(b_re)
+                q_im[k] = residue_im[k] / abs(b_re)
+            else:
+                rat = b_im / b_re
+                scl = 1.0 / (b_re + b_im * rat)
+                q_re[k] = (residue_re[k] + residue_im[k] * rat) * scl
+                q_im[k] = (residue_im[k] - residue_re[k] * rat) * scl
+        else:
+            rat = b_re / b_im
+            scl = 1.0 / (b_im + b_re * rat)
+            q_re[k] = (residue_re[k] * rat + residue_im[k]) * scl
+            q_im[k] = (residue_im[k] * rat - residue_re[k]) * scl
+    scalars = 2 * n                     # numpy's pairwise sum of n complex numbers (n <= 64)
+    if scalars < 8:
+        s_re, s_im = -0.0, -0.0
+        for k in range(n):
+            s_re += q_re[k]
+            s_im += q_im[k]
+    else:
+        r0, r1, r2, r3 = q_re[0], q_im[0], q_re[1], q_im[1]
+        r4, r5, r6, r7 = q_re[2], q_im[2], q_re[3], q_im[3]
+        k = 4
+        while 2 * k < scalars - scalars % 8:
+            r0 += q_re[k]
+            r1 += q_im[k]
+            r2 += q_re[k + 1]
+            r3 += q_im[k + 1]
+            r4 += q_re[k + 2]
+            r5 += q_im[k + 2]
+            r6 += q_re[k + 3]
+            r7 += q_im[k + 3]
+            k += 4
+        s_re = (r0 + r2) + (r4 + r6)
+        s_im = (r1 + r3) + (r5 + r7)
+        while k < n:
+            s_re += q_re[k]
+            s_im += q_im[k]
+            k += 1
+    return log_gain + math.log(math.hypot(s_re + d, s_im))
+
+
+@njit(cache=True, error_model="numpy")
+def _brentq_log_gain_error(xa, xb, xtol, rtol, maxiter, log_gain, pole_re, pole_im, residue_re, residue_im, d):
+    """scipy.optimize.brentq (Brent's method as scipy's C brentq runs it, step for step) on
+    :func:`_log_gain_error`: ``(root, status)``, status 0 converged, 1 f(xa) and f(xb) of one sign,
+    2 not converged in ``maxiter`` iterations, 3 f is NaN."""
+    xpre, xcur = xa, xb
+    xblk, fblk, spre, scur = 0.0, 0.0, 0.0, 0.0
+    fpre = _log_gain_error(xpre, log_gain, pole_re, pole_im, residue_re, residue_im, d)
+    if math.isnan(fpre):
+        return xpre, 3
+    fcur = _log_gain_error(xcur, log_gain, pole_re, pole_im, residue_re, residue_im, d)
+    if math.isnan(fcur):
+        return xcur, 3
+    if fpre == 0.0:
+        return xpre, 0
+    if fcur == 0.0:
+        return xcur, 0
+    if (math.copysign(1.0, fpre) < 0.0) == (math.copysign(1.0, fcur) < 0.0):
+        return 0.0, 1
+    for _ in range(maxiter):
+        if fpre != 0.0 and fcur != 0.0 and (math.copysign(1.0, fpre) < 0.0) != (math.copysign(1.0, fcur) < 0.0):
+            xblk = xpre
+            fblk = fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre, xcur, xblk = xcur, xblk, xcur
+            fpre, fcur, fblk = fcur, fblk, fcur
+        delta = (xtol + rtol * abs(xcur)) / 2
+        sbis = (xblk - xcur) / 2
+        if fcur == 0.0 or abs(sbis) < delta:
+            return xcur, 0
+        if abs(spre) > delta and abs(fcur) < abs(fpre):
+            if xpre == xblk:            # interpolate
+                stry = -fcur * (xcur - xpre) / (fcur - fpre)
+            else:                       # extrapolate
+                dpre = (fpre - fcur) / (xpre - xcur)
+                dblk = (fblk - fcur) / (xblk - xcur)
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
+            if 2 * abs(stry) < min(abs(spre), 3 * abs(sbis) - delta):
+                spre = scur             # good short step
+                scur = stry
+            else:
+                spre = sbis             # bisect
+                scur = sbis
+        else:
+            spre = sbis                 # bisect
+            scur = sbis
+        xpre = xcur
+        fpre = fcur
+        if abs(scur) > delta:
+            xcur += scur
+        else:
+            xcur += delta if sbis > 0 else -delta
+        fcur = _log_gain_error(xcur, log_gain, pole_re, pole_im, residue_re, residue_im, d)
+        if math.isnan(fcur):
+            return xcur, 3
+    return xcur, 2
+
+
+class _CompiledLogGainError:
+    """``w -> log(gain) + log|L0(j w)|`` of a continuous loop L0 in modal form and its root finder, compiled
+    (:func:`_log_gain_error`, :func:`_brentq_log_gain_error`): the crossover search's inner loop."""
+
+    def __init__(self, transfer: TransferFunction, log_gain: float):
+        poles, residues = transfer.modal
+        self.args = (log_gain, np.ascontiguousarray(poles.real), np.ascontiguousarray(poles.imag),
+                     np.ascontiguousarray(residues.real), np.ascontiguousarray(residues.imag), transfer.d)
+
+    def __call__(self, w: float) -> float:
+        return _log_gain_error(w, *self.args)
+
+    def root(self, lo: float, hi: float) -> float:
+        """As brentq(self, lo, hi, xtol=XTOL, rtol=RTOL) would return or raise."""
+        x, status = _brentq_log_gain_error(lo, hi, XTOL, RTOL, MAXITER, *self.args)
+        if status == 1:
+            raise ValueError("f(a) and f(b) must have different signs")
+        if status == 3:
+            raise ValueError(f"The function value at x={x:.6g} is NaN; solver cannot continue.")
+        if status == 2:
+            raise RuntimeError(f"Failed to converge after {MAXITER} iterations, value is {x}.")
+        return x
 
 
 def _merge(values: list[float], rel: float = 1e-7) -> np.ndarray:
@@ -264,6 +422,10 @@ class GainFamily:
     eigenvalues, the Hamiltonian's (the exact crossover candidates) and the root
     polishing of ``log K + log|L0| = 0``.
     """
+
+    #: Continuous loops in modal form search their crossovers with the compiled log|L| and root
+    #: finder (:func:`_brentq_log_gain_error`); False: the Python ones (the reference the tests hold it to).
+    compiled: bool = True
 
     def __init__(self, loop: _Loop):
         self.loop = loop
@@ -285,9 +447,13 @@ class GainFamily:
     def crossover_frequencies(self, gain: float) -> np.ndarray:
         """Every w > 0 (up to Nyquist for discrete loops) with |gain * L0(j w)| = 1."""
         loop, log_gain = self.loop, float(np.log(gain))
-
-        def f(w: float) -> float:
-            return log_gain + float(np.log(abs(loop.value(w))))
+        if not loop.dt and loop._transfer.modal is not None and self.compiled:
+            f = _CompiledLogGainError(loop._transfer, log_gain)
+            root = f.root
+        else:
+            def f(w: float) -> float:
+                return log_gain + float(np.log(abs(loop.value(w))))
+            root = None
 
         candidates: list[float] = []
         if self.realisation is not None:
@@ -295,10 +461,10 @@ class GainFamily:
             nu = _hamiltonian_candidates(a, b, gain * c, gain * d)
             w_h = nu if not loop.dt else 2.0 * np.arctan(nu) / loop.dt
             for w0 in w_h[(w_h > 0) & (w_h < loop.nyquist)]:
-                root = _refine_candidate(f, float(w0), loop.nyquist)
-                if root is not None:
-                    candidates.append(root)
-        candidates += _polish(f, self.grid, log_gain + self.log_magnitude)
+                found = _refine_candidate(f, float(w0), loop.nyquist, root)
+                if found is not None:
+                    candidates.append(found)
+        candidates += _polish(f, self.grid, log_gain + self.log_magnitude, root)
         return _merge(candidates)
 
     def crossovers(self, gain: float) -> tuple[Crossover, ...]:

@@ -8,6 +8,8 @@ from ajcli.margins import GainFamily, delay_margin, state_space_delay_margin
 from ajcli.ploop import em_loop
 from ajcli.structure import gear_structure
 
+from references import SEDAN, SUV
+
 
 def pade_chain(tau, blocks=24, order=4):
     """e^{-s tau} as a cascade of low-order Pade blocks: accurate to high frequencies."""
@@ -178,3 +180,59 @@ def test_gain_family_equals_margins_of_the_scaled_loops(dt, shape):
 def test_rejects_mimo():
     with pytest.raises(ValueError, match="SISO"):
         delay_margin(control.ss(np.eye(2) * -1, np.eye(2), np.eye(2), np.zeros((2, 2))))
+
+
+# ------------------------------------------------------------------ the compiled crossover search
+
+@pytest.fixture
+def reference_search(monkeypatch):
+    """Run the block with GainFamily's Python crossover search (the reference), restored after."""
+    def use(compiled: bool) -> None:
+        monkeypatch.setattr(GainFamily, "compiled", compiled)
+    return use
+
+
+@pytest.mark.parametrize("path", [SEDAN, SUV], ids=["sedan", "suv"])
+def test_the_compiled_crossover_search_is_the_python_one(path, reference_search):
+    """Continuous modal loops search their crossovers with a compiled log|L| and Brent's method (margins.py);
+    on every gear of the bundled vehicles, both models, the margin curve's gains and the affordable gain's
+    scan: the same crossovers and margins as the Python search (scipy's brentq on numpy's L) to 1e-12
+    relative (measured: 7.3e-16), and the compiled root finder takes brentq's steps exactly."""
+    from scipy.optimize import brentq
+
+    from ajcli.margins import RTOL, XTOL, _CompiledLogGainError
+    from ajcli.ploop import _detailed_loop, _three_mass_loop, default_gain_grid
+    from ajcli.vehicle import load_vehicle
+
+    vehicle = load_vehicle(path)
+    k = vehicle.controller.feedback_gain
+    gains = np.concatenate([default_gain_grid(k), np.geomspace(1e-2, 1e5, 71)[::5]])
+    for gear in vehicle.gears:
+        structure = gear_structure(vehicle, gear)
+        for loop in (_three_mass_loop(structure), _detailed_loop(structure)):
+            family = GainFamily.of(*loop)
+            assert family.loop._transfer.modal is not None            # the compiled path is the one taken
+            for gain in gains:
+                reference_search(False)
+                margin, found = family.delay_margin(gain), family.crossover_frequencies(gain)
+                reference_search(True)
+                assert_allclose(family.crossover_frequencies(gain), found, rtol=1e-12, atol=0)
+                assert family.delay_margin(gain) == pytest.approx(margin, rel=1e-12, abs=0)
+                f = _CompiledLogGainError(family.loop._transfer, float(np.log(gain)))
+                values = np.log(gain) + family.log_magnitude
+                for i in np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0][:4]:
+                    lo, hi = family.grid[i], family.grid[i + 1]
+                    assert f.root(lo, hi) == brentq(f, lo, hi, xtol=XTOL, rtol=RTOL)
+                    assert abs(f(lo) - (np.log(gain) + np.log(abs(family.loop.value(lo))))) <= 1e-15 * (1 + abs(f(lo)))
+
+
+def test_the_compiled_root_finder_raises_as_brentq():
+    from ajcli.freqresp import TransferFunction
+    from ajcli.margins import _CompiledLogGainError
+
+    f = _CompiledLogGainError(TransferFunction(np.array([[-1.0]]), np.array([1.0]), np.array([2.0])), 0.0)
+    assert f.root(0.5, 3.0) == pytest.approx(np.sqrt(3.0), rel=1e-14)    # |2 / (j w + 1)| = 1
+    with pytest.raises(ValueError, match="different signs"):
+        f.root(2.0, 3.0)
+    with pytest.raises(ValueError, match="NaN"):
+        f.root(float("nan"), 3.0)
