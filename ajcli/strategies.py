@@ -327,8 +327,11 @@ class CompensatedBatch:
         own = self.bank.plan_lengths
         for length in np.unique(own):
             rows = np.nonzero(own == length)[0]
-            plan = np.where(known[:, :held + 1, None], self.ice_plan[rows, :held + 1, :length],
-                            self.ice[rows, :held + 1, None])
+            rows = slice(None) if rows.size == own.size else rows
+            ice, ice_plan = self.ice[rows, :held + 1], self.ice_plan[rows, :held + 1]
+            plan = np.empty(ice.shape + (length,))                  # the plan of every sample, one entry at a time
+            for j in range(length):
+                plan[:, :, j] = np.where(known[:, :held + 1], ice_plan[:, :, j], ice)
             planned[rows, :held + 1] = np.einsum("nkp,np->nk", plan, weights[rows, :length])
         planned[:, held + 1:] = planned[:, held:held + 1]
         return self.bank.tapped_form(r - planned, self.ice[:, 0])
