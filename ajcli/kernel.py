@@ -12,8 +12,10 @@ the order of terms it had before them. The one liberty the compiler is given is 
 contract a product and a sum into one fused multiply-add (``fastmath={"contract"}``:
 no reassociation, no approximations; measured 8-10 % faster per case), so the
 results differ from numpy's in the last bits (tested to 1e-9 against the numpy loop).
-Compiled once per install: ``cache=True`` keeps the machine code next to this
-file, or in numba's user-wide cache (or ``NUMBA_CACHE_DIR``) where that is not
+The loop works on borrowed views of its arrays (``_borrowed``: no reference
+counts; the atomic increments of numba's views and inlined helpers' array
+arguments had been 35-40 % of the SUV's time). Compiled once per install:
+``cache=True`` keeps the machine code next to this file, or in numba's user-wide cache (or ``NUMBA_CACHE_DIR``) where that is not
 writable.
 
 Everything a case needs arrives as plain arrays (:class:`GroupInputs`): the
@@ -57,7 +59,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, types
-from numba.extending import overload
+from numba.core import cgutils
+from numba.extending import intrinsic, overload
 
 from .gap_kernel import GapForm, add_observer, ecu_terms, kernel_args
 from .jit import KERNEL_COMPILE
@@ -455,6 +458,31 @@ def _add_times_layout(p, cols, f, out, i):
     return own
 
 
+# ---------------------------------------------------------------- reference counts
+# numba counts the references of every array with an atomic add (NRT_incref/decref): each view taken and
+# each array handed to an inlined helper in the loops adds a pair, and on the SUV those atomics were 35-40 %
+# of the kernel's time (measured with perf: 80 pairs per sub-step of a group). The loop therefore works on
+# borrowed views of its arrays (a null meminfo, which NRT_incref/decref skip after one test), while the
+# caller's references and ``owned`` keep the memory alive.
+@intrinsic
+def _borrowed(typingctx, a):
+    """Array ``a`` without its reference count (meminfo and parent null): valid while its owner lives."""
+    def codegen(context, builder, signature, args):
+        source = context.make_array(a)(context, builder, value=args[0])
+        view = context.make_array(a)(context, builder)
+        for name in ("nitems", "itemsize", "data", "shape", "strides"):
+            setattr(view, name, getattr(source, name))
+        view.meminfo = cgutils.get_null_value(view.meminfo.type)
+        view.parent = cgutils.get_null_value(view.parent.type)
+        return view._getvalue()
+    return a(a), codegen
+
+
+@njit(**_COMPILE)
+def _keep(owned) -> None:
+    """Nothing: a use of ``owned`` that keeps it (and the memory of its borrowed views) alive until here."""
+
+
 @njit(**_COMPILE, inline="always")
 def _tanh(v: float) -> float:
     if v >= 0.5 * _SATURATED:
@@ -670,6 +698,29 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
         if structure[0, kk]:
             active[kk] = active[kk + 1] = True
     cols = np.nonzero(active)[0]
+    # every array of the loop as a borrowed view (_borrowed: no reference count, so neither the views taken
+    # in the loops nor the inlined helpers' array arguments touch one); the caller owns the arguments, and
+    # ``owned`` keeps this function's own arrays alive to the end (_keep)
+    owned = (y_rec, u_own, y0, q_new, mid, new, f0, f1, bu_ice, bu_em, em_before,
+             em_after, u_step, y_meas, output, u_k, u_ff, observer, p0, cols)
+    (mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, ratios, stiffness, damping, total_ratio,
+     structure, law_k, law_d, size, tx, ty, hysteresis, stick, half, width, road, u_ice, em_limit, cgain, cref, cdy,
+     climit, ca, cby, cbu, cc, q, u_lags, u_taps, ice_lags, ice_taps, x, friction, out, energy, times, starts, widths,
+     events, made, count, y_rec, u_own, y0, q_new, mid, new, f0, f1, bu_ice, bu_em, em_before, em_after, u_step,
+     y_meas, output, u_k, u_ff, observer, p0, cols) = (
+        _borrowed(mats), _borrowed(h), _borrowed(after_switch), _borrowed(record), _borrowed(n_ms), _borrowed(n_act),
+        _borrowed(fractional_act), _borrowed(inertias), _borrowed(ratios), _borrowed(stiffness), _borrowed(damping),
+        _borrowed(total_ratio), _borrowed(structure), _borrowed(law_k), _borrowed(law_d), _borrowed(size),
+        _borrowed(tx), _borrowed(ty), _borrowed(hysteresis), _borrowed(stick), _borrowed(half), _borrowed(width),
+        _borrowed(road), _borrowed(u_ice), _borrowed(em_limit), _borrowed(cgain), _borrowed(cref), _borrowed(cdy),
+        _borrowed(climit), _borrowed(ca), _borrowed(cby), _borrowed(cbu), _borrowed(cc), _borrowed(q),
+        _borrowed(u_lags), _borrowed(u_taps), _borrowed(ice_lags), _borrowed(ice_taps), _borrowed(x),
+        _borrowed(friction), _borrowed(out), _borrowed(energy), _borrowed(times), _borrowed(starts),
+        _borrowed(widths), _borrowed(events), _borrowed(made), _borrowed(count), _borrowed(y_rec), _borrowed(u_own),
+        _borrowed(y0), _borrowed(q_new), _borrowed(mid), _borrowed(new), _borrowed(f0), _borrowed(f1),
+        _borrowed(bu_ice), _borrowed(bu_em), _borrowed(em_before), _borrowed(em_after), _borrowed(u_step),
+        _borrowed(y_meas), _borrowed(output), _borrowed(u_k), _borrowed(u_ff), _borrowed(observer), _borrowed(p0),
+        _borrowed(cols))
     acc, y_out, uem_out, yseen_out, cmd_out = out[0], out[1], out[2], out[3], out[4]
     for k in range(samples):
         # ---------------------------------------------------------------- the ECU task
@@ -791,3 +842,4 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
                 for r in range(4):
                     for lane in range(lanes):
                         energy[r, lane] += 0.5 * _lane(h[j], lane) * p0[r, lane]
+    _keep(owned)
