@@ -409,9 +409,9 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
 
 
 def _robust_draws(vehicles: list[Vehicle], samples: int) -> list:
-    """The samples of each vehicle's robustness section (robust.robust's own draws, its default seed)."""
-    from .robust import DEFAULT_SEED
-    from .uncertainty import DEFAULT_UNCERTAINTY, draw
+    """The samples of each vehicle's robustness section (robust.robust's own draws, its default seed); in the
+    Prefetch child, which imports no more than uncertainty.draw needs (not ajcli.robust: numba, the pipeline)."""
+    from .uncertainty import DEFAULT_SEED, DEFAULT_UNCERTAINTY, draw
 
     return [draw(v, v.uncertainty or DEFAULT_UNCERTAINTY, samples, DEFAULT_SEED) for v in vehicles]
 

@@ -36,7 +36,7 @@ from .reduction import ThreeMassModel
 from .reversal import REVERSAL_NAMES
 from .simulation import PLANT_LANES, Case, batch_metrics, simulate_plants
 from .structure import gear_structure
-from .uncertainty import DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, parameters, perturbed
+from .uncertainty import DEFAULT_SEED, DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, parameters, perturbed
 from .vehicle import Scenario, Vehicle
 
 __all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "run_samples", "wilson_interval",
@@ -45,7 +45,6 @@ __all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "run_sampl
            "make_plan", "one_sample", "queue"]
 
 DEFAULT_STRATEGIES = ("p_feedback", "compensated")
-DEFAULT_SEED = 1
 #: A task holds enough samples to take about this long (s): Dask's overhead stays small.
 TASK_SECONDS = 0.5
 #: A sample costs about this many times less CPU when its cases share the kernel's calls with other samples' (a

@@ -30,8 +30,11 @@ if TYPE_CHECKING:        # numpy is imported where draws are made: reading a fil
 
 __all__ = ["Uncertainty", "Parameter", "Draws", "DEFAULT_UNCERTAINTY", "GROUP_DEFAULTS", "SAMPLINGS",
            "DISTRIBUTIONS", "MIN_FACTOR", "MEMBERS", "read_uncertainty", "parameters", "draw", "perturbed",
-           "unit_draws", "import_in_background"]
+           "unit_draws", "import_in_background", "DEFAULT_SEED"]
 
+#: The seed of ``ajcli robust`` and of the design report's robustness section unless given
+#: (robust.DEFAULT_SEED is this one).
+DEFAULT_SEED = 1
 SAMPLINGS = ("sobol", "lhs")
 DISTRIBUTIONS = ("uniform", "normal")
 #: A positive quantity keeps at least this fraction of its nominal value.

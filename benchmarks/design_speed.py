@@ -1,6 +1,6 @@
 """How long the command line takes: start-up, and `ajcli design` of the bundled 8-gear vehicle.
 
-Run: python benchmarks/design_speed.py [--repeat N] [--reports] [--baseline DIR]
+Run: python benchmarks/design_speed.py [--repeat N] [--reports] [--baseline DIR] [--bytecode]
 Prints the wall and CPU time (user + sys of the command and its worker processes) of whole
 commands, a fresh process each time as a user or CI runs them: `ajcli --help`, `ajcli check`,
 `ajcli design --format json` with and without the report's robustness section (and with
@@ -48,8 +48,15 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--reports", action="store_true", help="also time --format html,pdf,json")
     parser.add_argument("--baseline", type=Path, default=None, help="another checkout to compare with")
+    parser.add_argument("--bytecode", action="store_true",
+                        help="first compile each checkout's ajcli to bytecode (python -m compileall), as a wheel "
+                             "install has it; otherwise an editable install run with PYTHONDONTWRITEBYTECODE=1 "
+                             "compiles ajcli's sources in every command")
     args = parser.parse_args()
     sources = {"this": ROOT} | ({"baseline": args.baseline.resolve()} if args.baseline else {})
+    if args.bytecode:
+        for source in sources.values():
+            subprocess.run([sys.executable, "-m", "compileall", "-q", str(source / "ajcli")], check=True)
     with tempfile.TemporaryDirectory() as out:
         commands = {"ajcli --help": ["--help"], "ajcli check": ["check", VEHICLE],
                     "ajcli design --format json": ["design", VEHICLE, "--out", out, "--format", "json"],
