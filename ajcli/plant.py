@@ -165,17 +165,22 @@ class Plant:
             out[:, k] = self.laws[k].update_friction(friction[:, k], x_before[:, k], x_after[:, k])
         return out
 
-    def stick_frequency(self) -> float:
-        """Highest angular frequency (rad/s) of a stuck friction element's spring on its two inertias.
+    def stick_frequencies(self) -> np.ndarray:
+        """Per case, the highest angular frequency (rad/s) of a stuck friction element's spring on its two
+        inertias (which depend on the case's gear where the element is behind the gearbox).
 
         The integrator treats friction explicitly (updated after each step), so its step
         must resolve this: 0 without friction.
         """
-        highest = 0.0
+        highest = np.zeros(self.size)
         for k in self.friction_couplings:
             mobility = 1.0 / (self.inertias[:, k] * self.ratios[:, k] ** 2) + 1.0 / self.inertias[:, k + 1]
-            highest = max(highest, float(np.sqrt(self.laws[k].stick_stiffness * np.max(mobility))))
+            highest = np.maximum(highest, np.sqrt(self.laws[k].stick_stiffness * mobility))
         return highest
+
+    def stick_frequency(self) -> float:
+        """The highest of :meth:`stick_frequencies` over the cases (rad/s; 0 without friction)."""
+        return float(np.max(self.stick_frequencies(), initial=0.0))
 
     def friction_work(self, friction: np.ndarray, x_before: np.ndarray, x_after: np.ndarray) -> np.ndarray:
         """Work (J) done on the friction elements over a step with constant friction torques."""

@@ -45,11 +45,14 @@ __all__ = ["INITIAL_SPEED", "MAX_STEP", "CHUNK_CASES", "kernel_chunks", "Case", 
 INITIAL_SPEED = 10.0
 #: Largest integration step (s); each sample is cut into at least this fine steps.
 MAX_STEP = 0.5e-3
-#: The step is also at most this over the highest stick frequency of a friction element
-#: (Plant.stick_frequency), which the scheme treats explicitly. Friction of 2 N m on the SUV's
+#: The step is also at most this over the case's highest stick frequency of a friction element
+#: (Plant.stick_frequencies), which the scheme treats explicitly. Friction of 2 N m on the SUV's
 #: gearbox (stick 3060 rad/s in 7th) rang in a numerical limit cycle at 0.5 ms (omega h = 1.5)
-#: and not at 0.25 ms; the bundled SUV's damper (207 rad/s) keeps the 0.5 ms step.
-STICK_STEP = 0.5
+#: and not at 0.25 ms. Accuracy asks for less: 8 N m on an untuned van's gearbox (1470 rad/s in
+#: 1st, its stick-slip in the jerk's peak) gave p_feedback's peak jerk 20 % low at omega h = 0.46
+#: and 2 % at 0.25 (0.3 % at 0.12; oscillation and overshoot within 1e-3 at all three). Every
+#: bundled and test vehicle keeps MAX_STEP (the SUV's damper friction: 207 rad/s).
+STICK_STEP = 0.25
 #: A scenario without ``duration`` runs this many periods of the slowest gear's first mode
 #: after the nominal transition (at least MIN_RUN_LENGTH): enough turning points for the decay
 #: fit of the stability verdict (metrics.py needs 5) in every gear. On the bundled sedan (slowest
@@ -117,13 +120,11 @@ CHUNK_CASES = 32
 def kernel_chunks(cases: Sequence[Case], sample_time: float, size: int = CHUNK_CASES) -> list[tuple[Case, ...]]:
     """``cases`` cut into work items of at most ``size`` cases, sized for the kernel.
 
-    An item never mixes gears, nor cases with and without a fractional part in either
-    dead time: :func:`simulate` cuts every sample of a batch into as many sub-steps as
-    its case with the most cuts needs and takes the finest step any of its gears'
-    friction needs, so a case next to other kinds would be integrated with other
-    sub-steps than on its own (measured on the SUV's reference sweep when items could
-    mix them: up to 2e-3 relative in ``oscillation`` between `--gear 2` and the full
-    sweep). Within one kind the cases that share the fractional parts of their dead
+    An item never mixes gears (which share no matrix exponentials), nor cases with and
+    without a fractional part in either dead time (which have different sub-step counts:
+    :func:`simulate` would run them as separate batches, each case with its own count;
+    before it did, such items gave up to 2e-3 relative in ``oscillation`` between
+    `--gear 2` and the full SUV sweep). Within one kind the cases that share the fractional parts of their dead
     times (one group of the kernel, the same matrix exponentials) are next to each
     other, and a kind's cases are spread evenly over its items (no item of 1 case
     beside full ones). The items do not depend on the number of workers, so neither
@@ -267,6 +268,18 @@ def _limit_steps(out: np.ndarray, step: float) -> None:
             elif change > step:
                 change = step
             out[i, k] = out[i, k - 1] + change
+
+
+def _sub_steps(t0: float, tau_ms: np.ndarray, tau_act: np.ndarray, stick: np.ndarray, max_step: float) -> np.ndarray:
+    """Sub-steps per sample of each case: at least one per piece of its cut interval (cut at its EM switch and its
+    measurement instant), none longer than ``max_step`` nor than STICK_STEP over its stick frequency ``stick``
+    (rad/s, 0 without friction: the explicitly treated stick spring of a friction element)."""
+    cuts = np.array([int(whole_and_fraction(m, t0)[1] > 0) + int(whole_and_fraction(a, t0)[1] > 0)
+                     for m, a in zip(tau_ms, tau_act)], dtype=int)
+    longest = np.full(stick.shape, float(max_step))
+    friction = stick > 0
+    longest[friction] = np.minimum(max_step, STICK_STEP / stick[friction])
+    return np.ceil(t0 / longest - 1e-9).astype(int) + cuts
 
 
 def _step_schedule(t0: float, tau_ms: np.ndarray, tau_act: np.ndarray, steps: int
@@ -433,27 +446,36 @@ class _Part:
 
 
 class _Batch:
-    """One plant's batch as :func:`simulate` prepares it: the kernel's part and the numpy loop's."""
+    """One plant's batch as :func:`simulate` prepares it: the kernel's part and the numpy loop's.
+
+    Each case is integrated with its own number of sub-steps (:func:`_sub_steps`), whatever else
+    is in the batch: cases that need different numbers are batches of their own (``subs``),
+    merged back in case order. (Friction behind the gearbox has a stick frequency per gear; a
+    batch integrated with its stiffest gear's steps gave gear 1 of an untuned van another peak
+    jerk in a design of every gear than in ``--gear 1``.)
+    """
 
     def __init__(self, vehicle, cases, scenario, models, max_step, compiled, design_vehicle):
         t0 = vehicle.ecu.sample_time
         self.n = n = len(cases)
-        samples = int(round(run_length(vehicle, scenario) / t0))
-        t = np.arange(samples + 1) * t0
         plant = Plant.build(vehicle, [c.gear for c in cases])
         tau_ms = np.array([c.measurement_dead_time for c in cases])
         tau_act = np.array([c.actuator_dead_time for c in cases])
+        counts = _sub_steps(t0, tau_ms, tau_act, plant.stick_frequencies(), max_step)
+        self.subs = [(rows, _Batch(vehicle, [cases[i] for i in rows], scenario, models, max_step, compiled,
+                                   design_vehicle)) for rows in (np.nonzero(counts == c)[0] for c in np.unique(counts))
+                     ] if (counts != counts[0]).any() else []
+        if self.subs:
+            self.kernel_parts = [part for _, sub in self.subs for part in sub.kernel_parts]
+            return
+        steps = int(counts[0])
+        samples = int(round(run_length(vehicle, scenario) / t0))
+        t = np.arange(samples + 1) * t0
         n_ms = np.array([whole_and_fraction(x, t0)[0] for x in tau_ms])
         n_act = np.array([whole_and_fraction(x, t0)[0] for x in tau_act])
         mu_act = np.array([whole_and_fraction(x, t0)[1] for x in tau_act])
 
         commands = _Commands(vehicle, cases, scenario, models, t, design_vehicle)
-        cuts = max(int(whole_and_fraction(m, t0)[1] > 0) + int(whole_and_fraction(a, t0)[1] > 0)
-                   for m, a in zip(tau_ms, tau_act))
-        stick = plant.stick_frequency()
-        if stick > 0:                    # resolve the explicitly treated stick spring of any friction element
-            max_step = min(max_step, STICK_STEP / stick)
-        steps = int(np.ceil(t0 / max_step - 1e-9)) + cuts      # at least one step per piece of the cut interval
         h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
         prop = _Propagators(plant, h)
         x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
@@ -473,6 +495,8 @@ class _Batch:
             part.groups = _kernel_groups(part)
 
     def trace(self, track_energy: bool) -> Trace:
+        if self.subs:
+            return _merged([(rows, sub.trace(track_energy)) for rows, sub in self.subs], self.n)
         parts = [(part.rows, part.trace) for part in self.kernel_parts]
         parts += [(part.rows, part.run_python(track_energy)) for part in self.python_parts]
         return parts[0][1] if len(parts) == 1 else _merged(parts, self.n)

@@ -192,3 +192,48 @@ def test_step_propagators_satisfy_their_defining_identities(sedan):
         assert_allclose(a @ p2, p1 / h - eye, rtol=0, atol=1e-10 * np.abs(p1 / h).max())
         assert _step_propagators(np.ascontiguousarray(a).tobytes(), h) is _step_propagators(
             np.ascontiguousarray(a).tobytes(), h)
+
+
+@pytest.fixture(scope="module")
+def van_with_gearbox_friction():
+    """The untuned van of tests/data with 8 N m of friction on its gearbox (i.e. behind the gear ratio):
+    its stick frequency is 1470 rad/s in 1st and 2880 rad/s in 6th."""
+    from ajcli.vehicle import load_vehicle
+
+    from references import ROOT
+
+    van = load_vehicle(ROOT / "tests" / "data" / "p2-van-6at-lash.toml")
+    return dataclasses.replace(van, couplings=tuple(
+        dataclasses.replace(c, hysteresis=8.0) if c.name == "gearbox" else c for c in van.couplings))
+
+
+def test_a_case_takes_its_own_sub_steps_whatever_else_is_simulated(van_with_gearbox_friction):
+    """Gear 1 needs fewer sub-steps for its friction than gear 6; beside gear 6 it used to get gear 6's (another
+    peak jerk by 23 % for p_feedback: a design of every gear and `--gear 1` disagreed)."""
+    v = van_with_gearbox_friction
+    scenario = v.scenarios[1]                                   # tip-in from coasting
+    ecu = v.ecu
+    gear1 = [Case(1, s, ecu.measurement_dead_time, ecu.actuator_dead_time, v.controller.feedback_gain) for s in ("none", "p_feedback")]
+    gear6 = [Case(6, "p_feedback", ecu.measurement_dead_time, ecu.actuator_dead_time, v.controller.feedback_gain)]
+    stick = Plant.build(v, [1, 6]).stick_frequencies()
+    assert stick[0] < 0.6 * stick[1]                            # so their step counts differ
+    alone = simulate(v, gear1, scenario, models_of(v, (1,)))
+    beside = simulate(v, gear6 + gear1, scenario, models_of(v, (1, 6)))
+    for name in ("acceleration", "y", "u_em"):
+        assert np.array_equal(getattr(beside, name)[1:], getattr(alone, name)), name
+
+
+def test_the_stick_step_rule_resolves_the_peak_jerk_of_stick_slip(van_with_gearbox_friction):
+    """The default step (STICK_STEP over the stick frequency: 15 sub-steps of 2.5 ms in 1st) against 8 x finer
+    steps: p_feedback's peak jerk (its stick-slip is in the peak) within 3 % (measured 1.9 %; 20 % at the
+    former omega h <= 0.5); oscillation and overshoot within 1e-3."""
+    v = van_with_gearbox_friction
+    scenario = v.scenarios[1]
+    ecu = v.ecu
+    cases = [Case(1, "p_feedback", ecu.measurement_dead_time, ecu.actuator_dead_time, v.controller.feedback_gain)]
+    models = models_of(v, (1,))
+    default = trace_metrics(v, scenario, simulate(v, cases, scenario, models), 0)
+    fine = trace_metrics(v, scenario, simulate(v, cases, scenario, models, max_step=ecu.sample_time / 120), 0)
+    assert default.peak_jerk == pytest.approx(fine.peak_jerk, rel=0.03)
+    assert default.oscillation == pytest.approx(fine.oscillation, rel=1e-3)
+    assert default.overshoot == pytest.approx(fine.overshoot, rel=1e-3)

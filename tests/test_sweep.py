@@ -211,7 +211,7 @@ def test_kernel_chunks_never_mix_gears_or_whole_with_fractional_dead_times(suv):
 
 def test_a_sweep_row_does_not_depend_on_what_else_is_swept(suv):
     """`--gear 2` alone and beside gear 1 give gear 2's rows bit for bit (whole and fractional dead times
-    mixed: a batch integrates all its cases with the sub-steps of its most demanding one; measured 2.3e-4
+    mixed: a batch integrated all its cases with the sub-steps of its most demanding one; measured 2.3e-4
     relative when items could mix them, and last-bit differences while a case's kernel form started from
     its batch's padded history)."""
     from ajcli.simulation import CHUNK_CASES
