@@ -343,7 +343,7 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
     c = g.controller
     lash = g.lash_coupling >= 0
     out = np.empty((7 if lash else 5, lanes, samples))
-    x = np.ascontiguousarray(g.x0.T)
+    x = np.array(g.x0.T, dtype=float, order="C")      # a copy: the loop integrates x and q in place
     friction = np.zeros((N_TWIST, lanes))
     energy = np.zeros((len(ENERGY_TERMS), lanes))
     if lash:
@@ -366,7 +366,7 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
           plant(g.total_ratio, 0), int(g.em_index), *_law_arrays(g.laws, lanes, per), t(g.u_ice),
           plant(g.em_limit, 0),
           t(c.gain), t(c.reference), t(c.dy), t(c.limit), t(np.transpose(c.a, (1, 2, 0))), t(c.by.T), t(c.bu.T),
-          t(c.c.T), t(c.q0.T), t(c.u_lags.T.astype(np.int64)), t(np.transpose(c.u_taps, (1, 2, 0))),
+          t(c.c.T), np.array(c.q0.T, dtype=float, order="C"), t(c.u_lags.T.astype(np.int64)), t(np.transpose(c.u_taps, (1, 2, 0))),
           t(c.ice_lags.T.astype(np.int64)), t(np.transpose(c.ice_taps, (1, 2, 0))),
           x, friction, out, bool(track_energy), energy,
           int(g.lash_coupling), t(times, dtype=float), t(starts.T, dtype=float), t(widths.T, dtype=float),

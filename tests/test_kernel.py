@@ -233,3 +233,22 @@ def test_concatenated_controllers_keep_each_part_in_its_corner_and_zero_the_padd
     np.testing.assert_array_equal(both.reference, np.concatenate([p.reference for p in parts]))
     with pytest.raises(ValueError, match="reference"):
         kernel.TappedController.concatenate([parts[0], kernel.TappedController.static(np.ones(1), np.zeros((1, 9)))])
+
+
+@pytest.mark.parametrize("strategy", ["p_feedback", "compensated"])
+def test_a_one_lane_group_run_again_for_its_contact_events_starts_from_its_own_state(suv, monkeypatch, strategy):
+    """A lane with more lash contact events than the room made for them runs again (run_group). With one lane
+    the start state x0.T and the controller's q0.T are already contiguous: the kernel must not integrate them
+    in place, or the second run starts where the first ended (SUV gear 7, p_feedback, tau_ms 35 ms, tip-out,
+    alone: 72 events > EVENT_CAPACITY, and y[0] was 3.8 rad/s instead of 0)."""
+    scenario = next(s for s in suv.scenarios if s.name == "tip-out")
+    models = {1: gear_structure(suv, 1).three_mass}
+    case = Case(1, strategy, suv.ecu.measurement_dead_time, suv.ecu.actuator_dead_time, suv.controller.feedback_gain)
+    reference = simulate(suv, [case], scenario, models, compiled=False)
+    assert reference.contacts[0].time.size >= 2
+    monkeypatch.setattr(kernel, "EVENT_CAPACITY", 1)                  # every lane with 2 or more runs again
+    alone = simulate(suv, [case], scenario, models)
+    for name in ("y", "acceleration", "u_em"):
+        ref = getattr(reference, name)[0]
+        assert np.max(np.abs(getattr(alone, name)[0] - ref)) <= 1e-9 * np.max(np.abs(ref)), name
+    np.testing.assert_allclose(alone.contacts[0].time, reference.contacts[0].time, rtol=0, atol=1e-9)
