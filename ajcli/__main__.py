@@ -18,13 +18,13 @@ def main() -> None:
     from . import interrupts
 
     interrupts.install()
-    # numpy's BLAS reads these once, when it loads. The matrices here are small (15 x 15) and the
-    # work is spread over processes instead; measured on the 2-core machine, two BLAS threads in
-    # each of 2 processes made the reference sweep take 6-10 s instead of 1.5-2.2 s. Worker
-    # processes of a library user get the same limit at their start (executor.py).
-    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(variable, "1")
-    try:
+    try:                                        # everything up to run() is covered: a signal is one line
+        # numpy's BLAS reads these once, when it loads. The matrices here are small (15 x 15) and the
+        # work is spread over processes instead; measured on the 2-core machine, two BLAS threads in
+        # each of 2 processes made the reference sweep take 6-10 s instead of 1.5-2.2 s. Worker
+        # processes of a library user get the same limit at their start (executor.py).
+        for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(variable, "1")
         from .cli import run
     except KeyboardInterrupt as err:            # while click loads
         sys.stderr.write(f"Error: {err if isinstance(err, interrupts.Interrupted) else 'interrupted'}\n")

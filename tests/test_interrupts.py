@@ -135,3 +135,13 @@ def test_a_swallowed_interrupt_is_raised_again():
         signal.signal(signal.SIGINT, old[0])
         signal.signal(signal.SIGTERM, old[1])
         interrupts._received = None
+
+
+def test_ctrl_c_between_the_handlers_and_the_command_is_one_line():
+    """A signal right after interrupts.install() (while the BLAS limits are set) is one line too, not a traceback:
+    the environment's setdefault is made to raise KeyboardInterrupt, as the handler would at that instant."""
+    code = ("import os, sys\nimport ajcli.__main__ as entry\n"
+            "def interrupted(*args):\n    raise KeyboardInterrupt\n"
+            "type(os.environ).setdefault = interrupted\nentry.main()\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 130 and done.stderr.strip() == "Error: interrupted", done.stderr
