@@ -283,9 +283,9 @@ def _frozen_heap() -> Iterator[None]:
     earlier batch; had the worker's collector freed it, its weakref callback would take a lock
     that the fork copied in its held state, and the worker would hang (seen once in the test
     suite: a design's worker stuck in concurrent.futures' ``weakref_cb``, the command waiting on
-    it). The garbage is collected here first; what is frozen is never collected in a worker.
+    it). What is frozen is never collected in a worker; the parent collects it as usual once it is
+    unfrozen. (Collecting first cost 20-33 ms before every fork, serial, and is not needed for that.)
     """
-    gc.collect()
     gc.freeze()
     try:
         yield

@@ -213,6 +213,7 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     cases = list(dict.fromkeys(c for group in row_cases for c in group))         # grid.cases()
     triples = [(g, k, m + a) for g, m, a, k in points]
     by_case = {}
+    analysis = None                      # (delay margins, sampled loops), computed in this process
     with open_executor(jobs, scheduler) as executor:
         for sc in chosen:
             twins = _twins(vehicle, sc, models, cases)
@@ -224,17 +225,18 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
                 found.update(zip(chunk, chunk_metrics))
                 if progress:
                     progress(len(chunk_metrics))
+                if analysis is None:     # this process's own work, while the workers have chunks queued
+                    analysis = _gear_analysis(structures, grid.gains, ecu.sample_time)
             found.update((case, found[twin]) for case, twin in twins.items())
             if progress and twins:
                 progress(len(twins))
-        loops = {g: sampled_loop(s, ecu.sample_time) for g, s in structures.items()}
+        margins, loops = analysis or _gear_analysis(structures, grid.gains, ecu.sample_time)
         # rows with the same gear, gain and total dead time (tau_ms + tau_act) share one loop
         distinct = list(dict.fromkeys(triples))
         radius_of = dict(zip(distinct, (r for part in executor.map(
             _analyse_chunk, [(loops, c) for c in split(distinct, executor.workers)]) for r in part)))
         radii = [radius_of[triple] for triple in triples]
     rows = []
-    margins = {(g, k): detailed_margin(structures[g], k).delay_margin for g in grid.gears for k in grid.gains}
     names = [f.name for f in fields(LoadChangeMetrics)]
     for sc in chosen:
         # the metrics are scalars: a flat dict per case (no deep copy per row)
@@ -246,6 +248,12 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
                                 delay_margin_detailed=margins[(g, k)]) if entry.p_loop else {}
                 rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name, **metrics_of[case], **analysis))
     return SweepResult(vehicle, mode, ", ".join(sc.name for sc in chosen), tuple(rows))
+
+
+def _gear_analysis(structures: dict, gains, sample_time: float) -> tuple[dict, dict]:
+    """The detailed chain's delay margin of P feedback (s) per (gear, gain), and each gear's sampled loop."""
+    margins = {(g, k): detailed_margin(s, k).delay_margin for g, s in structures.items() for k in gains}
+    return margins, {g: sampled_loop(s, sample_time) for g, s in structures.items()}
 
 
 #: ``scenario=ALL_SCENARIOS`` sweeps every scenario of the file.
