@@ -46,11 +46,21 @@ def _interrupted(err: KeyboardInterrupt) -> None:
     sys.exit(getattr(err, "exit_code", interrupts.EXIT_CODES[signal.SIGINT]))
 
 
+def _stdout_gone() -> None:
+    """The reader of stdout has gone (``ajcli modal car.toml | head -1``): end without a message, with
+    128 + SIGPIPE as a shell reports a command that SIGPIPE ended; stdout is pointed at /dev/null so
+    that the interpreter's last flush does not fail on the closed pipe again."""
+    with contextlib.suppress(OSError, ValueError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    sys.exit(128 + signal.SIGPIPE)
+
+
 def _domain_errors(func: Callable) -> Callable:
     """Turn ajcli's errors into ``Error: ...`` and exit 1, never a traceback.
 
     An OSError (a file that cannot be read or written) names its path; an
-    interrupt (Ctrl-C, SIGTERM) prints one line and exits 128 + the signal.
+    interrupt (Ctrl-C, SIGTERM) prints one line and exits 128 + the signal; a closed
+    stdout (``| head``) ends quietly (:func:`_stdout_gone`).
     """
     @wraps(func)
     def wrapper(*args, **kwargs):
@@ -58,6 +68,8 @@ def _domain_errors(func: Callable) -> Callable:
             return func(*args, **kwargs)
         except AjcliError as err:
             raise click.ClickException(str(err)) from err
+        except BrokenPipeError:
+            _stdout_gone()
         except OSError as err:
             where = f"{err.filename}: " if err.filename else ""
             raise click.ClickException(f"{where}{err.strerror or err}") from err

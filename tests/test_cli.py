@@ -364,3 +364,19 @@ def test_the_script_exits_with_its_status_without_the_interpreter_teardown(tmp_p
             "sys.stdout.write('buffered ')\n_exit()\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout == "buffered handler ran\n" and not done.stderr
+
+
+def test_a_closed_stdout_ends_quietly_with_sigpipes_status():
+    """`ajcli modal car.toml | head -1`: once the reader has gone, no "Error: Broken pipe" and no traceback, exit
+    128 + SIGPIPE like a command SIGPIPE ended (the pipe's read end is closed before the command writes)."""
+    import os
+    import signal
+
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        done = subprocess.run([sys.executable, "-m", "ajcli", "modal", str(SEDAN)], stdout=write,
+                              stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(write)
+    assert done.returncode == 128 + signal.SIGPIPE and done.stderr == "", done.stderr
