@@ -178,10 +178,6 @@ class Plant:
             highest = np.maximum(highest, np.sqrt(self.laws[k].stick_stiffness * mobility))
         return highest
 
-    def stick_frequency(self) -> float:
-        """The highest of :meth:`stick_frequencies` over the cases (rad/s; 0 without friction)."""
-        return float(np.max(self.stick_frequencies(), initial=0.0))
-
     def friction_work(self, friction: np.ndarray, x_before: np.ndarray, x_after: np.ndarray) -> np.ndarray:
         """Work (J) done on the friction elements over a step with constant friction torques."""
         work = np.zeros(friction.shape[0])

@@ -462,10 +462,12 @@ class _Batch:
         tau_ms = np.array([c.measurement_dead_time for c in cases])
         tau_act = np.array([c.actuator_dead_time for c in cases])
         counts = _sub_steps(t0, tau_ms, tau_act, plant.stick_frequencies(), max_step)
-        self.subs = [(rows, _Batch(vehicle, [cases[i] for i in rows], scenario, models, max_step, compiled,
-                                   design_vehicle)) for rows in (np.nonzero(counts == c)[0] for c in np.unique(counts))
-                     ] if (counts != counts[0]).any() else []
-        if self.subs:
+        self.subs = []
+        if (counts != counts[0]).any():
+            for count in np.unique(counts):
+                rows = np.nonzero(counts == count)[0]
+                self.subs.append((rows, _Batch(vehicle, [cases[i] for i in rows], scenario, models, max_step,
+                                               compiled, design_vehicle)))
             self.kernel_parts = [part for _, sub in self.subs for part in sub.kernel_parts]
             return
         steps = int(counts[0])

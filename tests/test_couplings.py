@@ -162,7 +162,7 @@ def test_friction_on_a_stiff_coupling_does_not_ring(suv, with_couplings):
     cycle (late swings of y 0.6 % of the transient; none at 0.25 ms); the step follows it now.
     """
     v = with_couplings(suv, gearbox={"backlash": 0.003, "hysteresis": 2.0})
-    assert Plant.build(v, [7]).stick_frequency() == pytest.approx(3067, rel=1e-3)
+    assert Plant.build(v, [7]).stick_frequencies()[0] == pytest.approx(3067, rel=1e-3)
     scenario = Scenario("tip-in", (20.0, 250.0), 0.1, 2.2)
     models = {7: gear_structure(v, 7).three_mass}
     cases = [Case(7, "none", 0.012, 0.010, 60.0)]
