@@ -25,7 +25,7 @@ import click
 from . import interrupts
 from .bounds import MAX_DELAY_SAMPLES, bound_for
 from .errors import AjcliError, DesignError
-from .output import output_folders, pending_file, write_folder_atomic
+from .output import output_folders, staged_file, write_folder_atomic
 from .tables import render_table
 from .vehicle import Vehicle, default_vehicle_path, load_vehicle
 
@@ -86,7 +86,7 @@ def _domain_errors(func: Callable) -> Callable:
     return wrapper
 
 
-def _write_folder(folder: Path, outputs: dict[str, str | bytes]) -> list[Path]:
+def _write_folder(folder: Path, outputs: dict[str, str | bytes | Path]) -> list[Path]:
     """All files of a run into ``folder`` or none (the previous ones kept); an OSError names ``folder``."""
     interrupts.check()                             # an interrupt a library swallowed writes nothing
     try:
@@ -678,20 +678,23 @@ def robust_command(file: str, samples: int, seed: int, gears: tuple[int, ...], s
     if fmt == "csv":
         sinks.append(sys.stdout)
     with contextlib.ExitStack() as stack:
-        if out_dir:
-            sinks.append(stack.enter_context(pending_file(Path(out_dir) / "robust.csv")))
+        if out_dir:                                    # streamed beside OUT, placed with the other files or deleted
+            csv_file = stack.enter_context(staged_file(Path(out_dir), "robust.csv"))
+            sinks.append(csv_file)
         with _progress(samples, Path(file).name) as bar:
             try:
                 result = robust(vehicle, samples, seed, gears, strategies, scenarios, jobs, scheduler,
                                 csv_out=_Tee(sinks) if sinks else None, progress=bar.update)
             except DesignError as err:                 # e.g. a scenario too short for its transition
                 raise DesignError(f"{file}: {err}") from err
-        if out_dir:                                    # everything is built before the csv is renamed
+        if out_dir:                                    # everything is built before anything is written
             from .report.build import robust_report_html
             from .report.render import html_to_pdf
             html = robust_report_html(result)
-            outputs = {"robust.json": dumps(result.to_dict()) + "\n", "robust.html": html,
-                       "robust.pdf": html_to_pdf(html)}
+            pdf = html_to_pdf(html)
+            csv_file.close()
+            outputs = {"robust.json": dumps(result.to_dict()) + "\n", "robust.csv": Path(csv_file.name),
+                       "robust.html": html, "robust.pdf": pdf}
             _write_folder(Path(out_dir), outputs)
     if fmt == "json":
         click.echo(dumps(result.to_dict()))

@@ -15,7 +15,7 @@ from typing import TextIO
 
 from .errors import AjcliError
 
-__all__ = ["write_atomic", "write_folder_atomic", "OutputError", "output_folder", "output_folders", "pending_file"]
+__all__ = ["write_atomic", "write_folder_atomic", "OutputError", "output_folder", "output_folders", "staged_file"]
 
 
 def write_atomic(path: Path, data: str | bytes) -> None:
@@ -35,15 +35,30 @@ def write_atomic(path: Path, data: str | bytes) -> None:
         raise
 
 
-def write_folder_atomic(folder: Path, files: dict[str, str | bytes]) -> list[Path]:
+def write_folder_atomic(folder: Path, files: dict[str, str | bytes | Path]) -> list[Path]:
     """Write several files into ``folder`` so that a run leaves all of them or none.
 
-    Everything is written into a temporary folder beside ``folder`` first. A new
+    Everything is written into a temporary folder beside ``folder`` first (a
+    :class:`~pathlib.Path` value is a file already written beside ``folder``, by
+    :func:`staged_file`: it is moved there, not copied). A new
     ``folder`` is that temporary folder renamed; into an existing one each file
     is renamed in place, the file it replaces kept aside until the last rename
     succeeded. Any failure or interrupt (a full disk, Ctrl-C, SIGTERM) puts the
     previous files back and removes the folders this call created, so that the
     previous complete outputs stay. Returns the written paths.
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        The output folder; it and its missing parents are created.
+    files : dict of str to str, bytes or pathlib.Path
+        File name in ``folder`` to its content: text (UTF-8), bytes, or the path
+        of a finished file on the same file system.
+
+    Returns
+    -------
+    list of pathlib.Path
+        ``folder / name`` for every name of ``files``, in their order.
 
     Raises
     ------
@@ -51,7 +66,7 @@ def write_folder_atomic(folder: Path, files: dict[str, str | bytes]) -> list[Pat
         If the folder cannot be created or written; then nothing was written.
     """
     folder = Path(folder)
-    created = [p for p in folder.parents if not p.exists() and not p.is_symlink()][::-1]
+    created = _missing_parents(folder)
     try:
         folder.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.", suffix=".tmp"))
@@ -60,7 +75,9 @@ def write_folder_atomic(folder: Path, files: dict[str, str | bytes]) -> list[Pat
         raise
     try:
         for name, data in files.items():
-            if isinstance(data, bytes):
+            if isinstance(data, Path):
+                os.replace(data, staging / name)
+            elif isinstance(data, bytes):
                 (staging / name).write_bytes(data)
             else:
                 (staging / name).write_text(data, encoding="utf-8")
@@ -99,6 +116,11 @@ def _replace_in_place(staging: Path, folder: Path, names: list[str]) -> None:
         raise
 
 
+def _missing_parents(folder: Path) -> list[Path]:
+    """The parents of ``folder`` that do not exist yet, outermost first."""
+    return [p for p in folder.parents if not p.exists() and not p.is_symlink()][::-1]
+
+
 def _remove_empty(folders: list[Path]) -> None:
     for path in reversed(folders):
         with contextlib.suppress(OSError):
@@ -131,20 +153,43 @@ def output_folders(out_dir: str | Path, paths: list[str]) -> list[Path]:
 
 
 @contextlib.contextmanager
-def pending_file(path: Path) -> Iterator[TextIO]:
-    """A text file written while the block runs (streamed output), renamed to ``path`` only if it succeeds."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle = tempfile.NamedTemporaryFile("w", dir=path.parent, prefix=f".{path.name}.", suffix=".tmp",
-                                         delete=False, encoding="utf-8", newline="")
+def staged_file(folder: Path, name: str) -> Iterator[TextIO]:
+    """A text file streamed while the block runs, to be placed in ``folder`` with the run's other files.
+
+    The file is a temporary one beside ``folder`` (its missing parents are
+    created); the block closes it and hands ``Path(handle.name)`` to
+    :func:`write_folder_atomic` as the content of ``name``. Whatever was not
+    placed when the block ends (a failure, an interrupt) is deleted, and the
+    folders made for it are removed again if they are empty: a run that does
+    not finish leaves nothing behind.
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        The output folder the file is meant for; not created here.
+    name : str
+        The file's name in ``folder`` (part of the temporary file's name).
+
+    Yields
+    ------
+    typing.TextIO
+        The open temporary file (UTF-8, no newline translation).
+    """
+    folder = Path(folder)
+    created = _missing_parents(folder)
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        handle = tempfile.NamedTemporaryFile("w", dir=folder.parent, prefix=f".{folder.name}.{name}.",
+                                             suffix=".tmp", delete=False, encoding="utf-8", newline="")
+    except BaseException:
+        _remove_empty(created)
+        raise
     try:
         with handle:
             yield handle
-        os.chmod(handle.name, 0o666 & ~_umask())
-        os.replace(handle.name, path)
-    except BaseException:
-        Path(handle.name).unlink(missing_ok=True)
-        raise
+    finally:
+        Path(handle.name).unlink(missing_ok=True)      # placed already, or left unfinished
+        _remove_empty(created)
 
 
 def _umask() -> int:

@@ -9,7 +9,7 @@ from ajcli import __version__
 from ajcli.cli import main
 from ajcli.strategies import names
 
-from references import SEDAN, SUV, edited
+from references import ROOT, SEDAN, SUV, edited
 
 
 @pytest.fixture
@@ -380,3 +380,29 @@ def test_a_closed_stdout_ends_quietly_with_sigpipes_status():
     finally:
         os.close(write)
     assert done.returncode == 128 + signal.SIGPIPE and done.stderr == "", done.stderr
+
+
+def _interrupt(*args, **kwargs):
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("command, where", [
+    (["design", SEDAN, "--gear", "1", "--robust-samples", "0", "--format", "pdf,json"], "ajcli.report.render.html_to_pdf"),
+    (["sweep", SEDAN, "--gear", "1", "--tau-ms", "10"], "ajcli.report.build.sweep_report_html"),
+    (["robust", ROOT / "tests" / "data" / "robust-coupe.toml", "--samples", "2", "--gear", "1",
+      "--strategy", "p_feedback", "--jobs", "1"], "ajcli.report.render.html_to_pdf")])
+def test_an_interrupted_run_leaves_nothing_new_in_out(run, tmp_path, monkeypatch, command, where):
+    """Ctrl-C while the last result file is built: no output folder (robust's streamed csv included), and
+    into an existing folder the previous files as they were and no temporary file."""
+    monkeypatch.setattr(where, _interrupt)
+    result = run(*command, "--out", tmp_path / "new" / "out")
+    assert result.exit_code == 130, result.output
+    assert list(tmp_path.iterdir()) == []
+    previous = tmp_path / "old"
+    previous.mkdir()
+    (previous / "robust.csv").write_text("previous\n")
+    result = run(*command, "--out", previous)
+    assert result.exit_code == 130, result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old"]
+    assert [p.name for p in previous.iterdir()] == ["robust.csv"]
+    assert (previous / "robust.csv").read_text() == "previous\n"

@@ -79,3 +79,29 @@ def test_two_inputs_with_one_stem_are_refused(tmp_path):
     with pytest.raises(OutputError, match=r"a/car.toml and b/car.toml would both write"):
         output_folders(tmp_path, ["a/car.toml", "b/car.toml"])
     assert [p.name for p in output_folders(tmp_path, ["a/car.toml", "b/van.toml"])] == ["car", "van"]
+
+
+def test_a_staged_file_is_placed_with_the_other_files(tmp_path):
+    target = tmp_path / "a" / "out"
+    with output.staged_file(target, "rows.csv") as handle:
+        handle.write("x\n1\n")
+        handle.close()
+        write_folder_atomic(target, {"rows.json": "{}", "rows.csv": output.Path(handle.name)})
+    assert files(target) == ["rows.csv", "rows.json"]
+    assert (target / "rows.csv").read_text() == "x\n1\n"
+    assert (target / "rows.csv").stat().st_mode & 0o777 == 0o666 & ~_umask()
+    assert files(tmp_path / "a") == ["out"]                        # no temporary file left beside it
+
+
+@pytest.mark.parametrize("error", [KeyboardInterrupt(), OSError(28, "No space left on device")])
+def test_a_staged_file_not_placed_leaves_nothing(tmp_path, error):
+    with pytest.raises(type(error)):
+        with output.staged_file(tmp_path / "a" / "b" / "out", "rows.csv") as handle:
+            handle.write("x\n")
+            raise error
+    assert files(tmp_path) == []                                   # neither the file nor the folders made for it
+    (tmp_path / "mine").mkdir()
+    with pytest.raises(type(error)):
+        with output.staged_file(tmp_path / "mine" / "out", "rows.csv"):
+            raise error
+    assert files(tmp_path) == ["mine"] and files(tmp_path / "mine") == []   # a folder that was there stays

@@ -438,7 +438,7 @@ def test_cli_unreachable_scheduler_fails_within_ten_seconds(run, tmp_path):
                  "--out", tmp_path / "out")
     assert time.monotonic() - start < 10
     assert_clean_error(result, "cannot reach the Dask scheduler at tcp://127.0.0.1:9")
-    assert not any((tmp_path / "out").glob("*"))
+    assert not (tmp_path / "out").exists()
 
 
 def test_lash_aware_plans_on_the_file_not_on_the_sample(suv):
