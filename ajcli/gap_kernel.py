@@ -114,7 +114,20 @@ class GapForm:
 
 
 def kernel_args(form: GapForm | None, lanes: int, samples: int) -> tuple:
-    """The arrays :func:`ecu_terms` reads for the kernel's ``lanes`` (all inactive without ``form``)."""
+    """The arrays :func:`ecu_terms` reads for the kernel's ``lanes`` (all inactive without ``form``).
+
+    Parameters
+    ----------
+    form : GapForm or None
+        The lanes' switched models, one case per lane; None: no lane has one.
+    lanes, samples : int
+        The kernel call's lanes and ECU samples (used without ``form``).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        :meth:`GapForm.arrays`.
+    """
     return (form if form is not None else GapForm.absent(lanes, samples)).arrays()
 
 
@@ -122,7 +135,25 @@ def kernel_args(form: GapForm | None, lanes: int, samples: int) -> tuple:
 @njit(inline="always", **_COMPILE)
 def dead_zone_torque(g: float, rate: float, half_gap: float, c2: float, d2: float) -> float:
     """What the dead zone changes in the c2 torque against the linear spring-damper (N m), at gap position
-    ``g`` (rad, the model's dphi2) and its rate."""
+    ``g`` (rad, the model's dphi2) and its rate.
+
+    Parameters
+    ----------
+    g : float
+        Gap position (rad): the three-mass model's twist of c2.
+    rate : float
+        Its rate (rad/s).
+    half_gap : float
+        Half the lash (rad, reflected to the model's c2).
+    c2, d2 : float
+        The model's stiffness (N m/rad) and damping (N m s/rad) of c2.
+
+    Returns
+    -------
+    float
+        The torque of the dead zone's spring-damper minus the linear one's (N m): ``-c2 g - d2 rate``
+        inside the gap, ``-c2 half_gap sign(g)`` beyond it.
+    """
     contact = abs(g) > half_gap
     sign = 1.0 if g > 0 else (-1.0 if g < 0 else 0.0)
     spring = sign * max(abs(g) - half_gap, 0.0)
@@ -130,7 +161,8 @@ def dead_zone_torque(g: float, rate: float, half_gap: float, c2: float, d2: floa
 
 
 @njit(inline="always", **_COMPILE)
-def _switched_into(x, i, gamma_w, gamma_l, half_gap, c2, d2, out):
+def _switched_into(x: np.ndarray, i: int, gamma_w: np.ndarray, gamma_l: np.ndarray, half_gap: np.ndarray, c2: np.ndarray, d2: np.ndarray,
+                   out: np.ndarray) -> None:
     """out = w(x) gamma_w + gamma_l: what the dead zone and the road load add to one sample step of case i."""
     w = dead_zone_torque(x[1], x[3], half_gap[i], c2[i], d2[i])
     for r in range(4):
@@ -138,11 +170,22 @@ def _switched_into(x, i, gamma_w, gamma_l, half_gap, c2, d2, out):
 
 
 @njit(**_COMPILE)
-def contact_offsets(ad, gamma_w, gamma_l, half_gap, c2, d2, horizon):
+def contact_offsets(ad: np.ndarray, gamma_w: np.ndarray, gamma_l: np.ndarray, half_gap: np.ndarray, c2: np.ndarray, d2: np.ndarray,
+                    horizon: np.ndarray) -> np.ndarray:
     """The prediction offset in firm contact (n, 2, 4): positive side, negative side.
 
     In contact beyond the gap the dead zone only shifts the spring, so each sample adds the
     same switched term (taken at twice the half gap), propagated over the case's horizon.
+
+    Parameters
+    ----------
+    ad, gamma_w, gamma_l, half_gap, c2, d2, horizon : numpy.ndarray
+        The :class:`GapForm` fields of the same names, leading axis = case.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 2, 4): per case the offset with the gap closed on the positive side, then the negative.
     """
     n = half_gap.shape[0]
     out = np.zeros((n, 2, 4))
@@ -170,8 +213,10 @@ def contact_offsets(ad, gamma_w, gamma_l, half_gap, c2, d2, horizon):
 
 
 @njit(**_COMPILE)
-def _case_terms(i, k, xi, window, ice, em, active, feedforward, ad, bd, gamma_w, gamma_l, half_gap, c2, d2, n_ms,
-                horizon, contact, c, e_horizon, plan_matrix, known, offset, observer, x_s, x_l, step_s):
+def _case_terms(i: int, k: int, xi: np.ndarray, window: np.ndarray, ice: np.ndarray, em: np.ndarray, active: np.ndarray, feedforward: np.ndarray,
+                ad: np.ndarray, bd: np.ndarray, gamma_w: np.ndarray, gamma_l: np.ndarray, half_gap: np.ndarray, c2: np.ndarray, d2: np.ndarray,
+                n_ms: np.ndarray, horizon: np.ndarray, contact: np.ndarray, c: np.ndarray, e_horizon: np.ndarray, plan_matrix: np.ndarray,
+                known: np.ndarray, offset: np.ndarray, observer: np.ndarray, x_s: np.ndarray, x_l: np.ndarray, step_s: np.ndarray) -> None:
     """Prediction offset and observer term of case i at sample k (module docstring), into ``offset`` and
     ``observer`` (4,). ``xi``, ``window``: the compensator's state; ``ice``, ``em``: the case's rows."""
     samples = ice.shape[0]
@@ -225,12 +270,31 @@ def _case_terms(i, k, xi, window, ice, em, active, feedforward, ad, bd, gamma_w,
 
 
 @njit(**_COMPILE)
-def gap_terms(k, xi, window, ice, em, active, feedforward, ad, bd, gamma_w, gamma_l, half_gap, c2, d2, n_ms,
-              horizon, contact, c, e_horizon, plan_matrix, known):
+def gap_terms(k: int, xi: np.ndarray, window: np.ndarray, ice: np.ndarray, em: np.ndarray, active: np.ndarray, feedforward: np.ndarray, ad: np.ndarray,
+              bd: np.ndarray, gamma_w: np.ndarray, gamma_l: np.ndarray, half_gap: np.ndarray, c2: np.ndarray, d2: np.ndarray, n_ms: np.ndarray,
+              horizon: np.ndarray, contact: np.ndarray, c: np.ndarray, e_horizon: np.ndarray, plan_matrix: np.ndarray,
+              known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Prediction offsets and observer terms (n, 4) of a batch at sample k (the numpy loop's ECU step).
 
-    ``xi``, ``window`` (n, 4): the compensator's state; ``ice`` (n, samples) the ICE torques,
-    ``em`` (n, samples) the EM commands given before k; then :meth:`GapForm.arrays`.
+    Parameters
+    ----------
+    k : int
+        The ECU sample.
+    xi, window : numpy.ndarray
+        (n, 4): the compensator's observer state and running window term per case.
+    ice : numpy.ndarray
+        (n, samples): the ICE torque of every sample per case.
+    em : numpy.ndarray
+        (n, samples): the EM commands given before ``k`` per case.
+    active, feedforward, ad, bd, gamma_w, gamma_l, half_gap, c2, d2, n_ms, horizon, contact, c, \
+e_horizon, plan_matrix, known : numpy.ndarray
+        :meth:`GapForm.arrays`, in that order.
+
+    Returns
+    -------
+    offset, observer : numpy.ndarray
+        (n, 4) each: the prediction offset added to the predicted state, and the switched
+        term added to the observer's next state.
     """
     n = xi.shape[0]
     offset = np.empty((n, 4))
@@ -244,11 +308,28 @@ def gap_terms(k, xi, window, ice, em, active, feedforward, ad, bd, gamma_w, gamm
 
 
 @njit(**_COMPILE)
-def ecu_terms(gap, k, q, u_own, u_ice, output, u_ff, observer):
+def ecu_terms(gap: tuple, k: int, q: np.ndarray, u_own: np.ndarray, u_ice: np.ndarray, output: np.ndarray, u_ff: np.ndarray,
+              observer: np.ndarray) -> None:
     """The kernel's ECU step, lanes with a switched model (``gap``: :func:`kernel_args`): ``output[lane]``
     (C q) gains c . prediction offset, ``u_ff[lane]`` the planned EM torque, ``observer[:, lane]`` the
     observer term (:func:`add_observer`). ``q`` (states, lanes) holds [xi, window, ...] of each lane's
-    compensator; ``u_own``, ``u_ice`` (lanes, samples) its commands and the ICE torques."""
+    compensator; ``u_own``, ``u_ice`` (lanes, samples) its commands and the ICE torques.
+
+    Parameters
+    ----------
+    gap : tuple of numpy.ndarray
+        :func:`kernel_args` of the kernel's lanes.
+    k : int
+        The ECU sample.
+    q : numpy.ndarray
+        (states, lanes): the controllers' states, read.
+    u_own, u_ice : numpy.ndarray
+        (lanes, samples): the lanes' EM commands so far and their ICE torques.
+    output, u_ff : numpy.ndarray
+        (lanes,): updated in place on the lanes with a switched model (see above).
+    observer : numpy.ndarray
+        (4, lanes): set in place on those lanes, for :func:`add_observer`.
+    """
     active, feedforward, c = gap[0], gap[1], gap[12]
     work = np.empty((7, 4))
     xi, window, offset, terms, x_s, x_l, step_s = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
@@ -268,8 +349,18 @@ def ecu_terms(gap, k, q, u_own, u_ice, output, u_ff, observer):
 
 
 @njit(**_COMPILE)
-def add_observer(gap, q, observer):
-    """After the kernel's state update: ``q[0:4, lane] += observer[:, lane]`` on the lanes with a switched model."""
+def add_observer(gap: tuple, q: np.ndarray, observer: np.ndarray) -> None:
+    """After the kernel's state update: ``q[0:4, lane] += observer[:, lane]`` on the lanes with a switched model.
+
+    Parameters
+    ----------
+    gap : tuple of numpy.ndarray
+        :func:`kernel_args` of the kernel's lanes (its first array says which are active).
+    q : numpy.ndarray
+        (states, lanes): the controllers' states, updated in place.
+    observer : numpy.ndarray
+        (4, lanes): :func:`ecu_terms`' observer terms.
+    """
     active = gap[0]
     for lane in range(active.shape[0]):
         if active[lane]:

@@ -56,6 +56,19 @@ def reversal_plan(context: StrategyContext, gear: int) -> ReversalPlan | None:
     """The reversal plan of ``gear`` in the context's scenario; None when it does not reverse the lash.
 
     Computed once per context and gear, and once per process for equal design vehicles, models and scenarios.
+
+    Parameters
+    ----------
+    context : StrategyContext
+        The design file, scenario and gear models of the batch.
+    gear : int
+
+    Returns
+    -------
+    ReversalPlan or None
+        The three phases (unload, cross, re-load) planned on the three-mass model with the
+        lash's dead zone (ajcli.lash.plan_reversal); None where nothing reverses or the gear
+        has no lash.
     """
     key = ("reversal", gear)
     if key not in context.shared:
@@ -81,6 +94,19 @@ def lash_aware_plan(context: StrategyContext, case) -> Plan:
     """The reversal plan where the load change reverses the lash torque, else ``compensated``'s.
 
     The samples of a gear's reversal plan are computed once per context (its cases share them, read-only).
+
+    Parameters
+    ----------
+    context : StrategyContext
+        The batch's context (its time grid, ECU sample time and scenario).
+    case : Case
+        A ``lash_aware`` case (its gear).
+
+    Returns
+    -------
+    Plan
+        A :class:`ReversalSamples` (the ICE torque held per ECU interval, the reference and the
+        plan) where the gear reverses, else ``compensated``'s flat feedforward plan.
     """
     plan = reversal_plan(context, case.gear)
     if plan is None:
@@ -104,7 +130,20 @@ def compensated_twins(context: StrategyContext, cases: Sequence) -> dict[int, in
     in (:meth:`ajcli.feedback.CompensatedFeedbackBatch.tapped_form` starts from its own history) and
     neither do its sub-steps within a work item of one kind of dead time (kernel_chunks), so such a
     ``lash_aware`` case simulates to the bits of its ``compensated`` twin wherever the twin runs.
-    Returns {lash_aware row: compensated row} of the cases that need not be simulated.
+
+    Parameters
+    ----------
+    context : StrategyContext
+        The batch's context (design file, scenario, gear models); the reversal plans are read from it.
+    cases : sequence of Case
+        The cases of the batch.
+
+    Returns
+    -------
+    dict of int to int
+        {lash_aware row: compensated row} of the cases that need not be simulated: a
+        ``lash_aware`` case whose gear reverses no lash, with a ``compensated`` case equal
+        to it but for the strategy in ``cases``.
     """
     plain = {dataclasses.replace(c, strategy="lash_aware"): j for j, c in enumerate(cases) if c.strategy == "compensated"}
     return {i: plain[c] for i, c in enumerate(cases)

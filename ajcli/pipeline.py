@@ -34,6 +34,16 @@ __all__ = ["GearStructure", "GearControl", "GearDesign", "DesignResult", "Compen
 def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ...]:
     """The requested gears in ascending order, all of the vehicle's by default.
 
+    Parameters
+    ----------
+    vehicle : Vehicle
+    gears : iterable of int, optional
+        Gear numbers, repeats allowed; None or empty: every gear.
+
+    Returns
+    -------
+    tuple of int
+
     Raises
     ------
     DesignError
@@ -306,6 +316,19 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         Called once, when the first gear's analysis has returned and the others are handed to
         the executor: what it hands to the same executor runs before the scenarios (which wait
         for every gear), e.g. ``ajcli design``'s robustness section (robust.queue).
+
+    Returns
+    -------
+    DesignResult
+        The vehicle, a GearDesign per chosen gear (ascending: its analysis, control and
+        the metrics of every scenario and strategy) and the simulated traces per scenario;
+        ``to_dict()`` is results.json's content.
+
+    Raises
+    ------
+    DesignError
+        If a gear does not exist, or a gear or load change cannot be designed (the message
+        says which gear, scenario and strategy).
     """
     chosen = select_gears(vehicle, gears)
     k = vehicle.controller.feedback_gain

@@ -128,13 +128,40 @@ def run_one_sample(plan: _Plan, values: dict[str, float]) -> np.ndarray:
 
     The plant is the perturbed vehicle; the controllers see the nominal models and
     the nominal dead times (``design_*`` of each case).
+
+    Parameters
+    ----------
+    plan : the result of :func:`make_plan`
+        The nominal vehicle, its design models, the cases and the scenarios.
+    values : dict of str to float
+        The sample: parameter name (:func:`ajcli.uncertainty.parameters`) to its factor or
+        offset, as ``Draws.row`` gives it; ``{}`` is the nominal plant.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (scenarios x cases, 1 + len(VALUE_METRICS)), scenario-major: column 0 is
+        ``stable`` as 1.0/0.0, then the metrics of VALUE_METRICS in their order, NaN where
+        a metric is None.
     """
     return run_samples(plan, [values])[0]
 
 
 def run_samples(plan: _Plan, samples: list[dict[str, float]]) -> list[np.ndarray]:
     """:func:`run_one_sample` of each of ``samples``, their plants simulated together (simulation.simulate_plants:
-    the same rows, bit for bit, as each sample alone)."""
+    the same rows, bit for bit, as each sample alone).
+
+    Parameters
+    ----------
+    plan : the result of :func:`make_plan`
+    samples : list of dict of str to float
+        The samples, each as :func:`run_one_sample` takes it.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        One array per sample, in the order of ``samples``, each as :func:`run_one_sample` returns it.
+    """
     plants = [perturbed(plan.vehicle, values) for values in samples]
     cases = [[Case(c.gear, c.strategy, p.ecu.measurement_dead_time, p.ecu.actuator_dead_time, c.gain,
                    c.measurement_dead_time, c.actuator_dead_time) for c in plan.cases] for p in plants]
@@ -247,7 +274,27 @@ def _select_strategies(names: Iterable[str] | None) -> tuple[str, ...]:
 
 def make_plan(vehicle: Vehicle, gears: Iterable[int] | None = None, strategies: Iterable[str] | None = None,
               scenarios: Iterable[str] | None = None) -> _Plan:
-    """The nominal design (three-mass model per gear) and the cases every sample simulates."""
+    """The nominal design (three-mass model per gear) and the cases every sample simulates.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The nominal file.
+    gears, strategies, scenarios : iterable, optional
+        As for :func:`robust`: default every gear, ``p_feedback`` and ``compensated``,
+        every scenario of the file.
+
+    Returns
+    -------
+    _Plan
+        A frozen plan (vehicle, models, cases, scenarios) that :func:`run_samples` and the
+        workers take; it pickles.
+
+    Raises
+    ------
+    DesignError
+        For an unknown gear, strategy or scenario.
+    """
     chosen = select_gears(vehicle, gears)
     ecu, k = vehicle.ecu, vehicle.controller.feedback_gain
     models = {g: gear_structure(vehicle, g).three_mass for g in chosen}
@@ -263,6 +310,17 @@ def nominal_rows(plan: _Plan, design: DesignResult | None) -> np.ndarray | None:
     A design simulates the same cases on the same plant with the same design models, and each
     case's arithmetic does not depend on the batch it runs in: the rows are bit-identical to
     simulating the nominal sample again (tested on the bundled vehicles).
+
+    Parameters
+    ----------
+    plan : the result of :func:`make_plan`
+    design : DesignResult or None
+        A design (:func:`ajcli.pipeline.design`), or None.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        As :func:`run_one_sample` returns it for ``{}``, or None.
     """
     if design is None or design.vehicle != plan.vehicle:
         return None
@@ -371,6 +429,24 @@ def queue(vehicle: Vehicle, samples: int, executor: Executor, seed: int = DEFAUL
 
     For ``ajcli design``: queued while the workers analyse the gears, the samples run before the
     scenarios, so no worker waits for the design's last gear or scenario before its robustness task.
+
+    Parameters
+    ----------
+    vehicle, samples, seed, gears, strategies, scenarios, draws
+        As for :func:`robust`.
+    executor : Executor
+        An open executor; the tasks are submitted to it before this returns.
+
+    Returns
+    -------
+    callable
+        ``finish(design)``: takes the DesignResult of ``vehicle`` or None, waits for the
+        queued samples and returns the :class:`RobustResult` that :func:`robust` returns.
+
+    Raises
+    ------
+    DesignError
+        If ``samples`` < 1, or for an unknown gear, strategy or scenario.
     """
     if samples < 1:
         raise DesignError(f"the number of samples must be at least 1, got {samples}")
@@ -464,7 +540,29 @@ def _summary(label: tuple[int, str, str], nominal: np.ndarray, rows: np.ndarray,
 def one_sample(vehicle: Vehicle, samples: int, index: int, seed: int = DEFAULT_SEED,
                gears: Iterable[int] | None = None, strategies: Iterable[str] | None = None,
                scenarios: Iterable[str] | None = None) -> tuple[dict[str, float], list[dict]]:
-    """Sample ``index`` of a run of ``samples`` alone: its parameters and its metrics per case."""
+    """Sample ``index`` of a run of ``samples`` alone: its parameters and its metrics per case.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    samples : int
+        The run's number of samples (the draws depend on it).
+    index : int
+        The sample, 0 to ``samples - 1``.
+    seed, gears, strategies, scenarios
+        As for :func:`robust`.
+
+    Returns
+    -------
+    tuple of (dict of str to float, list of dict)
+        The sample's parameters, and per gear, strategy and scenario a dict with those
+        three keys and the sample's metrics (None where a metric has no value).
+
+    Raises
+    ------
+    DesignError
+        If ``index`` is not a sample of the run, or for an unknown gear, strategy or scenario.
+    """
     if not 0 <= index < samples:
         raise DesignError(f"sample {index} does not exist: a run of {samples} samples has 0 to {samples - 1}")
     plan = make_plan(vehicle, gears, strategies, scenarios)

@@ -192,6 +192,23 @@ def trace_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace, row: int) 
     """The load-change metrics of one simulated case (metrics.py, the lash's in reversal.py), in the shared
     window of its gear.
 
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The file the case was designed on (its ECU, EM limit and rate limit).
+    scenario : Scenario
+        The simulated scenario.
+    trace : Trace
+        The simulation of a batch the case is part of.
+    row : int
+        The case's row in ``trace``.
+
+    Returns
+    -------
+    LoadChangeMetrics
+        With the reversal metrics (``impact_speed`` and so on) where ``trace`` recorded
+        lash contacts, ``None`` in them otherwise.
+
     Raises
     ------
     DesignError
@@ -203,7 +220,25 @@ def trace_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace, row: int) 
 
 def batch_metrics(vehicle: Vehicle, scenario: Scenario, trace: Trace,
                   rows: Sequence[int] | None = None) -> list[LoadChangeMetrics]:
-    """:func:`trace_metrics` of the cases ``rows`` of ``trace`` (default every case), in one compiled pass."""
+    """:func:`trace_metrics` of the cases ``rows`` of ``trace`` (default every case), in one compiled pass.
+
+    Parameters
+    ----------
+    vehicle, scenario, trace
+        As for :func:`trace_metrics`.
+    rows : sequence of int, optional
+        The rows of ``trace`` to judge, in the order wanted; default every row.
+
+    Returns
+    -------
+    list of LoadChangeMetrics
+        One per entry of ``rows``, each equal to ``trace_metrics(vehicle, scenario, trace, row)``.
+
+    Raises
+    ------
+    DesignError
+        As :func:`trace_metrics`, for the first row whose window is too short.
+    """
     rows = list(range(trace.acceleration.shape[0])) if rows is None else list(rows)
     run = float(trace.t[-1])
     for row in rows:
@@ -237,6 +272,17 @@ def window_start(context: strategies.StrategyContext, gear: int) -> float:
     ``transition_time``: the feedforward's transition, lengthened where the ICE
     rate limit needs it, for the bundled strategies. It depends neither on which
     strategies nor on which dead times a batch simulates.
+
+    Parameters
+    ----------
+    context : strategies.StrategyContext
+        The design file (``context.design``), scenario, gear models and time grid.
+    gear : int
+
+    Returns
+    -------
+    float
+        The window's start in s, on the scenario's time axis.
     """
     v = context.design
     longest = v.controller.transition_time
@@ -421,6 +467,29 @@ def simulate_plants(vehicles: Sequence[Vehicle], cases: Sequence[Sequence[Case]]
     plants"); a lane's arithmetic does not depend on its neighbours. The cases
     without a kernel form run in the numpy loop, per plant. This is what a Monte
     Carlo study (robust.py) needs: many perturbed plants of a few cases each.
+
+    Parameters
+    ----------
+    vehicles : sequence of Vehicle
+        The simulated plants (for a Monte Carlo study: perturbed copies of one file).
+    cases : sequence of sequences of Case
+        ``cases[p]``: the cases simulated on ``vehicles[p]``; as many lists as vehicles.
+    scenario : Scenario
+    models : dict
+        The identified three-mass model of every gear in ``cases`` (the controllers'
+        design model), shared by every plant.
+    max_step, track_energy, compiled, design_vehicle
+        As for :func:`simulate`, the same for every plant.
+
+    Returns
+    -------
+    list of Trace
+        One per plant, in the order of ``vehicles``; trace p has a row per case of ``cases[p]``.
+
+    Raises
+    ------
+    ValueError
+        If ``vehicles`` and ``cases`` differ in length.
     """
     if len(vehicles) != len(cases):
         raise ValueError(f"simulate_plants: {len(vehicles)} vehicles but {len(cases)} lists of cases")

@@ -266,12 +266,35 @@ def load_vehicle(path: str | Path) -> Vehicle:
 
 
 def default_vehicle_path() -> Path:
-    """Path of the reference vehicle bundled inside the package."""
+    """Path of the reference vehicle bundled inside the package.
+
+    Returns
+    -------
+    pathlib.Path
+        The bundled ``p2-sedan-8at.toml`` (what ``ajcli design`` reads without FILE).
+    """
     return Path(str(resources.files("ajcli.vehicles").joinpath(DEFAULT_VEHICLE)))
 
 
 def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
-    """Validate the TOML ``text`` of a vehicle file (see :func:`load_vehicle`)."""
+    """Validate the TOML ``text`` of a vehicle file (see :func:`load_vehicle`).
+
+    Parameters
+    ----------
+    text : str
+        The file's TOML text, format 1.
+    source : str
+        The name problems are reported under (a file name, for :func:`load_vehicle`).
+
+    Returns
+    -------
+    Vehicle
+
+    Raises
+    ------
+    VehicleFileError
+        With every problem found, as :func:`load_vehicle`.
+    """
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:

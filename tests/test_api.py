@@ -98,3 +98,33 @@ def test_results_json_is_documented(sedan):
     assert _documented_keys("The envelope") | _documented_keys("Top level of results.json") == set(data), message
     assert _documented_keys("Per gear") == set(data["gears"][0]), message
     assert {"frequency", "phase_margin_deg", "delay"} == set(data["gears"][0]["p_control"]["crossovers"][0])
+
+
+#: Public functions held to numpydoc Parameters and Returns sections: the package's own API and the
+#: per-module functions the Monte Carlo and lash_aware code is built on.
+DOCUMENTED = ["ajcli." + n for n in ("load_vehicle", "parse_vehicle", "default_vehicle_path", "design", "sweep",
+                                     "delay_margin")] + [
+    "ajcli.simulation.simulate", "ajcli.simulation.simulate_plants", "ajcli.simulation.trace_metrics",
+    "ajcli.simulation.batch_metrics", "ajcli.simulation.window_start", "ajcli.robust.robust",
+    "ajcli.robust.run_samples", "ajcli.robust.run_one_sample", "ajcli.robust.make_plan",
+    "ajcli.robust.nominal_rows", "ajcli.robust.queue", "ajcli.robust.one_sample",
+    "ajcli.lash_control.compensated_twins", "ajcli.lash_control.reversal_plan", "ajcli.lash_control.lash_aware_plan",
+    "ajcli.pipeline.select_gears", "ajcli.output.write_folder_atomic", "ajcli.output.staged_file",
+    "ajcli.gap_kernel.kernel_args", "ajcli.gap_kernel.dead_zone_torque", "ajcli.gap_kernel.contact_offsets",
+    "ajcli.gap_kernel.gap_terms", "ajcli.gap_kernel.ecu_terms", "ajcli.gap_kernel.add_observer"]
+
+
+@pytest.mark.parametrize("dotted", DOCUMENTED)
+def test_public_functions_have_numpydoc_parameters_and_returns(dotted):
+    module, name = dotted.rsplit(".", 1)
+    func = getattr(importlib.import_module(module), name)
+    func = getattr(func, "py_func", func)                       # numba's dispatcher: the Python function
+    doc = inspect.getdoc(func)
+    if inspect.signature(func).parameters:
+        assert "\nParameters\n----------\n" in doc, f"{dotted}: no Parameters section"
+        documented = " ".join(line for line in doc.split("\nParameters\n")[1].splitlines()
+                              if line and not line.startswith(" "))
+        for param in inspect.signature(func).parameters:
+            assert param in documented.replace(",", " ").split(), f"{dotted}: parameter {param!r} not documented"
+    if inspect.signature(func).return_annotation not in (None, "None"):   # works in place: nothing to return
+        assert "\nReturns\n-------\n" in doc or "\nYields\n------\n" in doc, f"{dotted}: no Returns section"
