@@ -368,3 +368,22 @@ def test_a_response_that_did_not_settle_is_shown_so(html, result):
     m = result.gears[0].scenarios["tip-in"]["none"]
     assert m.stable and not m.settled and m.settling_time is None
     assert "not settled (&gt; 1.9 s)" in html.replace("\u00a0", " ")
+
+
+def _overflowing_tables(html: str) -> list[tuple[int, float, float]]:
+    """(page, right edge, right edge of the page's content area) of every table WeasyPrint lays out beyond it."""
+    from weasyprint import HTML
+
+    out = []
+    for n, page in enumerate(HTML(string=html).render().pages):
+        box = page._page_box
+        right = box.content_box_x() + box.width
+        out += [(n, round(b.position_x + b.margin_width(), 1), round(right, 1)) for b in box.descendants()
+                if getattr(b, "element_tag", None) == "table" and b.position_x + b.margin_width() > right + 0.5]
+    return out
+
+
+def test_every_table_fits_across_its_page_the_load_table_with_the_lash_columns_too(suv_result):
+    html = design_report_html(suv_result, jobs=1)
+    assert "impact speed (rad/s)" in html                          # the widest load table: lash columns
+    assert _overflowing_tables(html) == []

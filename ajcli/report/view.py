@@ -247,7 +247,7 @@ def _load_table(gear: GearDesign, observed: dict[str, float]) -> dict:
                             (m.response_time, 1), (m.oscillation, 1),
                             (m.peak_jerk, 1), (c.peak_jerk_filtered, 1), (c.kick, 1), (c.response_delay, 1),
                             (c.a_w, 1), (c.mtvv, 1), (c.vdv, 1), (c.residual_mtvv, 1))])
-    return _with_reversal_columns({"headers": _LOAD_HEADERS, "rows": rows}, shown)
+    return _with_reversal_columns({"headers": _LOAD_HEADERS, "rows": rows, "wide": False}, shown)
 
 
 #: Strategies that are another one by definition where their own case does not arise.
@@ -289,7 +289,8 @@ def _with_reversal_columns(table: dict, per_row: list[LoadChangeMetrics]) -> dic
     """The load table with impact speed, lash crossings and time in gap when some case crosses a lash."""
     if all(m.lash_crossings is None for m in per_row):
         return table
-    table = {"headers": table["headers"] + ["impact speed (rad/s)", "lash crossings", "time in gap (s)"],
+    table = {"wide": True,                           # printed on a landscape page (report.css)
+             "headers": table["headers"] + ["impact speed (rad/s)", "lash crossings", "time in gap (s)"],
              "rows": [row + [_cell(_num(m.impact_speed)), _cell("–" if m.lash_crossings is None else str(m.lash_crossings)),
                              _cell(_num(m.gap_time))] for row, m in zip(table["rows"], per_row)]}
     return table
