@@ -10,11 +10,12 @@ that ``ajcli --help`` and ``ajcli check`` start in a fraction of a second
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import os
 import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from functools import wraps
 from importlib import import_module
 from pathlib import Path
@@ -394,30 +395,54 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
     vehicles = [load_vehicle(p) for p in paths]          # every file is checked before any work
     jobs = jobs or _jobs()
     with contextlib.ExitStack() as stack:
-        draws = None
-        if robust_samples and jobs > 1:
-            # the robustness sections' samples are drawn on the second core, before any worker runs, while
-            # this process imports the rest of the numerical stack (numba, about 0.4 s with its compiler
-            # target): forked after what scipy.stats shares with the design, the child imports only the
-            # rest of scipy.stats (about 0.3 s) and draws
-            import scipy.linalg  # noqa: F401
-            import scipy.optimize  # noqa: F401
-            draws = Prefetch(_robust_draws, vehicles, robust_samples)
-            stack.callback(draws.close)
-        from .executor import shared_pool
-        from .pipeline import load_compiled_code, select_gears
+        with _start_up():
+            draws = None
+            if robust_samples and jobs > 1:
+                # the robustness sections' samples are drawn on the second core, before any worker runs, while
+                # this process imports the rest of the numerical stack (numba, about 0.4 s with its compiler
+                # target): forked after what scipy.stats shares with the design, the child imports only the
+                # rest of scipy.stats (about 0.3 s) and draws
+                import scipy.linalg  # noqa: F401
+                import scipy.optimize  # noqa: F401
+                draws = Prefetch(_robust_draws, vehicles, robust_samples)
+                stack.callback(draws.close)
+            from .executor import shared_pool
+            from .pipeline import load_compiled_code, select_gears
 
-        for vehicle in vehicles:
-            select_gears(vehicle, gears)
-        executor = stack.enter_context(shared_pool(jobs))   # one set of workers for every stage and file
-        if jobs > 1 and (robust_samples or any(len(v.scenarios) > 1 for v in vehicles)):
+            for vehicle in vehicles:
+                select_gears(vehicle, gears)
+            executor = stack.enter_context(shared_pool(jobs))   # one set of workers for every stage and file
             # a batch of several scenarios, and the robustness section, start processes anyway
             # (executor.worth_processes); started before the gear analyses, they analyse the first gear too
-            load_compiled_code()
-            executor.start()
+            early = jobs > 1 and (bool(robust_samples) or any(len(v.scenarios) > 1 for v in vehicles))
+            if early:
+                load_compiled_code()
+        if early:
+            executor.start()                              # the workers start with the collector on
         for i, (path, vehicle, target) in enumerate(zip(paths, vehicles, targets)):
             _design_one(path, vehicle, target, formats, gears, template_dir, jobs, robust_samples, executor,
                         None if draws is None else (draws, i))
+
+
+@contextlib.contextmanager
+def _start_up() -> Iterator[None]:
+    """Python's cyclic garbage collector paused while a command imports the numerical stack and loads
+    numba's compiler target (then resumed, if it was on).
+
+    The imports allocate some 200,000 objects that all stay alive (modules, functions, types), and
+    the collector traversed them again and again while they were created: measured, importing what
+    ``ajcli design`` needs took 0.53 s of CPU instead of 0.58 s without it and loading the compiler
+    target 0.14 s instead of 0.18 s, both before any worker can start. What the paused collector
+    leaves behind is about a thousand objects of import-time garbage, freed by its next run. A child
+    forked meanwhile (:class:`~ajcli.executor.Prefetch`) keeps it paused for its short life.
+    """
+    was_on = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_on:
+            gc.enable()
 
 
 def _robust_draws(vehicles: list[Vehicle], samples: int) -> list:

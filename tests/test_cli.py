@@ -406,3 +406,44 @@ def test_an_interrupted_run_leaves_nothing_new_in_out(run, tmp_path, monkeypatch
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old"]
     assert [p.name for p in previous.iterdir()] == ["robust.csv"]
     assert (previous / "robust.csv").read_text() == "previous\n"
+
+
+def test_start_up_pauses_the_collector():
+    """cli._start_up: the cyclic collector off inside, back on after (also after an error), left off if it was."""
+    import gc
+
+    from ajcli.cli import _start_up
+
+    assert gc.isenabled()
+    with _start_up():
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    with pytest.raises(KeyError), _start_up():
+        raise KeyError("x")
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with _start_up():
+            pass
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+
+
+def test_design_imports_without_the_collector_and_starts_its_workers_with_it(run, monkeypatch, tmp_path):
+    """ajcli design imports and loads the compiler target with the collector paused (about 0.09 s of CPU
+    less before a worker can start); the workers are forked with it on, and the design runs with it on."""
+    import gc
+
+    import ajcli.cli
+    import ajcli.pipeline
+    from ajcli.executor import SharedPool
+
+    seen = {}
+    monkeypatch.setattr(ajcli.pipeline, "load_compiled_code", lambda: seen.setdefault("target", gc.isenabled()))
+    monkeypatch.setattr(SharedPool, "start", lambda self: seen.setdefault("fork", gc.isenabled()))
+    monkeypatch.setattr(ajcli.cli, "_design_one", lambda *a, **k: seen.setdefault("design", gc.isenabled()))
+    result = run("design", SEDAN, "--jobs", 2, "--robust-samples", 2, "--format", "json", "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    assert seen == {"target": False, "fork": True, "design": True}
+    assert gc.isenabled()
