@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import json
 import math
+from json.encoder import encode_basestring_ascii as _string
 from typing import Any
 
 import numpy as np
@@ -57,5 +57,58 @@ def envelope(vehicle: Any, **sections: Any) -> dict:
 
 
 def dumps(value: Any) -> str:
-    """Serialise ``value`` (after :func:`plain`) as indented JSON."""
-    return json.dumps(plain(value), indent=2, allow_nan=False)
+    """Serialise ``value`` (after :func:`plain`) as indented JSON.
+
+    The text of ``json.dumps(plain(value), indent=2, allow_nan=False)``, character for character
+    (tested), in one pass: the json module's indented encoder is its pure-Python one, and with
+    :func:`plain` before it took 0.025 s of CPU for a design's results.json (450 kB), serial at
+    the end of ``ajcli design``.
+    """
+    parts: list[str] = []
+    _encode(value, "\n", parts)
+    return "".join(parts)
+
+
+def _encode(value: Any, newline: str, parts: list[str]) -> None:
+    """Append the JSON of ``plain(value)`` to ``parts``; ``newline``: a line break and the current indent."""
+    kind = type(value)
+    if kind is float:
+        parts.append(float.__repr__(value) if math.isfinite(value) else "null")
+    elif kind is dict:
+        if not value:
+            parts.append("{}")
+            return
+        inner = newline + "  "
+        separator = "{" + inner
+        for key, item in value.items():
+            parts.append(separator + _string(key if type(key) is str else str(key)) + ": ")
+            _encode(item, inner, parts)
+            separator = "," + inner
+        parts.append(newline + "}")
+    elif kind is list or kind is tuple:
+        if not value:
+            parts.append("[]")
+            return
+        inner = newline + "  "
+        separator = "[" + inner
+        for item in value:
+            parts.append(separator)
+            _encode(item, inner, parts)
+            separator = "," + inner
+        parts.append(newline + "]")
+    elif kind is str:
+        parts.append(_string(value))
+    elif value is None:
+        parts.append("null")
+    elif kind is bool or isinstance(value, np.bool_):
+        parts.append("true" if value else "false")
+    elif kind is int:
+        parts.append(int.__repr__(value))
+    else:
+        converted = plain(value)                # numpy scalars and arrays, subclasses of the plain types
+        if converted is not value:
+            _encode(converted, newline, parts)
+        elif isinstance(value, str):
+            parts.append(_string(value))
+        else:
+            raise TypeError(f"Object of type {kind.__name__} is not JSON serializable")

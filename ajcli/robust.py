@@ -414,8 +414,31 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
 def _result(vehicle: Vehicle, uncertainty: Uncertainty, draws: Draws, seed: int, labels: list, nominal: np.ndarray,
             results: np.ndarray) -> RobustResult:
     ranks = [_centred_ranks(draws.values[:, i]) for i in range(len(draws.parameters))]
-    summaries = tuple(_summary(label, nominal[j], results[:, j], draws, ranks) for j, label in enumerate(labels))
+    percentiles = _percentiles(results)
+    summaries = tuple(_summary(label, nominal[j], results[:, j], draws, ranks, percentiles[j])
+                      for j, label in enumerate(labels))
     return RobustResult(vehicle, uncertainty, draws, seed, summaries)
+
+
+def _percentiles(results: np.ndarray) -> list[dict[str, dict[str, float] | None]]:
+    """Per case (``results[:, j]``, samples x (stable, metrics)), PERCENTILES of every metric over its
+    stable samples with a finite value (None where there is none), as :func:`_summary` reports them.
+
+    Every metric of every case that is finite on all samples, all stable (most of them), takes one
+    ``np.percentile`` call along the samples, which does for each column what it does for the column
+    alone (bit for bit, tested); the others are taken one by one.
+    """
+    values = results[:, :, 1:]
+    usable = (results[:, :, :1] > 0.5) & np.isfinite(values)
+    whole = usable.all(axis=0)                                    # (cases, metrics)
+    found: dict[tuple[int, int], np.ndarray] = {}
+    if whole.any():
+        together = np.percentile(values[:, whole], PERCENTILES, axis=0)
+        found.update(zip(zip(*np.nonzero(whole)), together.T))
+    for j, m in zip(*np.nonzero(~whole & usable.any(axis=0))):
+        found[j, m] = np.percentile(values[usable[:, j, m], j, m], PERCENTILES)
+    return [{name: ({f"p{q}": float(v) for q, v in zip(PERCENTILES, found[j, m])} if (j, m) in found else None)
+             for m, name in enumerate(VALUE_METRICS)} for j in range(results.shape[1])]
 
 
 def queue(vehicle: Vehicle, samples: int, executor: Executor, seed: int = DEFAULT_SEED,
@@ -508,17 +531,14 @@ def _metric_dict(row: np.ndarray) -> dict[str, float | bool | None]:
 
 
 def _summary(label: tuple[int, str, str], nominal: np.ndarray, rows: np.ndarray, draws: Draws,
-             ranks: list[np.ndarray | None]) -> CaseSummary:
-    """``ranks``: the centred ranks of every parameter's draws (shared by every case's summary)."""
+             ranks: list[np.ndarray | None], percentiles: dict | None = None) -> CaseSummary:
+    """``ranks``: the centred ranks of every parameter's draws (shared by every case's summary);
+    ``percentiles``: the case's :func:`_percentiles` if computed with the other cases' (else here)."""
     gear, strategy, scenario = label
     stable = rows[:, 0] > 0.5
     unstable = int(np.count_nonzero(~stable))
-    percentiles = {}
-    for j, name in enumerate(VALUE_METRICS, start=1):
-        values = rows[stable, j]
-        values = values[np.isfinite(values)]
-        percentiles[name] = ({f"p{q}": float(v) for q, v in zip(PERCENTILES, np.percentile(values, PERCENTILES))}
-                             if values.size else None)
+    if percentiles is None:
+        percentiles = _percentiles(rows[:, None])[0]
     oscillation = rows[:, 1 + VALUE_METRICS.index("oscillation")]
     if unstable:
         worst = int(np.argmax(~stable))           # the first unstable sample

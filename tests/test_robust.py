@@ -197,6 +197,55 @@ def test_sensitivities_from_the_shared_ranks_equal_rank_correlation_of_the_rows(
         assert (summary.sensitivity["instability"][d.parameters[0].name] is None) == (not unstable)
 
 
+def _percentiles_one_by_one(rows):
+    """The summaries' percentiles as they were taken before robust._percentiles (kept as the reference):
+    per metric, np.percentile of its stable, finite samples alone."""
+    import ajcli.robust as robust_module
+
+    stable = rows[:, 0] > 0.5
+    out = {}
+    for j, name in enumerate(robust_module.VALUE_METRICS, start=1):
+        values = rows[stable, j]
+        values = values[np.isfinite(values)]
+        out[name] = ({f"p{q}": float(v) for q, v in zip(robust_module.PERCENTILES,
+                                                         np.percentile(values, robust_module.PERCENTILES))}
+                     if values.size else None)
+    return out
+
+
+@pytest.mark.parametrize("samples", [1, 2, 5, 16, 37])
+def test_percentiles_of_every_case_at_once_equal_each_case_s_alone(samples):
+    """robust._percentiles takes the columns that are stable and finite on every sample in one np.percentile
+    call: bit for bit what each column gives alone, also beside unstable samples, NaNs, infinities and
+    columns with nothing usable."""
+    import ajcli.robust as robust_module
+
+    rng = np.random.default_rng(samples)
+    metrics = len(robust_module.VALUE_METRICS)
+    results = rng.lognormal(0.0, 3.0, (samples, 12, 1 + metrics)) * rng.choice([-1.0, 1.0], (samples, 12, 1 + metrics))
+    results[:, :, 0] = 1.0
+    results[rng.random((samples, 12)) < 0.1, 0] = 0.0          # unstable samples here and there
+    results[:, 3, 0] = 0.0                                     # a case with no stable sample
+    results[rng.random(results.shape) < 0.05] = np.nan
+    results[:, 5, 2] = np.nan                                  # a metric null on every sample
+    results[0, 6, 3] = np.inf
+    results[:, 7, 4] = 2.5                                     # ties
+    results[:, 8, 1:] = results[:, 9, 1:]
+    got = robust_module._percentiles(results)
+    assert got == [_percentiles_one_by_one(results[:, j]) for j in range(results.shape[1])]
+    assert got[3] == dict.fromkeys(robust_module.VALUE_METRICS)
+
+
+def test_percentiles_of_a_design_s_robustness_section_equal_each_case_s_alone(coupe):
+    import ajcli.robust as robust_module
+
+    plan = make_plan(coupe, gears=[1, 2])
+    d = draw(coupe, coupe.uncertainty or DEFAULT_UNCERTAINTY, 6, 3)
+    results = np.array([run_one_sample(plan, d.row(i)) for i in range(6)])
+    assert robust_module._percentiles(results) == [_percentiles_one_by_one(results[:, j])
+                                                   for j in range(results.shape[1])]
+
+
 # ------------------------------------------------------------------ the Monte Carlo
 
 def test_zero_spreads_give_the_nominal_design_exactly(coupe):
