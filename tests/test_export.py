@@ -484,3 +484,20 @@ def test_octave_runs_the_documented_step_on_the_mat_file(tmp_path):
     u = _single_commands(rebuild_controller(gear), gear, y)
     assert np.max(np.abs(u)) == 0.1                    # the limit is reached, both sides clip
     assert _relative(np.loadtxt(tmp_path / "u.txt"), u) <= 1e-12
+
+
+def test_a_scenario_without_duration_exports_as_with_its_default_run_length():
+    """``duration`` is optional (simulation.run_length's default rule): export read it as a number and failed."""
+    from ajcli.simulation import run_length
+    from ajcli.vehicle import parse_vehicle
+
+    text = SEDAN.read_text()
+    assert text.count("duration = 2.0\n") == 2
+    default = parse_vehicle(text.replace("duration = 2.0\n", ""), "no-duration.toml")
+    assert all(s.duration is None for s in default.scenarios)
+    lengths = {run_length(default, s) for s in default.scenarios}
+    assert len(lengths) == 1
+    written = parse_vehicle(text.replace("duration = 2.0\n", f"duration = {lengths.pop()!r}\n"), "written.toml")
+    for ours, theirs in zip(build_export(default, (1,)).gears[0].scenarios, build_export(written, (1,)).gears[0].scenarios):
+        assert ours.name == theirs.name and ours.start_sample == theirs.start_sample
+        assert np.array_equal(ours.ice_torque, theirs.ice_torque) and np.array_equal(ours.reference, theirs.reference)

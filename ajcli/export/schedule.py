@@ -17,7 +17,7 @@ import numpy as np
 from .. import strategies
 from ..feedforward import fit_transition
 from ..reduction import ThreeMassModel
-from ..simulation import Case, rate_limited
+from ..simulation import Case, rate_limited, run_length
 from ..vehicle import Scenario, Vehicle
 
 __all__ = ["STRATEGY", "ScenarioTable", "scenario_schedule"]
@@ -63,7 +63,7 @@ def _settled_time(vehicle: Vehicle, scenario: Scenario, model: ThreeMassModel, p
     ctrl, ecu = vehicle.controller, vehicle.ecu
     u0, u1 = scenario.ice_torque
     ff = fit_transition(model, u0, u1, scenario.start, ctrl.transition_time, ctrl.ice_torque_rate_limit)
-    end = max(scenario.duration, scenario.start + ff.duration) + ecu.actuator_dead_time
+    end = max(run_length(vehicle, scenario), scenario.start + ff.duration) + ecu.actuator_dead_time
     if ctrl.ice_torque_rate_limit:
         end += abs(u1 - u0) / ctrl.ice_torque_rate_limit
     return end + (plan_length + 2) * ecu.sample_time
