@@ -296,6 +296,8 @@ def test_a_design_error_names_the_file(run, short_sedan, tmp_path):
     ("{{ 1 / 0 }}", ["template report.html.j2 failed", "line 1", "ZeroDivisionError"]),
     ("{% macro f(n) %}{{ f(n + 1) }}{% endmacro %}{{ f(0) }}", ["RecursionError"]),
     ("{{ gears + 1 }}", ["TypeError"]),
+    ("<p>\n{{ nothing.here }}", ["template report.html.j2 at report.html.j2 line 2", "'nothing' is undefined"]),
+    ("{% if gears %}\n{% endfor %}", ["template report.html.j2 at report.html.j2 line 2", "unknown tag 'endfor'"]),
 ])
 def test_runtime_errors_in_a_users_template(run, short_sedan, tmp_path, body, words):
     (tmp_path / "t").mkdir()

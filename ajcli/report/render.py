@@ -34,8 +34,10 @@ def render_html(template: str, view: dict, template_dir: str | Path | None = Non
     except jinja2.TemplateNotFound as err:
         where = template_dir or "the installed package"
         raise ReportError(f"template {err.name!r} not found in {where}") from err
-    except jinja2.TemplateError as err:
-        raise ReportError(f"template {template}: {err}") from err
+    except jinja2.TemplateSyntaxError as err:
+        raise ReportError(f"template {template} at {err.name or template} line {err.lineno}: {err.message}") from err
+    except jinja2.TemplateError as err:           # an undefined name: its line from the traceback
+        raise ReportError(f"template {template}{_template_line(err)}: {err}") from err
     except Exception as err:      # a template's own code failed (ZeroDivisionError, recursion, TypeError)
         raise ReportError(f"template {template} failed{_template_line(err)}: {type(err).__name__}: "
                           f"{_first_line(err)}") from err
