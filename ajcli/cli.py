@@ -39,6 +39,9 @@ __all__ = ["main", "run"]
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 #: Default of ``sweep --max-cases``: about two minutes of a 2-core machine (160-230 rows/s).
 MAX_SWEEP_ROWS = 20_000
+#: Default of ``robust --max-cases``: load changes (samples x gear x strategy x scenario), about ten minutes
+#: of a 2-core machine (1,300 a second) and 0.2 GB of results and draws.
+MAX_ROBUST_ROWS = 1_000_000
 
 
 def _interrupted(err: KeyboardInterrupt) -> None:
@@ -71,6 +74,9 @@ def _domain_errors(func: Callable) -> Callable:
             raise click.ClickException(str(err)) from err
         except BrokenPipeError:
             _stdout_gone()
+        except MemoryError as err:                  # e.g. --max-cases raised beyond this machine's memory
+            raise click.ClickException(f"out of memory ({_first_words(err)}); ask for less (fewer samples, "
+                                       "gears or values)") from err
         except OSError as err:
             where = f"{err.filename}: " if err.filename else ""
             raise click.ClickException(f"{where}{err.strerror or err}") from err
@@ -85,6 +91,11 @@ def _domain_errors(func: Callable) -> Callable:
             raise click.ClickException(f"a worker process ended abruptly ({err}); rerun with --jobs 1 "
                                        "to see the cause in this process") from err
     return wrapper
+
+
+def _first_words(err: BaseException) -> str:
+    text = str(err).splitlines()[0] if str(err) else type(err).__name__
+    return text[:120]
 
 
 def _write_folder(folder: Path, outputs: dict[str, str | bytes | Path]) -> list[Path]:
@@ -659,11 +670,13 @@ def export_command(file: str, gears: tuple[int, ...], out_dir: str, formats: tup
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Also write robust.json, robust.csv, robust.html and robust.pdf into this folder.")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
+@click.option("--max-cases", type=click.IntRange(min=1), default=MAX_ROBUST_ROWS, show_default=True,
+              help="Refuse a run of more load changes (samples x gear x strategy x scenario) than this.")
 @scheduler_option
 @_domain_errors
 def robust_command(file: str, samples: int, seed: int, gears: tuple[int, ...], strategies: tuple[str, ...],
                    scenarios: tuple[str, ...], sample: int | None, fmt: str, out_dir: str | None,
-                   jobs: int | None, scheduler: str | None) -> None:
+                   jobs: int | None, max_cases: int, scheduler: str | None) -> None:
     """Monte Carlo over the uncertain plant: will the design hold on the real car?
 
     The feedforward and the controllers are designed once per gear on the
@@ -683,11 +696,16 @@ def robust_command(file: str, samples: int, seed: int, gears: tuple[int, ...], s
     """
     from .jsonout import dumps
     from .pipeline import select_gears
-    from .robust import one_sample, robust
+    from .robust import DEFAULT_STRATEGIES, one_sample, robust
     from .robust_table import sample_table, summary_table
 
     vehicle = load_vehicle(file)
-    select_gears(vehicle, gears)                       # its error names the file already
+    chosen = select_gears(vehicle, gears)              # its error names the file already
+    rows = (samples * len(chosen) * len(dict.fromkeys(strategies) or DEFAULT_STRATEGIES)
+            * len(dict.fromkeys(scenarios) or vehicle.scenarios))
+    if rows > max_cases:                               # bounded before anything is drawn (--sample I draws them all)
+        raise click.UsageError(f"the run has {rows:,} load changes (samples x gear x strategy x scenario), more "
+                               f"than --max-cases {max_cases:,}: raise --max-cases or take fewer samples")
     if sample is not None:
         try:
             values, rows = one_sample(vehicle, samples, sample, seed, gears, strategies, scenarios)

@@ -481,6 +481,30 @@ def test_cli_bad_input(run, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_cli_a_run_too_large_is_refused_before_anything_is_drawn(run, monkeypatch):
+    """10^9 samples once asked numpy for 209 GB of draws (a MemoryError traceback), --sample I too."""
+    import ajcli.uncertainty
+
+    def no_draws(*args, **kwargs):
+        raise AssertionError("drew samples")
+    monkeypatch.setattr(ajcli.uncertainty, "unit_draws", no_draws)
+    for extra in ((), ("--sample", "3")):
+        result = run("robust", COUPE, "--samples", 10 ** 9, *extra)
+        assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+        assert "load changes (samples x gear x strategy x scenario), more than --max-cases 1,000,000" in result.output
+    result = run("robust", COUPE, "--samples", 10, "--gear", 1, "--strategy", "none", "--max-cases", 9)
+    assert result.exit_code == 2 and "the run has 10 load changes" in result.output     # one gear, strategy, scenario
+
+
+def test_cli_out_of_memory_is_one_line(run, monkeypatch):
+    import ajcli.robust
+
+    def huge(*args, **kwargs):
+        raise MemoryError("Unable to allocate 209. GiB for an array")
+    monkeypatch.setattr(ajcli.robust, "robust", huge)
+    assert_clean_error(run("robust", COUPE, "--samples", 2), "Error: out of memory (Unable to allocate 209. GiB")
+
+
 def test_cli_unreachable_scheduler_fails_within_ten_seconds(run, tmp_path):
     start = time.monotonic()
     result = run("robust", COUPE, "--samples", 2, "--gear", 1, "--scheduler", "tcp://127.0.0.1:9",
@@ -555,3 +579,17 @@ def test_tasks_fill_whole_kernel_calls_and_share_the_work():
     assert _task_size(1e-4, 16, 1000, 2) == 500                # a fast one: at most the share of a worker
     assert _task_size(None, 16, 16, 2) == 8                    # untimed (the design's nominal rows): the share
     assert _task_size(0.17, 16, 3, 2) == 2
+
+
+def test_the_oscillation_plot_labels_its_log_axis_in_plain_numbers(coupe):
+    """The plots draw no mathtext (names stay plain text), so matplotlib's own log labels ($10^{-1}$) showed raw."""
+    import re
+
+    from ajcli.report.robust_plots import oscillation_ranges
+
+    result = robust(coupe, 3, gears=[1], jobs=1)
+    svg = oscillation_ranges(result.summaries, "tip-in")
+    labels = re.findall(r"<text\b[^>]*>([^<]*)</text>", svg)
+    assert "oscillation of y (rad/s)" in labels
+    assert not [t for t in labels if "$" in t or "^{" in t or "mathdefault" in t], labels
+    assert any(re.fullmatch(r"[0-9.e-]+", t) for t in labels)

@@ -7,7 +7,7 @@ import numpy as np
 
 from .. import strategies as registry
 from ..robust import CaseSummary
-from .plots import _RC, _subplots, _svg
+from .plots import _RC, _subplots, _svg, log_ticks
 
 __all__ = ["instability_bars", "oscillation_ranges", "tornado"]
 
@@ -62,6 +62,7 @@ def oscillation_ranges(summaries: list[CaseSummary], title: str) -> str:
                     ax.plot([x], [s.nominal["oscillation"]], marker="x", color="black", markersize=4,
                             label="nominal" if i == 0 and j == 0 else None)
         ax.set_yscale("log")
+        log_ticks(ax.yaxis)                        # plain labels: matplotlib's own are mathtext, shown raw here
         ax.set_xticks(np.arange(len(gears)), [f"gear {g}" for g in gears])
         ax.set_ylabel("oscillation of y (rad/s)")
         ax.set_title(title + ": 5-95 % of the stable samples, o median")
