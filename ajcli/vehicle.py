@@ -296,7 +296,7 @@ def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
         With every problem found, as :func:`load_vehicle`.
     """
     try:
-        data = tomllib.loads(text)
+        data = tomllib.loads(text.removeprefix("\ufeff"))   # a byte-order mark (Windows editors) is not TOML
     except tomllib.TOMLDecodeError as err:
         raise VehicleFileError(source, [("", f"not valid TOML: {err}")]) from err
     except RecursionError as err:

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import pytest
@@ -110,6 +111,15 @@ def test_malformed_toml_names_the_file_and_line(vehicle_from):
     found, message = problems(vehicle_from, ("mass = 1950.0", "mass = = 1950.0"))
     assert message.startswith("edited.toml: not valid TOML")
     assert "line" in message
+
+
+def test_a_byte_order_mark_is_read_past_and_kept_in_the_text(tmp_path, sedan, sedan_text):
+    """Windows editors save UTF-8 with a BOM, which tomllib refuses ('Invalid statement' at line 1, column 1)."""
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + sedan_text.encode("utf-8"))
+    read = load_vehicle(path)
+    assert dataclasses.replace(read, source=sedan.source) == sedan
+    assert read.source_text.encode("utf-8") == path.read_bytes()     # the export's SHA-256 is the file's
 
 
 def test_unreadable_file(tmp_path):
