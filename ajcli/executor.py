@@ -267,8 +267,8 @@ def open_executor(jobs: int | None = None, scheduler: str | None = None,
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_worker_start,
                              initargs=(os.getpid(),)) as pool:
         try:
-            with deferred(), _frozen_heap():    # start the workers now, with Ctrl-C and SIGTERM held back
-                pool.submit(int).result()
+            with deferred(), _frozen_heap():    # fork the workers now, with Ctrl-C and SIGTERM held back
+                pool.submit(int)                # (not waiting for them: this process goes on meanwhile)
             yield _LocalProcesses(pool, jobs)
         except BaseException:              # an error or an interrupt: stop the workers now, not after their task
             _terminate(pool)

@@ -12,14 +12,15 @@ dead time, which the simulation can be checked against.
 
 from __future__ import annotations
 
+import collections
 import itertools
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
 from .errors import DesignError
-from .executor import open_executor, split
+from .executor import open_executor
 from .jsonout import envelope
 from .metrics import METRIC_NAMES, LoadChangeMetrics
 from .reversal import REVERSAL_NAMES
@@ -203,57 +204,120 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     SweepResult
     """
     grid = _Grid.of(vehicle, measurement_dead_times, actuator_dead_times, gains, gears, mode)
-    chosen = scenarios_to_sweep(vehicle, scenario)
-    ecu = vehicle.ecu
-    structures = {g: gear_structure(vehicle, g) for g in grid.gears}
-    models = {g: s.three_mass for g, s in structures.items()}
-    points = grid.points()
-    entries = strategies.strategies()
-    row_cases = [[grid.case(g, e.name, m, a, k) for e in entries] for g, m, a, k in points]
-    cases = list(dict.fromkeys(c for group in row_cases for c in group))         # grid.cases()
-    triples = [(g, k, m + a) for g, m, a, k in points]
-    by_case = {}
-    analysis = None                      # (delay margins, sampled loops), computed in this process
+    work = _Work(vehicle, grid, scenarios_to_sweep(vehicle, scenario), progress)
+    # The processes start first (they need nothing of this sweep but its tasks); the gear structures,
+    # twins, margins and rows are computed here while the workers have tasks queued.
     with open_executor(jobs, scheduler) as executor:
-        for sc in chosen:
-            twins = _twins(vehicle, sc, models, cases)
+        work.collect(executor.map(_run, work.tasks()))
+    return SweepResult(vehicle, mode, ", ".join(sc.name for sc in work.scenarios), work.rows())
+
+
+def _run(job: tuple[Callable, tuple]):
+    """A sweep's work item ``(function, argument)``: a chunk of cases or a gear's spectral radii."""
+    func, arg = job
+    return func(arg)
+
+
+class _Work:
+    """A sweep as one stream of work items, and its rows, built (scenario, gear) by (scenario, gear).
+
+    Per scenario and gear (a *block*; blocks in row order): the gear's chunks of cases, then, in the
+    first scenario, the spectral radii of its sampled loop. The gear's structure is computed when
+    its first item is asked for, so the first items are handed over after one gear's structure,
+    not all of them; a block's rows are built as soon as its items are done, while the workers run
+    later ones. Results come back in item order, so every item of a block is done once an item of a
+    later block is. The computations are those of one process in any order: the same rows.
+    """
+
+    def __init__(self, vehicle: Vehicle, grid: _Grid, scenarios: list[Scenario],
+                 progress: Callable[[int], None] | None):
+        self.vehicle, self.grid, self.scenarios, self.progress = vehicle, grid, scenarios, progress
+        self.entries = strategies.strategies()
+        self.points = {g: [] for g in grid.gears}           # gear -> [(tau_ms, tau_act, gain, row cases)]
+        gear_cases: dict[int, dict[Case, None]] = {g: {} for g in grid.gears}
+        for g, m, a, k in grid.points():
+            group = [grid.case(g, e.name, m, a, k) for e in self.entries]
+            self.points[g].append((m, a, k, group))
+            gear_cases[g].update(dict.fromkeys(group))
+        self.gear_cases = {g: list(c) for g, c in gear_cases.items()}     # grid.cases() of the gear
+        self.blocks = [(sc, g) for sc in scenarios for g in grid.gears]
+        self.structures: dict = {}
+        self.models: dict = {}
+        self.margins: dict[tuple[int, float], float] = {}
+        self.radii: dict[tuple[int, float, float], float] = {}
+        self.found: dict[int, dict] = {b: {} for b in range(len(self.blocks))}
+        self.twins: dict[int, dict[Case, Case]] = {}
+        self._sent: collections.deque = collections.deque()   # (block, what, cases or triples) per item
+        self._rows: dict[int, list[SweepRow]] = {}
+
+    def _structure(self, gear: int):
+        if gear not in self.structures:
+            self.structures[gear] = gear_structure(self.vehicle, gear)
+            self.models[gear] = self.structures[gear].three_mass
+        return self.structures[gear]
+
+    def tasks(self) -> Iterator[tuple[Callable, tuple]]:
+        """The work items in order (each recorded for :meth:`collect` as it is handed over)."""
+        sample_time = self.vehicle.ecu.sample_time
+        for b, (sc, g) in enumerate(self.blocks):
+            structure, cases = self._structure(g), self.gear_cases[g]
+            models = {g: self.models[g]}
+            twins = self.twins[b] = _twins(self.vehicle, sc, models, cases)
             # chunks sized for the kernel; each comes back as metrics only (memory flat in the cases)
-            chunks = kernel_chunks([c for c in cases if c not in twins], ecu.sample_time)
-            by_case[sc.name] = found = {}
-            for chunk, chunk_metrics in zip(chunks, executor.map(_simulate_chunk, [(vehicle, c, sc, models)
-                                                                                     for c in chunks])):
-                found.update(zip(chunk, chunk_metrics))
-                if progress:
-                    progress(len(chunk_metrics))
-                if analysis is None:     # this process's own work, while the workers have chunks queued
-                    analysis = _gear_analysis(structures, grid.gains, ecu.sample_time)
+            for chunk in kernel_chunks([c for c in cases if c not in twins], sample_time):
+                self._sent.append((b, "metrics", chunk))
+                yield _simulate_chunk, (self.vehicle, chunk, sc, models)
+            if sc is self.scenarios[0]:
+                # rows with the same gear, gain and total dead time (tau_ms + tau_act) share one loop
+                triples = tuple(dict.fromkeys((g, k, m + a) for m, a, k, _ in self.points[g]))
+                self._sent.append((b, "radii", triples))
+                yield _analyse_chunk, ({g: sampled_loop(structure, sample_time)}, triples)
+                # the detailed chain's delay margin of P feedback per gain: this process's own work
+                self.margins.update(((g, k), detailed_margin(structure, k).delay_margin) for k in self.grid.gains)
+
+    def collect(self, results: Iterable) -> None:
+        """Take the items' results in order; build each block's rows once its items are done."""
+        for result in results:
+            b, what, keys = self._sent.popleft()
+            self._close_blocks(b)
+            if what == "radii":
+                self.radii.update(zip(keys, result))
+            else:
+                self.found[b].update(zip(keys, result))
+                if self.progress:
+                    self.progress(len(result))
+        self._close_blocks(len(self.blocks))
+
+    def _close_blocks(self, upto: int) -> None:
+        """Build the rows of every block before ``upto`` not built yet (their items are all done)."""
+        for b in range(len(self._rows), upto):
+            found, twins = self.found[b], self.twins[b]
             found.update((case, found[twin]) for case, twin in twins.items())
-            if progress and twins:
-                progress(len(twins))
-        margins, loops = analysis or _gear_analysis(structures, grid.gains, ecu.sample_time)
-        # rows with the same gear, gain and total dead time (tau_ms + tau_act) share one loop
-        distinct = list(dict.fromkeys(triples))
-        radius_of = dict(zip(distinct, (r for part in executor.map(
-            _analyse_chunk, [(loops, c) for c in split(distinct, executor.workers)]) for r in part)))
-        radii = [radius_of[triple] for triple in triples]
-    rows = []
-    names = [f.name for f in fields(LoadChangeMetrics)]
-    for sc in chosen:
+            if self.progress and twins:
+                self.progress(len(twins))
+            self._rows[b] = self._block_rows(b)
+            del self.found[b], self.twins[b]
+
+    def _block_rows(self, b: int) -> list[SweepRow]:
+        sc, g = self.blocks[b]
+        half_sample = 0.5 * self.vehicle.ecu.sample_time
+        names = [f.name for f in fields(LoadChangeMetrics)]
         # the metrics are scalars: a flat dict per case (no deep copy per row)
-        metrics_of = {case: {f: getattr(m, f) for f in names} for case, m in by_case[sc.name].items()}
-        for (g, m, a, k), rho, group in zip(points, radii, row_cases):
-            total = m + a + 0.5 * ecu.sample_time
-            for entry, case in zip(entries, group):
-                analysis = dict(analysis_stable=bool(rho < 1.0), spectral_radius=rho,
-                                delay_margin_detailed=margins[(g, k)]) if entry.p_loop else {}
-                rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name, **metrics_of[case], **analysis))
-    return SweepResult(vehicle, mode, ", ".join(sc.name for sc in chosen), tuple(rows))
+        metrics_of = {case: {f: getattr(m, f) for f in names} for case, m in self.found[b].items()}
+        rows = []
+        for m, a, k, group in self.points[g]:
+            rho = self.radii[(g, k, m + a)]
+            analysis = dict(analysis_stable=bool(rho < 1.0), spectral_radius=rho,
+                            delay_margin_detailed=self.margins[(g, k)])
+            total = m + a + half_sample
+            for entry, case in zip(self.entries, group):
+                rows.append(SweepRow(g, sc.name, m, a, total, k, entry.name, **metrics_of[case],
+                                     **(analysis if entry.p_loop else {})))
+        return rows
 
-
-def _gear_analysis(structures: dict, gains, sample_time: float) -> tuple[dict, dict]:
-    """The detailed chain's delay margin of P feedback (s) per (gear, gain), and each gear's sampled loop."""
-    margins = {(g, k): detailed_margin(s, k).delay_margin for g, s in structures.items() for k in gains}
-    return margins, {g: sampled_loop(s, sample_time) for g, s in structures.items()}
+    def rows(self) -> tuple[SweepRow, ...]:
+        """Every row, in row order (scenario, then the grid's points, then the strategies)."""
+        return tuple(r for b in range(len(self.blocks)) for r in self._rows[b])
 
 
 #: ``scenario=ALL_SCENARIOS`` sweeps every scenario of the file.

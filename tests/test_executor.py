@@ -6,6 +6,7 @@ import time
 
 import pytest
 
+import ajcli.executor as executor_module
 from ajcli.executor import (CONNECT_TIMEOUT, PROCESS_MIN_SECONDS, Executor, Prefetch, SchedulerError, open_executor,
                             parallel_map, parse_scheduler, shared_pool, split, worth_processes)
 
@@ -39,6 +40,23 @@ def test_local_backends_keep_task_order(jobs):
     assert [v for v, _ in out] == [x * x for x in range(20)]
     pids = {p for _, p in out}
     assert (pids == {os.getpid()}) if jobs == 1 else (os.getpid() not in pids)
+
+
+def _slow_start(parent=None, start=executor_module._worker_start):
+    time.sleep(2.0)
+    start(parent)
+
+
+def test_open_executor_does_not_wait_for_the_workers_to_start(monkeypatch):
+    """The workers are forked on entering the block; this process goes on while they start (a sweep
+    computes its first gear's structure meanwhile), and their first tasks run once they have."""
+    monkeypatch.setattr(executor_module, "_worker_start", _slow_start)
+    started = time.perf_counter()
+    with open_executor(2) as ex:
+        entered = time.perf_counter() - started
+        assert [v for v, _ in ex.map(square_and_pid, range(4))] == [0, 1, 4, 9]
+        assert time.perf_counter() - started >= 2.0        # the tasks waited for the slow start
+    assert entered < 1.0
 
 
 def test_parallel_map_equals_map():

@@ -67,6 +67,31 @@ def test_jobs_do_not_change_results(sedan):
     assert dumps(sweep(sedan, jobs=1, **kwargs).to_dict()) == dumps(sweep(sedan, jobs=2, **kwargs).to_dict())
 
 
+def test_a_sweep_hands_over_work_after_one_gears_structure_and_builds_rows_while_it_runs(sedan, monkeypatch):
+    """One stream of work items per sweep, gear by gear: the first chunk is simulated after the first
+    gear's structure only (with processes, the workers start at once instead of after every gear's
+    structure), and a gear's rows are built before the last gear's chunks run (not all at the end)."""
+    from ajcli import sweeps
+
+    events = []
+    real_structure, real_chunk, real_rows = sweeps.gear_structure, sweeps._simulate_chunk, sweeps._Work._block_rows
+    monkeypatch.setattr(sweeps, "gear_structure", lambda v, g: events.append(("structure", g)) or real_structure(v, g))
+    monkeypatch.setattr(sweeps, "_simulate_chunk", lambda job: events.append(("chunk", job[1][0].gear)) or real_chunk(job))
+    monkeypatch.setattr(sweeps._Work, "_block_rows",
+                        lambda self, b: events.append(("rows", self.blocks[b][1])) or real_rows(self, b))
+    args = dict(measurement_dead_times=[0.0, 0.0125], gains=[30.0, 100.0], gears=[2, 5, 7], scenario="all")
+    result = sweep(sedan, jobs=1, **args)
+    assert events[:2] == [("structure", 2), ("chunk", 2)]
+    assert [e for e in events if e[0] == "structure"] == [("structure", g) for g in (2, 5, 7)]   # once per gear
+    assert events.index(("rows", 2)) < max(i for i, e in enumerate(events) if e == ("chunk", 7))
+    assert len([e for e in events if e[0] == "rows"]) == 3 * len(sedan.scenarios)
+    monkeypatch.undo()
+    assert result.rows == sweep(sedan, jobs=2, **args).rows
+    assert [(r.scenario, r.gear, r.measurement_dead_time, r.gain, r.strategy) for r in result.rows] == [
+        (sc.name, g, m, k, s) for sc in sedan.scenarios for g in (2, 5, 7) for m in (0.0, 0.0125) for k in (30.0, 100.0)
+        for s in strategies.names()]
+
+
 def test_outputs(band_sweep):
     text = stability_map(band_sweep)
     assert "gear 1 K=300" in text and "|" in text
