@@ -208,21 +208,32 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     # The processes start first (they need nothing of this sweep but its tasks); the gear structures,
     # twins, margins and rows are computed here while the workers have tasks queued.
     with open_executor(jobs, scheduler) as executor:
-        work.collect(executor.map(_run, work.tasks()))
+        work.collect(executor.map(_gear_item, work.tasks(executor.workers)))
     return SweepResult(vehicle, mode, ", ".join(sc.name for sc in work.scenarios), work.rows())
 
 
-def _run(job: tuple[Callable, tuple]):
-    """A sweep's work item ``(function, argument)``: a chunk of cases or a gear's spectral radii."""
-    func, arg = job
-    return func(arg)
+#: Chunks of one gear per work item with processes (the last blocks of a sweep: one per item).
+GROUP_CHUNKS = 4
+
+
+def _gear_item(job: tuple) -> tuple[list, list[float]]:
+    """A sweep's work item: chunks of one gear's cases, then (or only) spectral radii of its sampled loop.
+
+    ``job`` is (vehicle, chunks, scenario, models, (loops, triples) or None); returns the metrics of
+    every case of the chunks in order and the radii of the triples.
+    """
+    vehicle, chunks, scenario, models, analysis = job
+    metrics = [m for chunk in chunks for m in _simulate_chunk((vehicle, chunk, scenario, models))]
+    return metrics, (_analyse_chunk(analysis) if analysis else [])
 
 
 class _Work:
     """A sweep as one stream of work items, and its rows, built (scenario, gear) by (scenario, gear).
 
     Per scenario and gear (a *block*; blocks in row order): the gear's chunks of cases, then, in the
-    first scenario, the spectral radii of its sampled loop. The gear's structure is computed when
+    first scenario, the spectral radii of its sampled loop; up to GROUP_CHUNKS chunks and the radii
+    per item, except in the last blocks (one item per chunk, so that no worker waits for another's
+    last long item). The gear's structure is computed when
     its first item is asked for, so the first items are handed over after one gear's structure,
     not all of them; a block's rows are built as soon as its items are done, while the workers run
     later ones. Results come back in item order, so every item of a block is done once an item of a
@@ -256,7 +267,7 @@ class _Work:
             self.models[gear] = self.structures[gear].three_mass
         return self.structures[gear]
 
-    def tasks(self) -> Iterator[tuple[Callable, tuple]]:
+    def tasks(self, workers: int) -> Iterator[tuple]:
         """The work items in order (each recorded for :meth:`collect` as it is handed over)."""
         sample_time = self.vehicle.ecu.sample_time
         for b, (sc, g) in enumerate(self.blocks):
@@ -264,28 +275,35 @@ class _Work:
             models = {g: self.models[g]}
             twins = self.twins[b] = _twins(self.vehicle, sc, models, cases)
             # chunks sized for the kernel; each comes back as metrics only (memory flat in the cases)
-            for chunk in kernel_chunks([c for c in cases if c not in twins], sample_time):
-                self._sent.append((b, "metrics", chunk))
-                yield _simulate_chunk, (self.vehicle, chunk, sc, models)
+            chunks = kernel_chunks([c for c in cases if c not in twins], sample_time)
+            radii = None
             if sc is self.scenarios[0]:
                 # rows with the same gear, gain and total dead time (tau_ms + tau_act) share one loop
                 triples = tuple(dict.fromkeys((g, k, m + a) for m, a, k, _ in self.points[g]))
-                self._sent.append((b, "radii", triples))
-                yield _analyse_chunk, ({g: sampled_loop(structure, sample_time)}, triples)
+                radii = ({g: sampled_loop(structure, sample_time)}, triples)
+            if b < len(self.blocks) - workers:
+                # up to GROUP_CHUNKS chunks of a gear per item: a worker computes the designs, plans and
+                # propagators the gear's chunks share once, not each worker for every gear
+                items = [(tuple(chunks[i:i + GROUP_CHUNKS]), None) for i in range(0, len(chunks), GROUP_CHUNKS)]
+                items[-1:] = [(items[-1][0] if items else (), radii)]
+            else:       # the last blocks chunk by chunk, the radii last: the workers finish together
+                items = [((chunk,), None) for chunk in chunks] + [((), radii)]
+            for part, analysis in (item for item in items if item[0] or item[1]):
+                self._sent.append((b, tuple(c for chunk in part for c in chunk), analysis[1] if analysis else ()))
+                yield self.vehicle, part, sc, models, analysis
+            if radii:
                 # the detailed chain's delay margin of P feedback per gain: this process's own work
                 self.margins.update(((g, k), detailed_margin(structure, k).delay_margin) for k in self.grid.gains)
 
-    def collect(self, results: Iterable) -> None:
+    def collect(self, results: Iterable[tuple[list, list[float]]]) -> None:
         """Take the items' results in order; build each block's rows once its items are done."""
-        for result in results:
-            b, what, keys = self._sent.popleft()
+        for metrics, radii in results:
+            b, cases, triples = self._sent.popleft()
             self._close_blocks(b)
-            if what == "radii":
-                self.radii.update(zip(keys, result))
-            else:
-                self.found[b].update(zip(keys, result))
-                if self.progress:
-                    self.progress(len(result))
+            self.radii.update(zip(triples, radii))
+            self.found[b].update(zip(cases, metrics))
+            if self.progress and metrics:
+                self.progress(len(metrics))
         self._close_blocks(len(self.blocks))
 
     def _close_blocks(self, upto: int) -> None:

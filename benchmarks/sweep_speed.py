@@ -1,6 +1,7 @@
 """Load changes per second: the sweep in one process, against baselines measured in the same run.
 
-Run: python benchmarks/sweep_speed.py [--loop-cases N] [--no-scaling]
+Run: python benchmarks/sweep_speed.py [--loop-cases N] [--no-scaling | --scaling-only] [--scaling-runs N]
+     [--vehicle FILE]
 
 Prints, each with wall time and CPU time of this process (on a machine shared with
 other work the CPU time is the steadier per-core figure; ratios are taken in the
@@ -16,7 +17,7 @@ same run):
    on the sedan's reference cases of two gears;
 4. the per-case loop the obvious way (the ECU in Python, solve_ivp between samples,
    one p_feedback case at a time) against the sweep's time per case;
-5. a 1,008-case sweep with 1 and 2 processes.
+5. a 1,504-case sweep with 1 and 2 processes, alternately, from the same state (below).
 """
 
 from __future__ import annotations
@@ -119,7 +120,13 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--loop-cases", type=int, default=2, help="solve_ivp cases for the baseline")
     parser.add_argument("--no-scaling", action="store_true", help="skip the 1 vs 2 processes comparison")
+    parser.add_argument("--scaling-runs", type=int, default=3, help="runs of each in the 1 vs 2 comparison")
+    parser.add_argument("--vehicle", help="the vehicle of the 1 vs 2 comparison (default the sedan)")
+    parser.add_argument("--scaling-only", action="store_true", help="only the 1 vs 2 processes comparison")
     args = parser.parse_args()
+    if args.scaling_only:
+        scaling(load_vehicle(args.vehicle or default_vehicle_path()), args.scaling_runs)
+        return
     first_run()
     per_case = reference_sweep(default_vehicle_path(), "sedan reference sweep")
     reference_sweep(SUV, "SUV reference sweep (lash, friction, table)")
@@ -135,15 +142,46 @@ def main() -> None:
         print(f"4. per-case loop (solve_ivp between samples): {np.mean(loop):.2f} s CPU per case; the sedan "
               f"sweep takes {1e3 * per_case:.2f} ms per case: {np.mean(loop) / per_case:.0f} x")
     if not args.no_scaling:
-        taus = [i * 0.001 for i in range(31)]
-        n = len(sweep_cases(vehicle, taus, gains=[30.0, 100.0]))
-        walls = {}
-        for jobs in (1, 2):
-            with Clock() as c:
-                sweep(vehicle, measurement_dead_times=taus, gains=[30.0, 100.0], jobs=jobs)
-            walls[jobs] = c.wall
-        print(f"5. {n}-case sweep: {walls[1]:.2f} s with 1 process, {walls[2]:.2f} s with 2: "
-              f"{walls[1] / walls[2]:.2f} x (meaningful on a quiet machine only)")
+        scaling(vehicle, args.scaling_runs)
+
+
+def clear_caches() -> None:
+    """Empty ajcli's per-process caches (the functools caches of its modules), as in a fresh `ajcli sweep`."""
+    for name, module in list(sys.modules.items()):
+        if name == "ajcli" or name.startswith("ajcli."):
+            for value in vars(module).values():
+                if callable(getattr(value, "cache_clear", None)) and hasattr(value, "cache_info"):
+                    value.cache_clear()
+
+
+def scaling(vehicle, runs: int) -> None:
+    """1 against 2 processes on a sweep of 31 dead times x 2 gains (1,504 cases in the sedan, 1,316 in the SUV),
+    each from the same state, alternately.
+
+    "fresh": every per-process cache (designs, feedforward plans, propagators) emptied before each
+    run, as in a new `ajcli sweep` process: each worker computes the designs of the gears it sees.
+    "filled": the caches kept from the runs before (the workers inherit them through fork).
+    (Before, 1 process ran once with part of the designs to compute and 2 processes once after it,
+    with every design inherited: not the same work.)
+    """
+    taus = [i * 0.001 for i in range(31)]
+    n = len(sweep_cases(vehicle, taus, gains=[30.0, 100.0]))
+    sweep(vehicle, measurement_dead_times=taus[:2], gears=[vehicle.gears[0]], jobs=1)        # the kernel loaded
+    for state in ("fresh", "filled"):
+        walls: dict[int, list[float]] = {1: [], 2: []}
+        if state == "filled":
+            sweep(vehicle, measurement_dead_times=taus, gains=[30.0, 100.0], jobs=1)          # fills them
+        for _ in range(runs):
+            for jobs in (1, 2):
+                if state == "fresh":
+                    clear_caches()
+                with Clock() as c:
+                    sweep(vehicle, measurement_dead_times=taus, gains=[30.0, 100.0], jobs=jobs)
+                walls[jobs].append(c.wall)
+        ratios = sorted(one / two for one, two in zip(walls[1], walls[2]))
+        print(f"5. {n}-case sweep, caches {state}: {min(walls[1]):.2f} s with 1 process, {min(walls[2]):.2f} s "
+              f"with 2 (best of {runs}): {min(walls[1]) / min(walls[2]):.2f} x; per run "
+              f"{', '.join(f'{r:.2f}' for r in ratios)} x (meaningful on a quiet machine only)")
 
 
 if __name__ == "__main__":

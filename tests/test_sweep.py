@@ -92,6 +92,31 @@ def test_a_sweep_hands_over_work_after_one_gears_structure_and_builds_rows_while
         for s in strategies.names()]
 
 
+def test_work_items_group_a_gears_chunks_except_at_the_end(sedan):
+    """With 2 workers: up to GROUP_CHUNKS chunks of one gear per item (a worker designs the gear's shared
+    parts once), its radii with the last; the last 2 gears chunk by chunk, then their radii alone."""
+    from ajcli import sweeps
+    from ajcli.simulation import kernel_chunks
+
+    grid = sweeps._Grid.of(sedan, [0.001 * i for i in range(20)], None, [30.0, 100.0], [1, 3, 5, 8], "matched")
+    work = sweeps._Work(sedan, grid, [sedan.scenarios[0]], None)
+    items = [(part, analysis) for _, part, _, _, analysis in work.tasks(2)]
+    gears = [{c.gear for chunk in part for c in chunk} | ({next(iter(a[0]))} if a else set()) for part, a in items]
+    assert all(len(g) == 1 for g in gears)
+    by_gear = {g: [item for item, gs in zip(items, gears) if gs == {g}] for g in (1, 3, 5, 8)}
+    for g in (1, 3):
+        assert all(1 <= len(part) <= sweeps.GROUP_CHUNKS for part, _ in by_gear[g])
+        assert [a is not None for _, a in by_gear[g]] == [False] * (len(by_gear[g]) - 1) + [True]
+    for g in (5, 8):
+        assert [len(part) for part, _ in by_gear[g]] == [1] * (len(by_gear[g]) - 1) + [0]
+        assert by_gear[g][-1][1] is not None
+    assert len(by_gear[1]) < len(kernel_chunks(work.gear_cases[1], sedan.ecu.sample_time))  # some grouped
+    simulated = [c for part, _ in items for chunk in part for c in chunk]
+    assert len(simulated) == len(set(simulated))
+    assert set(simulated) == {c for g in (1, 3, 5, 8) for c in work.gear_cases[g]} - {
+        c for twins in work.twins.values() for c in twins}
+
+
 def test_outputs(band_sweep):
     text = stability_map(band_sweep)
     assert "gear 1 K=300" in text and "|" in text
