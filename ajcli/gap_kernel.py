@@ -313,7 +313,7 @@ def ecu_terms(gap: tuple, k: int, q: np.ndarray, u_own: np.ndarray, u_ice: np.nd
     """The kernel's ECU step, lanes with a switched model (``gap``: :func:`kernel_args`): ``output[lane]``
     (C q) gains c . prediction offset, ``u_ff[lane]`` the planned EM torque, ``observer[:, lane]`` the
     observer term (:func:`add_observer`). ``q`` (states, lanes) holds [xi, window, ...] of each lane's
-    compensator; ``u_own``, ``u_ice`` (lanes, samples) its commands and the ICE torques.
+    compensator; ``u_own``, ``u_ice`` (samples, lanes) its commands and the ICE torques.
 
     Parameters
     ----------
@@ -324,7 +324,7 @@ def ecu_terms(gap: tuple, k: int, q: np.ndarray, u_own: np.ndarray, u_ice: np.nd
     q : numpy.ndarray
         (states, lanes): the controllers' states, read.
     u_own, u_ice : numpy.ndarray
-        (lanes, samples): the lanes' EM commands so far and their ICE torques.
+        (samples, lanes): the lanes' EM commands so far and their ICE torques.
     output, u_ff : numpy.ndarray
         (lanes,): updated in place on the lanes with a switched model (see above).
     observer : numpy.ndarray
@@ -339,7 +339,7 @@ def ecu_terms(gap: tuple, k: int, q: np.ndarray, u_own: np.ndarray, u_ice: np.nd
         for r in range(4):
             xi[r] = q[r, lane]
             window[r] = q[4 + r, lane]
-        _case_terms(lane, k, xi, window, u_ice[lane], u_own[lane], *gap, offset, terms, x_s, x_l, step_s)
+        _case_terms(lane, k, xi, window, u_ice[:, lane], u_own[:, lane], *gap, offset, terms, x_s, x_l, step_s)
         extra = 0.0
         for r in range(4):
             extra += c[lane, r] * offset[r]

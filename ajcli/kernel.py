@@ -14,7 +14,12 @@ no reassociation, no approximations; measured 8-10 % faster per case), so the
 results differ from numpy's in the last bits (tested to 1e-9 against the numpy loop).
 The loop works on borrowed views of its arrays (``_borrowed``: no reference
 counts; the atomic increments of numba's views and inlined helpers' array
-arguments had been 35-40 % of the SUV's time). Compiled once per install:
+arguments had been 35-40 % of the SUV's time). The traces, the command and measurement
+histories and the inputs read by sample (ICE torque, reference) are laid out (samples,
+lanes): an ECU sample reads and writes one row of every lane, where the (lanes, samples)
+layout put each lane's value in a row of its own (with 64 lanes, 64 rows 16 KB apart per
+array and sample); about 6 % less CPU per Monte Carlo task of the sedan, the same on the
+sweeps' groups. Compiled once per install:
 ``cache=True`` keeps the machine code next to this file, or in numba's user-wide cache (or ``NUMBA_CACHE_DIR``) where that is not
 writable.
 
@@ -139,6 +144,9 @@ class TappedController:
             if name == "gap":
                 continue
             arrays = [getattr(p, name) for p in parts]
+            if all(arr.shape[1:] == arrays[0].shape[1:] for arr in arrays):    # nothing to pad
+                fields[name] = np.concatenate(arrays)
+                continue
             shape = list(arrays[0].shape)
             shape[0] = int(ends[-1])
             for ax in padded.get(name, ()):
@@ -342,7 +350,7 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
     lanes, samples = g.u_ice.shape
     c = g.controller
     lash = g.lash_coupling >= 0
-    out = np.empty((7 if lash else 5, lanes, samples))
+    out = np.empty((7 if lash else 5, samples, lanes))     # samples x lanes: a sample's values of all lanes together
     x = np.array(g.x0.T, dtype=float, order="C")      # a copy: the loop integrates x and q in place
     friction = np.zeros((N_TWIST, lanes))
     energy = np.zeros((len(ENERGY_TERMS), lanes))
@@ -359,22 +367,23 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
     def plant(value, shared_ndim):
         return _plant_field(value, lanes, shared_ndim, per)
 
-    # shared: matrices (steps, 3, 15, 15) and parameters as they are; per lane: lanes innermost
+    # shared: matrices (steps, 3, 15, 15) and parameters as they are; per lane: lanes innermost; the traces and
+    # the inputs read per sample (ICE torque, reference) samples x lanes (the outputs are their transposed views)
     _loop(plant(g.propagators, 4), plant(g.step_lengths, 1), t(g.after_switch.T), t(g.record.T),
           g.n_ms.astype(np.int64), g.n_act.astype(np.int64), g.fractional_act.astype(np.bool_),
           plant(g.inertias, 1), plant(g.ratios, 1), plant(g.stiffness, 1), plant(g.damping, 1),
-          plant(g.total_ratio, 0), int(g.em_index), *_law_arrays(g.laws, lanes, per), t(g.u_ice),
+          plant(g.total_ratio, 0), int(g.em_index), *_law_arrays(g.laws, lanes, per), t(g.u_ice.T),
           plant(g.em_limit, 0),
-          t(c.gain), t(c.reference), t(c.dy), t(c.limit), t(np.transpose(c.a, (1, 2, 0))), t(c.by.T), t(c.bu.T),
+          t(c.gain), t(c.reference.T), t(c.dy), t(c.limit), t(np.transpose(c.a, (1, 2, 0))), t(c.by.T), t(c.bu.T),
           t(c.c.T), np.array(c.q0.T, dtype=float, order="C"), t(c.u_lags.T.astype(np.int64)), t(np.transpose(c.u_taps, (1, 2, 0))),
           t(c.ice_lags.T.astype(np.int64)), t(np.transpose(c.ice_taps, (1, 2, 0))),
           x, friction, out, bool(track_energy), energy,
           int(g.lash_coupling), t(times, dtype=float), t(starts.T, dtype=float), t(widths.T, dtype=float),
           events[0], events[1], count, kernel_args(c.gap, lanes, samples))
-    traces = (out[0], out[1], out[2], out[3], out[4], x.T.copy(), friction.T.copy(), energy if track_energy else None)
+    traces = (out[0].T, out[1].T, out[2].T, out[3].T, out[4].T, x.T.copy(), friction.T.copy(), energy if track_energy else None)
     if not lash:
         return GroupOutputs(*traces)
-    return GroupOutputs(*traces, out[5], out[6], events[0][0], events[0][1], events[1], count)
+    return GroupOutputs(*traces, out[5].T, out[6].T, events[0][0], events[0][1], events[1], count)
 
 
 # ------------------------------------------------------------------------------------ the laws
@@ -665,11 +674,11 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
           stiffness, damping, total_ratio, em_index, structure, law_k, law_d, size, tx, ty, hysteresis, stick, half,
           width, road, u_ice, em_limit, cgain, cref, cdy, climit, ca, cby, cbu, cc, q, u_lags, u_taps, ice_lags, ice_taps,
           x, friction, out, track_energy, energy, lash_k, times, starts, widths, events, made, count, gap):
-    lanes, samples = u_ice.shape
+    samples, lanes = u_ice.shape
     steps = mats.shape[0]
     nq = q.shape[0]
-    y_rec = np.zeros((lanes, samples))
-    u_own = np.zeros((lanes, samples))
+    y_rec = np.zeros((samples, lanes))
+    u_own = np.zeros((samples, lanes))
     y0 = np.empty(lanes)
     for lane in range(lanes):
         y0[lane] = x[N_TWIST + em_index, lane] / _lane(total_ratio[0], lane) - x[14, lane]
@@ -727,8 +736,8 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
         # lanes innermost, as in the plant's products; each sum in the order of the tapped form
         for lane in range(lanes):
             i = k - n_ms[lane] - 1
-            ym = y_rec[lane, i] if i >= 0 else y0[lane]
-            yseen_out[lane, k] = ym
+            ym = y_rec[i, lane] if i >= 0 else y0[lane]
+            yseen_out[k, lane] = ym
             y_meas[lane] = ym
             output[lane] = 0.0
         for m in range(nq):
@@ -737,11 +746,11 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
         if switched:
             ecu_terms(gap, k, q, u_own, u_ice, output, u_ff, observer)
         for lane in range(lanes):
-            u = cgain[lane] * (cref[lane, k] - (output[lane] + cdy[lane] * y_meas[lane])) + u_ff[lane]
+            u = cgain[lane] * (cref[k, lane] - (output[lane] + cdy[lane] * y_meas[lane])) + u_ff[lane]
             u = min(max(u, -climit[lane]), climit[lane])
             u_k[lane] = u
-            u_own[lane, k] = u
-            cmd_out[lane, k] = min(max(u, -_lane(em_limit[0], lane)), _lane(em_limit[0], lane))
+            u_own[k, lane] = u
+            cmd_out[k, lane] = min(max(u, -_lane(em_limit[0], lane)), _lane(em_limit[0], lane))
         for r in range(nq):
             for lane in range(lanes):
                 q_new[r, lane] = cby[r, lane] * y_meas[lane] + cbu[r, lane] * u_k[lane]
@@ -752,11 +761,11 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
                 for lane in range(lanes):
                     j = k - u_lags[tap, lane]
                     if j >= 0:
-                        q_new[r, lane] += u_taps[tap, r, lane] * u_own[lane, j]
+                        q_new[r, lane] += u_taps[tap, r, lane] * u_own[j, lane]
             for tap in range(ice_lags.shape[0]):
                 for lane in range(lanes):
                     j = max(k - ice_lags[tap, lane], 0)
-                    q_new[r, lane] += ice_taps[tap, r, lane] * u_ice[lane, j]
+                    q_new[r, lane] += ice_taps[tap, r, lane] * u_ice[j, lane]
         for r in range(nq):
             for lane in range(lanes):
                 q[r, lane] = q_new[r, lane]
@@ -764,9 +773,9 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             add_observer(gap, q, observer)
         for lane in range(lanes):
             i = k - n_act[lane] - 1
-            em_before[lane] = cmd_out[lane, i] if i >= 0 else 0.0
-            em_after[lane] = cmd_out[lane, i + 1] if i + 1 >= 0 else 0.0
-            uem_out[lane, k] = em_before[lane] if fractional_act[lane] else em_after[lane]
+            em_before[lane] = cmd_out[i, lane] if i >= 0 else 0.0
+            em_after[lane] = cmd_out[i + 1, lane] if i + 1 >= 0 else 0.0
+            uem_out[k, lane] = em_before[lane] if fractional_act[lane] else em_after[lane]
             # ------------------------------------------------------------ outputs at t_k
             delta = x[6, lane]
             rate = x[13, lane] / _lane(ratios[6], lane) - x[14, lane]
@@ -776,19 +785,19 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             else:
                 shaft = _lane(stiffness[6], lane) * delta + _lane(damping[6], lane) * rate
             acc_k = (shaft - _lane_road(x[14, lane], road, lane)) / _lane(inertias[7], lane) * _lane(road[4], lane)
-            acc[lane, k] = acc_k
-            y_out[lane, k] = x[N_TWIST + em_index, lane] / _lane(total_ratio[0], lane) - x[14, lane]
+            acc[k, lane] = acc_k
+            y_out[k, lane] = x[N_TWIST + em_index, lane] / _lane(total_ratio[0], lane) - x[14, lane]
             if lash_k >= 0:            # reversal.LashRecorder.sample
                 delta = x[lash_k, lane]
                 rate = x[N_TWIST + lash_k, lane] / _lane(ratios[lash_k], lane) - x[N_TWIST + lash_k + 1, lane]
-                out[5, lane, k] = delta
-                out[6, lane, k] = _coupling_torque(delta, rate, friction[lash_k, lane], lash_k, lane, structure,
+                out[5, k, lane] = delta
+                out[6, k, lane] = _coupling_torque(delta, rate, friction[lash_k, lane], lash_k, lane, structure,
                                                    law_k, law_d, size, tx, ty, half, width)
         if k == samples - 1:
             break
         # ---------------------------------------------------------------- the plant over [t_k, t_k+1]
         for lane in range(lanes):
-            bu_ice[lane] = u_ice[lane, k] / _lane(inertias[0], lane)
+            bu_ice[lane] = u_ice[k, lane] / _lane(inertias[0], lane)
         for j in range(steps):
             e_mat, p1, p2 = mats[j, 0], mats[j, 1], mats[j, 2]
             for lane in range(lanes):
@@ -814,8 +823,8 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
                 for r in range(4):
                     for lane in range(lanes):
                         p0[r, lane] = 0.0
-                _powers(x, u_ice[:, k], u_step, p0, 1.0, ratios, damping, em_index, law_d, half, width, road)
-                _powers(new, u_ice[:, k], u_step, p0, 1.0, ratios, damping, em_index, law_d, half, width, road)
+                _powers(x, u_ice[k], u_step, p0, 1.0, ratios, damping, em_index, law_d, half, width, road)
+                _powers(new, u_ice[k], u_step, p0, 1.0, ratios, damping, em_index, law_d, half, width, road)
             for kk in range(N_TWIST):
                 if not structure[3, kk]:
                     continue
@@ -837,7 +846,7 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
                     x[i, lane] = new[i, lane]
             for lane in range(lanes):
                 if record[j, lane]:
-                    y_rec[lane, k] = x[N_TWIST + em_index, lane] / _lane(total_ratio[0], lane) - x[14, lane]
+                    y_rec[k, lane] = x[N_TWIST + em_index, lane] / _lane(total_ratio[0], lane) - x[14, lane]
             if track_energy:
                 for r in range(4):
                     for lane in range(lanes):

@@ -3,9 +3,9 @@
 The feedforward and the controllers are designed once per gear on the nominal
 file (the nominal three-mass models and dead times); every sample perturbs only
 the plant that is simulated (ajcli.uncertainty). Each sample is its own batch
-(gears x strategies per scenario); the samples of a task are simulated together
-(simulation.simulate_plants: their cases are lanes of the same kernel calls, each
-lane with its own plant), which gives every sample the rows it has alone, bit for
+(gears x strategies per scenario); the samples of a task are simulated together, every
+scenario at once (simulation.simulate_scenarios: their cases are lanes of the same kernel
+calls, each lane with its own plant), which gives every sample the rows it has alone, bit for
 bit. So its result does not depend on how samples are grouped into tasks or where
 the tasks run: the same seed gives byte-identical files for any ``--jobs`` and any
 scheduler.
@@ -34,7 +34,7 @@ from .metrics import METRIC_NAMES
 from .pipeline import DesignResult, select_gears
 from .reduction import ThreeMassModel
 from .reversal import REVERSAL_NAMES
-from .simulation import PLANT_LANES, Case, batch_metrics, simulate_plants
+from .simulation import PLANT_LANES, Case, batch_metrics, simulate_scenarios
 from .structure import gear_structure
 from .uncertainty import DEFAULT_SEED, DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, parameters, perturbed
 from .vehicle import Scenario, Vehicle
@@ -148,8 +148,8 @@ def run_one_sample(plan: _Plan, values: dict[str, float]) -> np.ndarray:
 
 
 def run_samples(plan: _Plan, samples: list[dict[str, float]]) -> list[np.ndarray]:
-    """:func:`run_one_sample` of each of ``samples``, their plants simulated together (simulation.simulate_plants:
-    the same rows, bit for bit, as each sample alone).
+    """:func:`run_one_sample` of each of ``samples``, their plants and the plan's scenarios simulated together
+    (simulation.simulate_scenarios: the same rows, bit for bit, as each sample alone).
 
     Parameters
     ----------
@@ -166,8 +166,8 @@ def run_samples(plan: _Plan, samples: list[dict[str, float]]) -> list[np.ndarray
     cases = [[Case(c.gear, c.strategy, p.ecu.measurement_dead_time, p.ecu.actuator_dead_time, c.gain,
                    c.measurement_dead_time, c.actuator_dead_time) for c in plan.cases] for p in plants]
     rows: list[list] = [[] for _ in plants]
-    for scenario in plan.scenarios:
-        traces = simulate_plants(plants, cases, scenario, plan.models, design_vehicle=plan.vehicle)
+    every = simulate_scenarios(plants, cases, plan.scenarios, plan.models, design_vehicle=plan.vehicle)
+    for scenario, traces in zip(plan.scenarios, every):
         for out, plant, trace in zip(rows, plants, traces):
             out += [_metric_row(m) for m in batch_metrics(plant, scenario, trace)]
     return [np.array(r) for r in rows]

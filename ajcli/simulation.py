@@ -38,7 +38,7 @@ from .reversal import LashRecorder, contact_events, reversal_metrics
 from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
 __all__ = ["INITIAL_SPEED", "MAX_STEP", "CHUNK_CASES", "kernel_chunks", "Case", "Trace", "trace_metrics", "batch_metrics", "rate_limited", "simulate",
-           "simulate_plants", "PLANT_LANES",
+           "simulate_plants", "simulate_scenarios", "PLANT_LANES",
            "slowest_shuffle_period", "run_length", "window_start"]
 
 #: Vehicle speed when the load change starts (m/s).
@@ -491,27 +491,106 @@ def simulate_plants(vehicles: Sequence[Vehicle], cases: Sequence[Sequence[Case]]
     ValueError
         If ``vehicles`` and ``cases`` differ in length.
     """
+    return simulate_scenarios(vehicles, cases, [scenario], models, max_step, track_energy, compiled,
+                              design_vehicle)[0]
+
+
+def simulate_scenarios(vehicles: Sequence[Vehicle], cases: Sequence[Sequence[Case]], scenarios: Sequence[Scenario],
+                       models: dict[int, ThreeMassModel], max_step: float = MAX_STEP, track_energy: bool = False,
+                       compiled: bool | None = None, design_vehicle: Vehicle | None = None) -> list[list[Trace]]:
+    """:func:`simulate_plants` of each of ``scenarios``: ``traces[s][p]`` is bit for bit
+    ``simulate(vehicles[p], cases[p], scenarios[s], models, ...)``.
+
+    A plant's set-up that does not depend on the scenario (its chain, sub-step schedule and
+    propagators) is prepared once for all scenarios, and the kernel runs the cases of every
+    scenario and plant as lanes of the same calls where their sample grids agree (the same
+    run length) as well as their sub-step counts and law structures.
+
+    Parameters
+    ----------
+    vehicles, cases, models, max_step, track_energy, compiled, design_vehicle
+        As for :func:`simulate_plants`.
+    scenarios : sequence of Scenario
+        Every plant runs every one of them with the same cases.
+
+    Returns
+    -------
+    list of lists of Trace
+        ``traces[s][p]``: scenario s (in the order of ``scenarios``) on plant p.
+
+    Raises
+    ------
+    ValueError
+        If ``vehicles`` and ``cases`` differ in length.
+    """
     if len(vehicles) != len(cases):
         raise ValueError(f"simulate_plants: {len(vehicles)} vehicles but {len(cases)} lists of cases")
-    batches = [_Batch(v, list(c), scenario, models, max_step, compiled, design_vehicle) for v, c in zip(vehicles, cases)]
-    kernel_parts = [part for batch in batches for part in batch.kernel_parts]
+    setups: list[dict] = [{} for _ in vehicles]
+    batches = [[_Batch(v, list(c), scenario, models, max_step, compiled, design_vehicle, setup)
+                for v, c, setup in zip(vehicles, cases, setups)] for scenario in scenarios]
+    kernel_parts = [part for row in batches for batch in row for part in batch.kernel_parts]
     outputs = _run_groups([group for part in kernel_parts for group in part.groups], track_energy)
+    at = 0
     for part in kernel_parts:
-        part.trace = _compiled_trace(part, [outputs.pop(0) for _ in part.groups], track_energy)
-    return [batch.trace(track_energy) for batch in batches]
+        part.trace = _compiled_trace(part, outputs[at:at + len(part.groups)], track_energy)
+        at += len(part.groups)
+    return [[batch.trace(track_energy) for batch in row] for row in batches]
 
 
 class _Part:
     """Some cases of a batch (``rows``) on one plant, with their commands, propagators and sub-steps."""
 
-    def __init__(self, rows, plant, commands, prop, schedule, x, t):
+    def __init__(self, rows, plant, commands, prop, schedule, x, t, laws=None):
         self.rows, self.plant, self.commands, self.prop, self.schedule, self.x, self.t = \
             rows, plant, commands, prop, schedule, x, t
+        self.laws = laws               # the kernel's arrays of the plant's laws (None: made when needed)
         self.groups = []
         self.trace = None
 
     def run_python(self, track_energy: bool) -> Trace:
         return _run_python(self.plant, self.commands, self.prop, *self.schedule, self.x, self.t, track_energy)
+
+
+class _Setup:
+    """What a plant's batch needs that does not depend on the scenario: its chain (Plant), each case's
+    sub-step count, step schedule and propagators, the laws in the kernel's arrays. ``counts`` lists the
+    rows of each sub-step count where the cases need different ones (then the rest is None)."""
+
+    def __init__(self, vehicle, cases, max_step):
+        t0 = vehicle.ecu.sample_time
+        self.vehicle = vehicle
+        plant = Plant.build(vehicle, [c.gear for c in cases])
+        tau_ms = np.array([c.measurement_dead_time for c in cases])
+        tau_act = np.array([c.actuator_dead_time for c in cases])
+        counts = _sub_steps(t0, tau_ms, tau_act, plant.stick_frequencies(), max_step)
+        self.counts = None
+        if (counts != counts[0]).any():
+            self.counts = [np.nonzero(counts == count)[0] for count in np.unique(counts)]
+            return
+        steps = int(counts[0])
+        n_ms = np.array([whole_and_fraction(x, t0)[0] for x in tau_ms])
+        n_act = np.array([whole_and_fraction(x, t0)[0] for x in tau_act])
+        mu_act = np.array([whole_and_fraction(x, t0)[1] for x in tau_act])
+        h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
+        self.plant, self.prop = plant, _Propagators(plant, h)
+        self.schedule = (h, after_switch, record, n_ms, n_act, mu_act)
+        self._laws = None
+        self._parts: dict[bytes, tuple] = {}
+
+    @property
+    def laws(self):
+        """The plant's laws as the kernel's arrays (:func:`_chain_laws`), made when first asked for."""
+        if self._laws is None:
+            self._laws = _chain_laws(self.plant)
+        return self._laws
+
+    def part(self, rows: np.ndarray) -> tuple:
+        """The plant, propagators and kernel laws of the cases ``rows`` alone (a mixed batch's part)."""
+        key = rows.tobytes()
+        if key not in self._parts:
+            part = Plant.build(self.vehicle, self.plant.gears[rows])
+            self._parts[key] = (part, _Propagators(part, self.schedule[0][rows]), None)
+        return self._parts[key]
 
 
 class _Batch:
@@ -522,46 +601,42 @@ class _Batch:
     merged back in case order. (Friction behind the gearbox has a stick frequency per gear; a
     batch integrated with its stiffest gear's steps gave gear 1 of an untuned van another peak
     jerk in a design of every gear than in ``--gear 1``.)
+
+    ``setup``: the scenario-independent set-up of this vehicle's batches, keyed by their cases
+    (:func:`simulate_scenarios` shares it between the scenarios of a plant; the same arrays either way).
     """
 
-    def __init__(self, vehicle, cases, scenario, models, max_step, compiled, design_vehicle):
+    def __init__(self, vehicle, cases, scenario, models, max_step, compiled, design_vehicle, setup=None):
         t0 = vehicle.ecu.sample_time
         self.n = n = len(cases)
-        plant = Plant.build(vehicle, [c.gear for c in cases])
-        tau_ms = np.array([c.measurement_dead_time for c in cases])
-        tau_act = np.array([c.actuator_dead_time for c in cases])
-        counts = _sub_steps(t0, tau_ms, tau_act, plant.stick_frequencies(), max_step)
-        self.subs = []
-        if (counts != counts[0]).any():
-            for count in np.unique(counts):
-                rows = np.nonzero(counts == count)[0]
-                self.subs.append((rows, _Batch(vehicle, [cases[i] for i in rows], scenario, models, max_step,
-                                               compiled, design_vehicle)))
+        setup = {} if setup is None else setup
+        known = setup.get(tuple(cases))
+        if known is None:
+            known = setup[tuple(cases)] = _Setup(vehicle, cases, max_step)
+        if known.counts is not None:
+            self.subs = [(rows, _Batch(vehicle, [cases[i] for i in rows], scenario, models, max_step, compiled,
+                                       design_vehicle, setup)) for rows in known.counts]
             self.kernel_parts = [part for _, sub in self.subs for part in sub.kernel_parts]
             return
-        steps = int(counts[0])
+        self.subs = []
+        plant = known.plant
         samples = int(round(run_length(vehicle, scenario) / t0))
         t = np.arange(samples + 1) * t0
-        n_ms = np.array([whole_and_fraction(x, t0)[0] for x in tau_ms])
-        n_act = np.array([whole_and_fraction(x, t0)[0] for x in tau_act])
-        mu_act = np.array([whole_and_fraction(x, t0)[1] for x in tau_act])
-
         commands = _Commands(vehicle, cases, scenario, models, t, design_vehicle)
-        h, after_switch, record = _step_schedule(t0, tau_ms, tau_act, steps)
-        prop = _Propagators(plant, h)
         x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
         kernel = commands.kernel_rows() if compiled is not False else np.zeros(n, dtype=bool)
         if compiled and not kernel.all():
             raise ValueError("a controller of this batch has no kernel form; simulate with compiled=False or None")
-        schedule = (h, after_switch, record, n_ms, n_act, mu_act)
+        schedule = known.schedule
         self.kernel_parts, self.python_parts = [], []
         for rows, parts in ((np.nonzero(kernel)[0], self.kernel_parts), (np.nonzero(~kernel)[0], self.python_parts)):
             if rows.size == n:
-                parts.append(_Part(rows, plant, commands, prop, schedule, x, t))
+                parts.append(_Part(rows, plant, commands, known.prop, schedule, x, t,
+                                   known.laws if parts is self.kernel_parts else None))
             elif rows.size:              # a mixed batch: each part on its own plant, commands and propagators
-                part = Plant.build(vehicle, plant.gears[rows])
-                parts.append(_Part(rows, part, commands.take(rows), _Propagators(part, h[rows]),
-                                   tuple(a[rows] for a in schedule), x[rows], t))
+                part, prop, laws = known.part(rows)
+                parts.append(_Part(rows, part, commands.take(rows), prop, tuple(a[rows] for a in schedule),
+                                   x[rows], t, laws))
         for part in self.kernel_parts:
             part.groups = _kernel_groups(part)
 
@@ -736,7 +811,7 @@ def _kernel_groups(part: _Part) -> list:
     forms = commands.tapped_forms()
     lash = plant.lash_coupling
     step_starts = np.cumsum(h, axis=1) - h          # as the Python loop's LashRecorder is given them
-    laws = _chain_laws(plant)
+    laws = _chain_laws(plant) if part.laws is None else part.laws
     limit = plant.vehicle.controller.em_torque_limit or np.inf
     groups = []
     for u, schedule in enumerate(prop.schedules):
@@ -797,18 +872,22 @@ def _per_lane_group(parts: list):
                 "step_starts"}
     per_plant = {"propagators", "step_lengths", "inertias", "ratios", "stiffness", "damping", "total_ratio",
                  "em_limit"}
+    whole = [rows.size == g.u_ice.shape[0] and (rows == np.arange(rows.size)).all() for g, rows in parts]
+    sizes = [rows.size for _, rows in parts]
     fields = {}
     for name in GroupInputs.__dataclass_fields__:
         if name in per_case:
-            fields[name] = np.concatenate([getattr(g, name)[rows] for g, rows in parts])
-        elif name in per_plant:
-            fields[name] = np.concatenate([np.broadcast_to(np.asarray(getattr(g, name), dtype=float),
-                                                           (rows.size,) + np.shape(getattr(g, name)))
-                                           for g, rows in parts])
+            fields[name] = np.concatenate([getattr(g, name) if every else getattr(g, name)[rows]
+                                           for (g, rows), every in zip(parts, whole)])
+        elif name in per_plant:          # each group's value once per lane
+            fields[name] = np.repeat(np.stack([np.asarray(getattr(g, name), dtype=float) for g, _ in parts]),
+                                     sizes, axis=0)
         else:
             fields[name] = getattr(first, name)
-    fields["laws"] = ChainLaws.stack([g.laws for g, rows in parts for _ in rows])
-    fields["controller"] = TappedController.concatenate([g.controller.take(rows) for g, rows in parts])
+    laws = ChainLaws.stack([g.laws for g, _ in parts])
+    fields["laws"] = ChainLaws(**{f: np.repeat(getattr(laws, f), sizes, axis=0) for f in ChainLaws.__dataclass_fields__})
+    fields["controller"] = TappedController.concatenate([g.controller if every else g.controller.take(rows)
+                                                         for (g, rows), every in zip(parts, whole)])
     return GroupInputs(**fields)
 
 

@@ -104,7 +104,7 @@ def test_results_json_is_documented(sedan):
 #: per-module functions the Monte Carlo and lash_aware code is built on.
 DOCUMENTED = ["ajcli." + n for n in ("load_vehicle", "parse_vehicle", "default_vehicle_path", "design", "sweep",
                                      "delay_margin")] + [
-    "ajcli.simulation.simulate", "ajcli.simulation.simulate_plants", "ajcli.simulation.trace_metrics",
+    "ajcli.simulation.simulate", "ajcli.simulation.simulate_plants", "ajcli.simulation.simulate_scenarios", "ajcli.simulation.trace_metrics",
     "ajcli.simulation.batch_metrics", "ajcli.simulation.window_start", "ajcli.robust.robust",
     "ajcli.robust.run_samples", "ajcli.robust.run_one_sample", "ajcli.robust.make_plan",
     "ajcli.robust.nominal_rows", "ajcli.robust.queue", "ajcli.robust.one_sample",

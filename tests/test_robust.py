@@ -539,13 +539,13 @@ def test_lash_aware_plans_on_the_file_not_on_the_sample(suv):
 def test_every_sample_is_simulated_against_the_nominal_design(coupe, monkeypatch):
     import ajcli.robust as robust_module
     seen = []
-    real = robust_module.simulate_plants
+    real = robust_module.simulate_scenarios
 
-    def spy(vehicles, cases, scenario, models, *args, **kwargs):
+    def spy(vehicles, cases, scenarios, models, *args, **kwargs):
         seen.extend((vehicle, kwargs.get("design_vehicle")) for vehicle in vehicles)
-        return real(vehicles, cases, scenario, models, *args, **kwargs)
+        return real(vehicles, cases, scenarios, models, *args, **kwargs)
 
-    monkeypatch.setattr(robust_module, "simulate_plants", spy)
+    monkeypatch.setattr(robust_module, "simulate_scenarios", spy)
     robust(coupe, 2, jobs=1, gears=[coupe.gears[0]])
     assert seen and all(design == coupe for _, design in seen)
     assert any(vehicle != coupe for vehicle, _ in seen)             # the samples themselves differ

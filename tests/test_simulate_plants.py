@@ -16,7 +16,7 @@ import pytest
 
 from ajcli import kernel
 from ajcli.robust import make_plan, run_one_sample, run_samples
-from ajcli.simulation import Case, simulate, simulate_plants
+from ajcli.simulation import Case, simulate, simulate_plants, simulate_scenarios
 from ajcli.structure import gear_structure
 from ajcli.uncertainty import DEFAULT_UNCERTAINTY, draw, perturbed
 from ajcli.vehicle import DamperCharacteristic, load_vehicle
@@ -116,3 +116,38 @@ def test_robust_samples_run_together_give_each_sample_s_rows_alone(sedan):
     values = [draws.row(i) for i in range(4)]
     for alone, together in zip([run_one_sample(plan, v) for v in values], run_samples(plan, values)):
         assert np.array_equal(alone, together, equal_nan=True)
+
+
+def test_the_scenarios_of_samples_run_together_are_each_their_own_simulation(sedan, monkeypatch):
+    """simulate_scenarios: both scenarios of every plant in the same kernel calls (the sedan's have one run
+    length), each trace bit for bit simulate() of its plant and scenario alone."""
+    plants = samples_of(sedan, 2)
+    gears = (3, 7)
+    models = {g: gear_structure(sedan, g).three_mass for g in gears}
+    cases = [[Case(g, s, p.ecu.measurement_dead_time, p.ecu.actuator_dead_time, sedan.controller.feedback_gain,
+                   sedan.ecu.measurement_dead_time, sedan.ecu.actuator_dead_time)
+              for g in gears for s in ("p_feedback", "compensated")] for p in plants]
+    calls, run_group = [], kernel.run_group
+    monkeypatch.setattr(kernel, "run_group", lambda g, *a: calls.append(g) or run_group(g, *a))
+    together = simulate_scenarios(plants, cases, sedan.scenarios, models, track_energy=True, design_vehicle=sedan)
+    # not vacuous: a call holds lanes of both scenarios (their initial ICE torques differ)
+    assert any(g.per_lane and len({float(u) for u in g.u_ice[:, 0]}) == 2 for g in calls)
+    assert len(together) == len(sedan.scenarios)
+    for scenario, traces in zip(sedan.scenarios, together):
+        for plant, plant_cases, trace in zip(plants, cases, traces):
+            assert_identical(simulate(plant, plant_cases, scenario, models, track_energy=True,
+                                      design_vehicle=sedan), trace)
+
+
+def test_robust_rows_do_not_depend_on_the_order_or_company_of_the_samples(sedan):
+    """A task's samples in another order, or with other samples beside them, give every sample the same
+    rows bit for bit: no lane reads another lane's plant, controller or traces."""
+    plan = make_plan(sedan, gears=(1, 6))
+    draws = draw(sedan, DEFAULT_UNCERTAINTY, 6, 3)
+    values = [draws.row(i) for i in range(6)]
+    forward = run_samples(plan, values)
+    backward = run_samples(plan, values[::-1])[::-1]
+    pairs = run_samples(plan, values[4:]) + run_samples(plan, values[:4])
+    for a, b, c in zip(forward, backward, pairs[2:] + pairs[:2]):
+        assert np.array_equal(a, b, equal_nan=True) and np.array_equal(a, c, equal_nan=True)
+    assert not np.array_equal(forward[0], forward[1], equal_nan=True)       # the samples do differ
