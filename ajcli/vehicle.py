@@ -289,6 +289,7 @@ def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
     Returns
     -------
     Vehicle
+        Its ``source`` is ``source``, its ``source_text`` is ``text``.
 
     Raises
     ------
