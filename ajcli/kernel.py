@@ -19,7 +19,9 @@ histories and the inputs read by sample (ICE torque, reference) are laid out (sa
 lanes): an ECU sample reads and writes one row of every lane, where the (lanes, samples)
 layout put each lane's value in a row of its own (with 64 lanes, 64 rows 16 KB apart per
 array and sample); about 6 % less CPU per Monte Carlo task of the sedan, the same on the
-sweeps' groups. Compiled once per install:
+sweeps' groups. The traces are turned into a row per lane after the loop (``_transpose``, in
+blocks that stay in the L1 cache: numpy's copies of the transposed views cost a Monte Carlo
+task more than the transposition saved). Compiled once per install:
 ``cache=True`` keeps the machine code next to this file, or in numba's user-wide cache (or ``NUMBA_CACHE_DIR``) where that is not
 writable.
 
@@ -350,7 +352,7 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
     lanes, samples = g.u_ice.shape
     c = g.controller
     lash = g.lash_coupling >= 0
-    out = np.empty((7 if lash else 5, samples, lanes))     # samples x lanes: a sample's values of all lanes together
+    work = np.empty((7 if lash else 5, samples, lanes))    # samples x lanes: a sample's values of all lanes together
     x = np.array(g.x0.T, dtype=float, order="C")      # a copy: the loop integrates x and q in place
     friction = np.zeros((N_TWIST, lanes))
     energy = np.zeros((len(ENERGY_TERMS), lanes))
@@ -368,7 +370,7 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
         return _plant_field(value, lanes, shared_ndim, per)
 
     # shared: matrices (steps, 3, 15, 15) and parameters as they are; per lane: lanes innermost; the traces and
-    # the inputs read per sample (ICE torque, reference) samples x lanes (the outputs are their transposed views)
+    # the inputs read per sample (ICE torque, reference) samples x lanes (the traces transposed after the loop)
     _loop(plant(g.propagators, 4), plant(g.step_lengths, 1), t(g.after_switch.T), t(g.record.T),
           g.n_ms.astype(np.int64), g.n_act.astype(np.int64), g.fractional_act.astype(np.bool_),
           plant(g.inertias, 1), plant(g.ratios, 1), plant(g.stiffness, 1), plant(g.damping, 1),
@@ -377,13 +379,28 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
           t(c.gain), t(c.reference.T), t(c.dy), t(c.limit), t(np.transpose(c.a, (1, 2, 0))), t(c.by.T), t(c.bu.T),
           t(c.c.T), np.array(c.q0.T, dtype=float, order="C"), t(c.u_lags.T.astype(np.int64)), t(np.transpose(c.u_taps, (1, 2, 0))),
           t(c.ice_lags.T.astype(np.int64)), t(np.transpose(c.ice_taps, (1, 2, 0))),
-          x, friction, out, bool(track_energy), energy,
+          x, friction, work, bool(track_energy), energy,
           int(g.lash_coupling), t(times, dtype=float), t(starts.T, dtype=float), t(widths.T, dtype=float),
           events[0], events[1], count, kernel_args(c.gap, lanes, samples))
-    traces = (out[0].T, out[1].T, out[2].T, out[3].T, out[4].T, x.T.copy(), friction.T.copy(), energy if track_energy else None)
+    out = np.empty((work.shape[0], lanes, samples))       # the traces as the callers read them, a row per lane
+    _transpose(work, out)
+    traces = (out[0], out[1], out[2], out[3], out[4], x.T.copy(), friction.T.copy(), energy if track_energy else None)
     if not lash:
         return GroupOutputs(*traces)
-    return GroupOutputs(*traces, out[5].T, out[6].T, events[0][0], events[0][1], events[1], count)
+    return GroupOutputs(*traces, out[5], out[6], events[0][0], events[0][1], events[1], count)
+
+
+@njit(**_COMPILE)
+def _transpose(work: np.ndarray, out: np.ndarray) -> None:
+    """``out[i] = work[i].T`` ((n, samples, lanes) into (n, lanes, samples)), in blocks of samples that stay in
+    the L1 cache (numpy's copy of the transposed view read and wrote with strides of a row)."""
+    n, samples, lanes = work.shape
+    for i in range(n):
+        for first in range(0, samples, 64):
+            last = min(first + 64, samples)
+            for lane in range(lanes):
+                for k in range(first, last):
+                    out[i, lane, k] = work[i, k, lane]
 
 
 # ------------------------------------------------------------------------------------ the laws

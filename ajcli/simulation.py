@@ -504,7 +504,9 @@ def simulate_scenarios(vehicles: Sequence[Vehicle], cases: Sequence[Sequence[Cas
     A plant's set-up that does not depend on the scenario (its chain, sub-step schedule and
     propagators) is prepared once for all scenarios, and the kernel runs the cases of every
     scenario and plant as lanes of the same calls where their sample grids agree (the same
-    run length) as well as their sub-step counts and law structures.
+    run length) as well as their sub-step counts and law structures. With ``design_vehicle``,
+    every plan is the design vehicle's, so the plants of a scenario share its window starts
+    (:func:`window_start`, found once per gear).
 
     Parameters
     ----------
@@ -526,8 +528,12 @@ def simulate_scenarios(vehicles: Sequence[Vehicle], cases: Sequence[Sequence[Cas
     if len(vehicles) != len(cases):
         raise ValueError(f"simulate_plants: {len(vehicles)} vehicles but {len(cases)} lists of cases")
     setups: list[dict] = [{} for _ in vehicles]
-    batches = [[_Batch(v, list(c), scenario, models, max_step, compiled, design_vehicle, setup)
-                for v, c, setup in zip(vehicles, cases, setups)] for scenario in scenarios]
+    # the plants of a scenario share its window starts when their plans are all the design vehicle's
+    batches = []
+    for scenario in scenarios:
+        windows = None if design_vehicle is None else {}
+        batches.append([_Batch(v, list(c), scenario, models, max_step, compiled, design_vehicle, setup, windows)
+                        for v, c, setup in zip(vehicles, cases, setups)])
     kernel_parts = [part for row in batches for batch in row for part in batch.kernel_parts]
     outputs = _run_groups([group for part in kernel_parts for group in part.groups], track_energy)
     at = 0
@@ -603,10 +609,12 @@ class _Batch:
     jerk in a design of every gear than in ``--gear 1``.)
 
     ``setup``: the scenario-independent set-up of this vehicle's batches, keyed by their cases
-    (:func:`simulate_scenarios` shares it between the scenarios of a plant; the same arrays either way).
+    (:func:`simulate_scenarios` shares it between the scenarios of a plant; the same arrays either way);
+    ``windows``: the window starts of the scenario (:class:`_Commands`), shared by the plants of one design.
     """
 
-    def __init__(self, vehicle, cases, scenario, models, max_step, compiled, design_vehicle, setup=None):
+    def __init__(self, vehicle, cases, scenario, models, max_step, compiled, design_vehicle, setup=None,
+                 windows=None):
         t0 = vehicle.ecu.sample_time
         self.n = n = len(cases)
         setup = {} if setup is None else setup
@@ -615,14 +623,14 @@ class _Batch:
             known = setup[tuple(cases)] = _Setup(vehicle, cases, max_step)
         if known.counts is not None:
             self.subs = [(rows, _Batch(vehicle, [cases[i] for i in rows], scenario, models, max_step, compiled,
-                                       design_vehicle, setup)) for rows in known.counts]
+                                       design_vehicle, setup, windows)) for rows in known.counts]
             self.kernel_parts = [part for _, sub in self.subs for part in sub.kernel_parts]
             return
         self.subs = []
         plant = known.plant
         samples = int(round(run_length(vehicle, scenario) / t0))
         t = np.arange(samples + 1) * t0
-        commands = _Commands(vehicle, cases, scenario, models, t, design_vehicle)
+        commands = _Commands(vehicle, cases, scenario, models, t, design_vehicle, windows)
         x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
         kernel = commands.kernel_rows() if compiled is not False else np.zeros(n, dtype=bool)
         if compiled and not kernel.all():
@@ -728,14 +736,20 @@ class _Commands:
     """ICE torques and EM controllers of every case, from the strategies' registry entries."""
 
     def __init__(self, vehicle: Vehicle, cases: list[Case], scenario: Scenario,
-                 models: dict[int, ThreeMassModel], t: np.ndarray, design_vehicle: Vehicle | None = None):
+                 models: dict[int, ThreeMassModel], t: np.ndarray, design_vehicle: Vehicle | None = None,
+                 windows: dict | None = None):
+        """``windows``: the window starts already found for this scenario, models and design vehicle (each
+        depends on them, the gear and the time grid only, :func:`window_start`), filled in here."""
         context = strategies.StrategyContext(vehicle, scenario, models, t, design_vehicle)
         plans = [strategies.get(c.strategy).plan(context, c) for c in cases]
         rate, t0 = vehicle.controller.ice_torque_rate_limit, vehicle.ecu.sample_time
         self.u_ice = rate_limited(np.array([p.ice_torque for p in plans], dtype=float), rate, t0)
         self.transition_time = np.array([p.transition_time for p in plans], dtype=float)
-        windows = {g: window_start(context, g) for g in sorted({c.gear for c in cases})}
-        self.window_start = np.array([windows[c.gear] for c in cases])
+        windows = {} if windows is None else windows
+        for g in sorted({c.gear for c in cases}):
+            if (g, t.size, t0) not in windows:
+                windows[g, t.size, t0] = window_start(context, g)
+        self.window_start = np.array([windows[c.gear, t.size, t0] for c in cases])
         plans = [dataclasses.replace(p, ice_torque=u) for p, u in zip(plans, self.u_ice)]
         self.controllers = []                 # (rows, controller) per strategy with an EM controller
         for entry in strategies.strategies():

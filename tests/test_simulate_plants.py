@@ -151,3 +151,20 @@ def test_robust_rows_do_not_depend_on_the_order_or_company_of_the_samples(sedan)
     for a, b, c in zip(forward, backward, pairs[2:] + pairs[:2]):
         assert np.array_equal(a, b, equal_nan=True) and np.array_equal(a, c, equal_nan=True)
     assert not np.array_equal(forward[0], forward[1], equal_nan=True)       # the samples do differ
+
+
+def test_the_plants_of_one_design_share_their_window_starts(sedan, monkeypatch):
+    """With a design vehicle every plan is the design's: window_start runs once per scenario and gear, not per
+    plant (and the traces keep the values simulate() finds alone, test above)."""
+    import ajcli.simulation as simulation
+    plants = samples_of(sedan, 3)
+    models = {g: gear_structure(sedan, g).three_mass for g in (2, 5)}
+    cases = [[Case(g, "p_feedback", p.ecu.measurement_dead_time, p.ecu.actuator_dead_time, 30.0,
+                   sedan.ecu.measurement_dead_time, sedan.ecu.actuator_dead_time) for g in (2, 5)] for p in plants]
+    calls, window_start = [], simulation.window_start
+    monkeypatch.setattr(simulation, "window_start", lambda context, gear: calls.append(gear) or window_start(context, gear))
+    together = simulate_scenarios(plants, cases, sedan.scenarios, models, design_vehicle=sedan)
+    assert sorted(calls) == sorted([2, 5] * len(sedan.scenarios))
+    for scenario, traces in zip(sedan.scenarios, together):
+        alone = simulate(plants[-1], cases[-1], scenario, models, design_vehicle=sedan)
+        assert np.array_equal(alone.window_start, traces[-1].window_start)
