@@ -428,6 +428,10 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
             early = jobs > 1 and (bool(robust_samples) or any(len(v.scenarios) > 1 for v in vehicles))
             if early:
                 load_compiled_code()
+                # results.json's ajcli_version (importlib.metadata: about 0.01 s with the email package it
+                # imports), looked up here, where the draws' child is still at work, and not at the end,
+                # where the workers wait for this process to write the results
+                from . import __version__  # noqa: F401
         if early:
             executor.start()                              # the workers start with the collector on
         for i, (path, vehicle, target) in enumerate(zip(paths, vehicles, targets)):

@@ -492,11 +492,13 @@ def test_design_imports_without_the_collector_and_starts_its_workers_with_it(run
     seen = {}
     monkeypatch.setattr(ajcli.pipeline, "load_compiled_code", lambda: seen.setdefault("target", gc.isenabled()))
     monkeypatch.setattr(SharedPool, "start", lambda self: seen.setdefault("fork", gc.isenabled()))
-    monkeypatch.setattr(ajcli.cli, "_design_one", lambda *a, **k: seen.setdefault("design", gc.isenabled()))
+    monkeypatch.setattr(ajcli.cli, "_design_one", lambda *a, **k: seen.update(
+        design=gc.isenabled(), version="__version__" in vars(ajcli)))   # looked up at the start, not at the end
+    monkeypatch.delitem(vars(ajcli), "__version__", raising=False)
     try:
         result = run("design", SEDAN, "--jobs", 2, "--robust-samples", 2, "--format", "json", "--out", tmp_path)
     finally:
         gc.unfreeze()
     assert result.exit_code == 0, result.output
-    assert seen == {"target": False, "fork": True, "design": True}
+    assert seen == {"target": False, "fork": True, "design": True, "version": True}
     assert gc.isenabled()
