@@ -285,8 +285,11 @@ def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int,
 
 def load_compiled_code() -> None:
     """Load numba's compiler target in this process (about 0.15 s of CPU, what a process's first
-    compiled call costs): called before forking workers, they share it instead of each loading it."""
+    compiled call costs) and import the simulation's compiled kernel (its modules: about 0.03 s, the
+    numba functions they define): called before forking workers, they share both instead of each
+    loading them (each worker imported the kernel at its first load change)."""
     kick(np.zeros(1), 1.0, 0.0)
+    from . import kernel, lash_control  # noqa: F401
 
 
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,

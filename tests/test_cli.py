@@ -475,6 +475,7 @@ def test_the_design_s_process_leaves_numba_s_extras_unloaded():
     code = ("import sys\nfrom ajcli.cli import _start_up\nwith _start_up():\n    import ajcli.pipeline\n"
             "    ajcli.pipeline.load_compiled_code()\n"
             "print(sorted(m for m in ('yaml', 'cffi', 'pycparser') if m in sys.modules))\n"
+            "assert 'ajcli.kernel' in sys.modules and 'ajcli.lash_control' in sys.modules\n"   # the workers inherit them
             "import cffi, yaml\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd="/")
     assert done.stdout.strip() == "[]"
