@@ -9,13 +9,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .comfort import ComfortMetrics, comfort_metrics, kick
+from .comfort import ComfortMetrics, comfort_metrics, frequency_weighted, kick
 from .discretize import spectral_radius
 from .errors import DesignError, design_step
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
 from .executor import Executor, shared_pool
 from .jsonout import envelope
+from .margins import GainFamily
 from .export.cost import PRECISIONS, StepCost, step_cost
 from .rating import Rating, Recommendation, rate, recommend
 from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, SampledVerdict, affordable_gain, analyse_p_loop,
@@ -290,6 +291,11 @@ def load_compiled_code() -> None:
     loading them (each worker imported the kernel at its first load change)."""
     kick(np.zeros(1), 1.0, 0.0)
     from . import kernel, lash_control  # noqa: F401
+    # the crossover search's and the comfort filters' compiled functions, with the argument types of the
+    # gear analyses and the scenarios (about 0.015 s of loading that each worker would repeat)
+    GainFamily.of(np.array([[0.0, 1.0], [-1.0, -0.1]]), np.array([0.0, 1.0]), np.array([1.0, 0.0])
+                  ).crossover_frequencies(2.0)             # a resonance: complex poles, as every driveline's
+    frequency_weighted(np.arange(4) * 1e-3, np.zeros(4))
 
 
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,

@@ -169,3 +169,23 @@ def test_the_file_gain_among_the_extra_gains_is_its_own_analysis(sedan):
     scanned = gear_control(sedan, structure, (k,))
     assert scanned.by_gain[0] == scanned.p_control == analyse_p_loop(structure, k, sedan.ecu)
     assert scanned.p_control.sampled.stable_delay_intervals
+
+
+def test_load_compiled_code_loads_what_the_workers_call():
+    """pipeline.load_compiled_code (ajcli design, before it forks its workers) loads the crossover search's and
+    the comfort filters' compiled functions with the argument types a design calls them with: a design in
+    the same fresh process loads no other version of them (each worker would have loaded its own)."""
+    import subprocess
+    import sys
+
+    from references import SEDAN
+
+    code = ("import ajcli.pipeline as p\nfrom ajcli import comfort, margins\nfrom ajcli.vehicle import load_vehicle\n"
+            "p.load_compiled_code()\n"
+            "fns = (margins._log_gain_error, margins._brentq_log_gain_error, comfort._state_space_response,"
+            " comfort._first_peak)\n"
+            "before = [len(f.signatures) for f in fns]\n"
+            f"p.design(load_vehicle({str(SEDAN)!r}), gears=(3,), jobs=1)\n"
+            "print(before, [len(f.signatures) for f in fns])\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[1, 1, 1, 1] [1, 1, 1, 1]"
