@@ -17,6 +17,8 @@ import time
 
 CODE = """
 import resource, sys, time
+from ajcli.__main__ import tune_malloc
+tune_malloc()                         # as the ajcli command does
 import ajcli
 from ajcli.sweeps import sweep, sweep_cases
 v = ajcli.load_vehicle(ajcli.default_vehicle_path())

@@ -33,6 +33,10 @@ import time
 for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
+from ajcli.__main__ import tune_malloc  # noqa: E402
+
+tune_malloc()                         # and glibc malloc's thresholds, as the ajcli command sets them
+
 import numpy as np  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 

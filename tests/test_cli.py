@@ -368,6 +368,25 @@ def test_the_script_exits_with_its_status_without_the_interpreter_teardown(tmp_p
     assert done.returncode == 0 and done.stdout == "buffered handler ran\n" and not done.stderr
 
 
+def test_the_command_fixes_glibc_mallocs_thresholds_before_numpy_loads(monkeypatch):
+    """The ajcli process (and its forked workers) keep a batch's arrays in malloc's heap: ``tune_malloc`` sets
+    glibc's thresholds where there is glibc, does nothing elsewhere, and the entry calls it before numpy loads."""
+    import platform
+
+    import ajcli.__main__ as entry
+
+    glibc = sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc"
+    assert entry.tune_malloc() is glibc
+    monkeypatch.setattr(sys, "platform", "darwin")
+    assert entry.tune_malloc() is False
+    monkeypatch.undo()
+    code = ("import atexit, sys\nimport ajcli.__main__ as entry\nseen = []\n"
+            "entry.tune_malloc = lambda: seen.append('numpy' in sys.modules) or True\n"
+            "atexit.register(lambda: print('tuned', seen))\nsys.argv = ['ajcli', '--version']\nentry.main()\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.splitlines()[-1] == "tuned [False]", done.stdout + done.stderr
+
+
 def test_a_closed_stdout_ends_quietly_with_sigpipes_status():
     """`ajcli modal car.toml | head -1`: once the reader has gone, no "Error: Broken pipe" and no traceback, exit
     128 + SIGPIPE like a command SIGPIPE ended (the pipe's read end is closed before the command writes)."""
