@@ -385,6 +385,12 @@ def test_the_command_fixes_glibc_mallocs_thresholds_before_numpy_loads(monkeypat
             "atexit.register(lambda: print('tuned', seen))\nsys.argv = ['ajcli', '--version']\nentry.main()\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.splitlines()[-1] == "tuned [False]", done.stdout + done.stderr
+    # a library caller's process is not touched: importing ajcli and running a sweep never loads the entry
+    code = ("import sys, ajcli\nfrom ajcli.sweeps import sweep\n"
+            "sweep(ajcli.load_vehicle(ajcli.default_vehicle_path()), gears=[8], jobs=1)\n"
+            "print('ajcli.__main__' in sys.modules)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.strip() == "False", done.stdout + done.stderr
 
 
 def test_a_closed_stdout_ends_quietly_with_sigpipes_status():
