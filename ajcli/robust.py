@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import statistics
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -42,7 +43,7 @@ from .vehicle import Scenario, Vehicle
 __all__ = ["RobustResult", "CaseSummary", "robust", "run_one_sample", "run_samples", "wilson_interval",
            "rank_correlation", "average_ranks", "nominal_rows", "DEFAULT_STRATEGIES", "DEFAULT_SEED", "TASK_SECONDS",
            "PERCENTILES", "VALUE_METRICS", "csv_header",
-           "make_plan", "one_sample", "queue"]
+           "make_plan", "one_sample", "queue", "significant_correlation", "DRIVER_LEVEL"]
 
 DEFAULT_STRATEGIES = ("p_feedback", "compensated")
 #: A task holds enough samples to take about this long (s): Dask's overhead stays small.
@@ -54,6 +55,9 @@ GROUPED_SPEEDUP = 3.5
 PERCENTILES = (5, 50, 95)
 #: Two-sided 95 % normal quantile.
 Z95 = 1.959963984540054
+#: Family-wise level at which a parameter is named as a driver: the chance that any of the parameters is named
+#: although none has an effect (the metric independent of every parameter) is at most this.
+DRIVER_LEVEL = 0.05
 #: Metrics summarised by percentiles: every load-change metric but the stable flag, and the reversal
 #: metrics (reversal.py; null for a sample whose load change crosses no lash).
 VALUE_METRICS = tuple(m for m in METRIC_NAMES if m != "stable") + REVERSAL_NAMES
@@ -106,6 +110,34 @@ def _correlation(rx: np.ndarray | None, ry: np.ndarray | None) -> float | None:
         return None
     norm = math.sqrt(float(rx @ rx) * float(ry @ ry))
     return float(rx @ ry) / norm if norm > 0 else None
+
+
+def significant_correlation(values: int, parameters: int, level: float = DRIVER_LEVEL) -> float | None:
+    """The |rank correlation| beyond which a parameter is named as a driver.
+
+    Under independence Spearman's rho of ``values`` pairs has mean 0 and variance 1 / (values - 1)
+    exactly, and is close to normal; with Bonferroni's correction over ``parameters`` parameters the
+    chance that any of them passes by chance is at most ``level``. At 16 samples and 26 parameters
+    the threshold is 0.80, at 100 samples 0.31: the largest of 26 chance correlations at 16 samples
+    has a median of 0.56 (simulated), so naming the largest one would often name chance.
+
+    Parameters
+    ----------
+    values : int
+        Pairs the correlation is computed from (the stable samples for the oscillation).
+    parameters : int
+        Parameters tested together (every sampled one).
+    level : float
+        Family-wise significance level.
+
+    Returns
+    -------
+    float or None
+        The threshold (above 1 where nothing can be significant), None for fewer than 3 values.
+    """
+    if values < 3 or parameters < 1:
+        return None
+    return statistics.NormalDist().inv_cdf(1.0 - level / (2 * parameters)) / math.sqrt(values - 1)
 
 
 @dataclass(frozen=True)
@@ -193,16 +225,29 @@ class CaseSummary:
     percentiles: dict[str, dict[str, float] | None]
     worst: dict
     sensitivity: dict[str, dict[str, float | None]]
+    #: Per target, :func:`significant_correlation` of its number of values (None: fewer than 3).
+    significance: dict[str, float | None]
 
     @property
     def probability(self) -> float:
         return self.unstable / self.samples
 
+    def driver(self, target: str) -> tuple[str, float] | None:
+        """The parameter with the largest |rank correlation| with ``target`` (oscillation or instability), if
+        it is significant (beyond ``significance[target]``), with its correlation; else None."""
+        threshold = self.significance[target]
+        ranked = [(name, rho) for name, rho in self.sensitivity[target].items() if rho is not None]
+        if threshold is None or not ranked:
+            return None
+        name, rho = max(ranked, key=lambda item: (abs(item[1]), item[0]))
+        return (name, rho) if abs(rho) > threshold else None
+
     def to_dict(self) -> dict:
         return {"gear": self.gear, "strategy": self.strategy, "scenario": self.scenario,
                 "samples": self.samples, "unstable": self.unstable, "instability_probability": self.probability,
                 "confidence_interval_95": list(self.interval), "nominal": self.nominal,
-                "percentiles": self.percentiles, "worst": self.worst, "sensitivity": self.sensitivity}
+                "percentiles": self.percentiles, "worst": self.worst, "sensitivity": self.sensitivity,
+                "significant_correlation": self.significance}
 
 
 @dataclass(frozen=True)
@@ -552,9 +597,13 @@ def _summary(label: tuple[int, str, str], nominal: np.ndarray, rows: np.ndarray,
                                              by_oscillation) for i, p in enumerate(draws.parameters)},
         "instability": {p.name: _correlation(ranks[i], by_instability) for i, p in enumerate(draws.parameters)},
     }
+    count = len(draws.parameters)
+    significance = {"oscillation": significant_correlation(int(np.count_nonzero(finite)), count),
+                    "instability": significant_correlation(rows.shape[0], count)}
     return CaseSummary(gear, strategy, scenario, rows.shape[0], unstable, wilson_interval(unstable, rows.shape[0]),
                        _metric_dict(nominal), percentiles,
-                       {"sample": worst, **_metric_dict(rows[worst]), "parameters": draws.row(worst)}, sensitivity)
+                       {"sample": worst, **_metric_dict(rows[worst]), "parameters": draws.row(worst)}, sensitivity,
+                       significance)
 
 
 def one_sample(vehicle: Vehicle, samples: int, index: int, seed: int = DEFAULT_SEED,

@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-from .robust import VALUE_METRICS, CaseSummary, RobustResult
+from .robust import VALUE_METRICS, RobustResult, significant_correlation
 from .tables import render_table
 
-__all__ = ["summary_table", "sample_table", "top_sensitivity"]
+__all__ = ["summary_table", "sample_table"]
 
 
 def _g(value: float | None, fmt: str = ".3g") -> str:
     return "-" if value is None else f"{value:{fmt}}"
-
-
-def top_sensitivity(summary: CaseSummary, target: str) -> tuple[str, float] | None:
-    """The parameter with the largest |rank correlation| with ``target`` (oscillation or instability)."""
-    ranked = [(name, rho) for name, rho in summary.sensitivity[target].items() if rho is not None]
-    return max(ranked, key=lambda item: (abs(item[1]), item[0])) if ranked else None
 
 
 def summary_table(result: RobustResult) -> str:
@@ -29,18 +23,21 @@ def summary_table(result: RobustResult) -> str:
         impact = [_g((s.percentiles["impact_speed"] or {}).get("p95"))] if lash else []
         drivers = []
         for target in ("oscillation", "instability"):
-            top = top_sensitivity(s, target)
+            top = s.driver(target)
             drivers.append(f"{top[0]} ({top[1]:+.2f})" if top else "-")
         rows.append([str(s.gear), s.strategy, s.scenario, f"{100 * s.probability:.1f} %",
                      f"{100 * s.interval[0]:.1f}-{100 * s.interval[1]:.1f} %", _g(osc.get("p5")),
                      _g(osc.get("p50")), _g(osc.get("p95")), *impact, f"#{s.worst['sample']}", *drivers])
     d = result.draws
     truncated = d.truncated_samples
+    threshold = significant_correlation(result.samples, len(d.parameters))
+    limit = "" if threshold is None else f"|rho| > {threshold:.2f} at {result.samples} samples: "
     note = (f"{result.samples} samples, seed {result.seed}, {result.uncertainty.sampling} "
             f"{result.uncertainty.distribution}, {len(d.parameters)} parameters"
             f"{'' if result.uncertainty.from_file else ' (default uncertainty: the file has no [uncertainty])'}; "
             f"{truncated} sample{'s' * (truncated != 1)} truncated at a physical bound; "
-            "drivers: Spearman rank correlation")
+            f"drivers: the parameter with the largest Spearman rank correlation, where significant ({limit}"
+            f"5 % family-wise over the {len(d.parameters)} parameters), else -")
     return render_table(headers, rows) + "\n" + note + "\n"
 
 

@@ -197,6 +197,69 @@ def test_sensitivities_from_the_shared_ranks_equal_rank_correlation_of_the_rows(
         assert (summary.sensitivity["instability"][d.parameters[0].name] is None) == (not unstable)
 
 
+def _spearman_by_brute_force(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Spearman's rho of every column block of ``x`` (trials, n, d) with ``y`` (trials, n, 1): ranks by double
+    argsort (continuous draws, no ties), then Pearson's r of the ranks; none of ajcli's code."""
+    rx = x.argsort(axis=1).argsort(axis=1).astype(float)
+    ry = y.argsort(axis=1).argsort(axis=1).astype(float)
+    rx -= rx.mean(axis=1, keepdims=True)
+    ry -= ry.mean(axis=1, keepdims=True)
+    return (rx * ry).sum(axis=1) / np.sqrt((rx * rx).sum(axis=1) * (ry * ry).sum(axis=1))
+
+
+@pytest.mark.parametrize("values", [16, 32, 100])
+def test_a_driver_is_named_by_chance_in_at_most_5_percent_of_runs(values):
+    """Reference: brute-force Monte Carlo of the null hypothesis (26 parameters, none of which affects the
+    metric): the chance that the largest |rho| passes significant_correlation is at most DRIVER_LEVEL (plus
+    3 standard errors of the 4,000 trials), while the largest |rho| alone is far from 0: naming it, as
+    before, named a chance parameter in every run. At 100 samples the normal approximation is close, so
+    the rate is near the level (not vacuously small)."""
+    from ajcli.robust import DRIVER_LEVEL, significant_correlation
+
+    rng = np.random.default_rng(values)
+    trials, parameters = 4000, 26
+    rho = _spearman_by_brute_force(rng.random((trials, values, parameters)), rng.random((trials, values, 1)))
+    largest = np.abs(rho).max(axis=1)
+    rate = float(np.mean(largest > significant_correlation(values, parameters)))
+    assert rate <= DRIVER_LEVEL + 3 * math.sqrt(DRIVER_LEVEL * (1 - DRIVER_LEVEL) / trials)
+    assert np.median(largest) > 0.2                      # what the old table named as "the driver"
+    if values == 100:
+        assert rate > 0.025
+    assert significant_correlation(16, 26) == pytest.approx(0.8009, abs=1e-4)   # z(1 - 0.05/52) / sqrt(15)
+    assert significant_correlation(2, 26) is None
+
+
+def test_the_summary_names_a_real_driver_and_no_chance_one(coupe):
+    """A metric that depends on one parameter names it (in the summary, the table and robust.json); a metric
+    independent of every parameter names none, although one of its chance correlations is the largest."""
+    import ajcli.robust as robust_module
+    from ajcli.robust_table import summary_table
+
+    n = 32
+    d = draw(coupe, DEFAULT_UNCERTAINTY, n, 5)
+    osc = 1 + robust_module.VALUE_METRICS.index("oscillation")
+    ranks = [robust_module._centred_ranks(d.values[:, i]) for i in range(len(d.parameters))]
+    rng = np.random.default_rng(2)
+    rows = rng.random((n, 1 + len(robust_module.VALUE_METRICS)))
+    rows[:, 0] = 1.0
+    real, chance = rows.copy(), rows.copy()
+    real[:, osc] = d.values[:, 3] + 0.01 * rng.random(n)
+    real_summary = robust_module._summary((1, "p_feedback", "tip-in"), real[0], real, d, ranks)
+    chance_summary = robust_module._summary((1, "p_feedback", "tip-in"), chance[0], chance, d, ranks)
+    assert real_summary.driver("oscillation")[0] == d.parameters[3].name
+    largest = max(abs(r) for r in chance_summary.sensitivity["oscillation"].values())
+    assert 0.2 < largest < chance_summary.significance["oscillation"]
+    assert chance_summary.driver("oscillation") is None
+    assert chance_summary.driver("instability") is None          # every sample stable: no correlation at all
+    assert chance_summary.to_dict()["significant_correlation"]["oscillation"] == pytest.approx(0.5571, abs=1e-4)
+    result = robust_module.RobustResult(coupe, DEFAULT_UNCERTAINTY, d, 5, (real_summary, chance_summary))
+    table = summary_table(result).splitlines()
+    real_row, chance_row = table[2].split(), table[3].split()       # under the header and its rule
+    assert real_row[-3:-1] == [d.parameters[3].name, f"({real_summary.driver('oscillation')[1]:+.2f})"]
+    assert chance_row[-2:] == ["-", "-"]
+    assert f"|rho| > {robust_module.significant_correlation(n, len(d.parameters)):.2f} at {n} samples" in table[-1]
+
+
 def _percentiles_one_by_one(rows):
     """The summaries' percentiles as they were taken before robust._percentiles (kept as the reference):
     per metric, np.percentile of its stable, finite samples alone."""

@@ -75,7 +75,8 @@ TORNADO_BARS = 8
 
 
 def tornado(summaries: list[CaseSummary], title: str, target: str = "oscillation") -> str:
-    """Rank correlation of the most influential parameters with ``target``, one bar per strategy."""
+    """Rank correlation of the most influential parameters with ``target``, one bar per strategy; a grey band
+    where a correlation is not significant (:func:`ajcli.robust.significant_correlation`)."""
     strategies = _strategies(summaries)
     names = list(summaries[0].sensitivity[target])
     strength = {n: max(abs(s.sensitivity[target][n] or 0.0) for s in summaries) for n in names}
@@ -89,10 +90,15 @@ def tornado(summaries: list[CaseSummary], title: str, target: str = "oscillation
             ax.barh(y + (i - (len(summaries) - 1) / 2) * height, values, height * 0.9,
                     color=registry.get(s.strategy).colour, label=s.strategy)
         ax.axvline(0.0, color="black", linewidth=0.6)
+        limits = [s.significance[target] for s in summaries if s.significance[target] is not None]
+        if limits:                    # the widest band of the strategies (the fewest stable samples)
+            band = min(max(limits), 1.0)
+            ax.axvspan(-band, band, color="0.88", zorder=0, linewidth=0,
+                       label=f"chance: |ρ| ≤ {band:.2f}")
         ax.set_yticks(y, [n.replace("_", " ") for n in top])
         ax.set_xlim(-1, 1)
         ax.set_xlabel(f"Spearman rank correlation with the {target}")
         ax.set_title(title)
-        if top:
-            ax.legend(loc="lower right")
-        return _svg(fig, left=0.3, bottom=0.2 if len(top) > 3 else 0.3, top=0.88)
+        if top:                       # below the axes: inside, it hid the lowest bars
+            fig.legend(loc="lower center", ncol=len(strategies) + 1, frameon=False)
+        return _svg(fig, left=0.3, bottom=0.24 if len(top) > 3 else 0.36, top=0.88)
