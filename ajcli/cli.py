@@ -439,41 +439,24 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
                         None if draws is None else (draws, i))
 
 
-#: Optional modules numba imports, when they are installed, for what ajcli never asks of it: pyyaml
-#: (numba.core.config, to read a .numba_config.yaml in the working directory) and cffi (with its C
-#: parser: to type cffi functions in compiled code, when the compiler target loads).
-NUMBA_EXTRAS = {"yaml": ".numba_config.yaml", "cffi": None}
-
-
 @contextlib.contextmanager
 def _start_up() -> Iterator[None]:
     """A command's imports of the numerical stack and the load of numba's compiler target, with less
-    work: Python's cyclic garbage collector paused (then resumed, if it was on), and numba's optional
-    :data:`NUMBA_EXTRAS` out of its reach (then importable again as usual).
+    work: Python's cyclic garbage collector paused (then resumed, if it was on).
 
     The imports allocate some 200,000 objects that all stay alive (modules, functions, types), and
     the collector traversed them again and again while they were created: measured, importing what
     ``ajcli design`` needs took 0.53 s of CPU instead of 0.58 s without it and loading the compiler
     target 0.14 s instead of 0.18 s, both before any worker can start. Those objects are then
     frozen (``gc.freeze``: out of every later collection, as :func:`ajcli.executor.open_executor` has
-    them when it forks), with the thousand or so objects of import-time garbage among them.
-    pyyaml and cffi (both installed with ajcli: dask needs the one, weasyprint the other) cost
-    about 0.01 and 0.02 s more; numba goes without them as when they are not installed (pyyaml
-    only where no .numba_config.yaml would be read). A child forked meanwhile
+    them when it forks), with the thousand or so objects of import-time garbage among them. A child forked meanwhile
     (:class:`~ajcli.executor.Prefetch`) keeps all of this for its short life.
     """
     was_on = gc.isenabled()
-    hidden = [name for name, config in NUMBA_EXTRAS.items()
-              if name not in sys.modules and "numba" not in sys.modules and not (config and os.path.exists(config))]
     gc.disable()
-    for name in hidden:
-        sys.modules[name] = None                    # import raises ImportError, as for a missing module
     try:
         yield
     finally:
-        for name in hidden:
-            if name in sys.modules and sys.modules[name] is None:
-                del sys.modules[name]
         if was_on:
             gc.freeze()       # else its first run would traverse all of them at once, 0.04 s serial
             gc.enable()

@@ -155,28 +155,6 @@ def _as_loop(system) -> _Loop:
                  np.asarray(sys.C, float).ravel(), float(np.asarray(sys.D).ravel()[0]), float(dt))
 
 
-try:                                            # numpy's own eigenvalue routine (np.linalg.eigvals calls it)
-    from numpy.linalg import _umath_linalg
-    _EIGVALS = _umath_linalg.eigvals
-except (ImportError, AttributeError):           # pragma: no cover - another numpy layout
-    _EIGVALS = None
-
-
-def _eigvals(a: np.ndarray) -> np.ndarray:
-    """``np.linalg.eigvals(a)`` of a real square float64 matrix, as complex numbers: the same LAPACK
-    call on the same array (bit for bit the same eigenvalues, tested), without the wrapper's checks
-    and conversions, which cost about as much as the call itself at the sizes of a crossover search
-    (30 x 30 and smaller; called some 300 times per gear). A matrix with NaN or inf goes to
-    np.linalg.eigvals, which refuses it (LinAlgError), as does a failure to converge."""
-    if _EIGVALS is None or a.dtype != np.float64 or a.ndim != 2 or not np.isfinite(a).all():
-        return np.asarray(np.linalg.eigvals(a), dtype=complex)
-    with np.errstate(invalid="raise", over="ignore", divide="ignore", under="ignore"):
-        try:
-            return _EIGVALS(a, signature="d->D")
-        except FloatingPointError:              # LAPACK did not converge: as numpy reports it
-            return np.asarray(np.linalg.eigvals(a), dtype=complex)
-
-
 def _closed_loop_stable(loop: _Loop, gain: float = 1.0) -> bool:
     """Stability of ``gain * L`` closed with negative unit feedback."""
     if loop.a.size == 0:
@@ -184,7 +162,7 @@ def _closed_loop_stable(loop: _Loop, gain: float = 1.0) -> bool:
     if abs(1.0 + gain * loop.d) < 1e-14:
         return False
     acl = loop.a - gain * np.outer(loop.b, loop.c) / (1.0 + gain * loop.d)
-    eig = _eigvals(acl)
+    eig = np.linalg.eigvals(acl)
     return bool(np.max(np.abs(eig)) < 1.0) if loop.dt else bool(np.max(eig.real) < 0.0)
 
 
@@ -201,7 +179,7 @@ def _hamiltonian_candidates(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: floa
     b_phi = np.concatenate([b, -c * d])
     c_phi = np.concatenate([-d * c, -b])
     h = a_phi - np.outer(b_phi, c_phi) / dphi
-    lam = _eigvals(h)
+    lam = np.linalg.eigvals(h)
     near_axis = np.abs(lam.real) <= 1e-5 * np.maximum(np.abs(lam), 1.0)
     return np.unique(np.abs(lam[near_axis].imag))
 

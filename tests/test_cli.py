@@ -435,13 +435,21 @@ def test_an_interrupted_run_leaves_nothing_new_in_out(run, tmp_path, monkeypatch
     assert (previous / "robust.csv").read_text() == "previous\n"
 
 
-def test_start_up_pauses_the_collector_and_hides_numba_s_extras(monkeypatch):
+def test_the_design_s_process_loads_the_kernel_before_its_workers_fork():
+    """In a fresh process as the command starts: load_compiled_code imports the simulation's kernel modules,
+    so that the workers inherit them."""
+    code = ("import sys\nfrom ajcli.cli import _start_up\nwith _start_up():\n    import ajcli.pipeline\n"
+            "    ajcli.pipeline.load_compiled_code()\n"
+            "assert 'ajcli.kernel' in sys.modules and 'ajcli.lash_control' in sys.modules\n")
+    subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd="/")
+
+
+def test_start_up_pauses_the_collector(monkeypatch):
     """cli._start_up: the cyclic collector off inside, on after with what was allocated frozen (also after an
-    error), left off if it was; yaml and cffi not importable inside (unless loaded already or numba is),
-    importable after."""
+    error), left off if it was."""
     import gc
 
-    from ajcli.cli import NUMBA_EXTRAS, _start_up
+    from ajcli.cli import _start_up
 
     assert gc.isenabled()
     try:
@@ -460,50 +468,6 @@ def test_start_up_pauses_the_collector_and_hides_numba_s_extras(monkeypatch):
             gc.enable()
     finally:
         gc.unfreeze()
-    assert set(NUMBA_EXTRAS) == {"yaml", "cffi"}
-    for name in NUMBA_EXTRAS:
-        monkeypatch.delitem(sys.modules, name, raising=False)
-    monkeypatch.delitem(sys.modules, "numba", raising=False)     # as before the design's first import of numba
-    try:
-        with _start_up():
-            for name in NUMBA_EXTRAS:
-                with pytest.raises(ImportError):
-                    __import__(name)
-    finally:
-        gc.unfreeze()
-    for name in NUMBA_EXTRAS:
-        assert __import__(name).__name__ == name
-
-
-def test_numba_s_extras_stay_where_numba_would_read_a_config_file(monkeypatch, tmp_path):
-    """No .numba_config.yaml is ignored: where one would be read, pyyaml stays importable."""
-    import gc
-
-    from ajcli.cli import _start_up
-
-    (tmp_path / ".numba_config.yaml").write_text("")
-    monkeypatch.chdir(tmp_path)
-    for name in ("yaml", "cffi", "numba"):
-        monkeypatch.delitem(sys.modules, name, raising=False)
-    try:
-        with _start_up():
-            assert __import__("yaml").__name__ == "yaml"
-            with pytest.raises(ImportError):
-                __import__("cffi")
-    finally:
-        gc.unfreeze()
-
-
-def test_the_design_s_process_leaves_numba_s_extras_unloaded():
-    """In a fresh process as the command starts: numba loads its compiler target without yaml, cffi or
-    pycparser, and the design runs on it (the same results: test_robust, test_design)."""
-    code = ("import sys\nfrom ajcli.cli import _start_up\nwith _start_up():\n    import ajcli.pipeline\n"
-            "    ajcli.pipeline.load_compiled_code()\n"
-            "print(sorted(m for m in ('yaml', 'cffi', 'pycparser') if m in sys.modules))\n"
-            "assert 'ajcli.kernel' in sys.modules and 'ajcli.lash_control' in sys.modules\n"   # the workers inherit them
-            "import cffi, yaml\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd="/")
-    assert done.stdout.strip() == "[]"
 
 
 def test_design_imports_without_the_collector_and_starts_its_workers_with_it(run, monkeypatch, tmp_path):

@@ -238,50 +238,7 @@ def test_the_compiled_root_finder_raises_as_brentq():
         f.root(float("nan"), 3.0)
 
 
-# ------------------------------------------------------------------ the eigenvalues, without numpy's wrapper
-
-def _matrices_of_the_searches(path):
-    """The closed-loop matrices and Hamiltonians a bundled vehicle's crossover searches decompose."""
-    from ajcli.margins import _Loop
-    from ajcli.ploop import _detailed_loop, _three_mass_loop, default_gain_grid
-    from ajcli.vehicle import load_vehicle
-
-    vehicle = load_vehicle(path)
-    for gear in vehicle.gears:
-        structure = gear_structure(vehicle, gear)
-        for a, b, c in (_three_mass_loop(structure), _detailed_loop(structure)):
-            for k in default_gain_grid(vehicle.controller.feedback_gain)[::4]:
-                yield a - k * np.outer(b, c)
-                n = a.shape[0]
-                h = np.zeros((2 * n, 2 * n))
-                h[:n, :n], h[n:, :n], h[n:, n:] = a, -np.outer(k * c, k * c), -a.T
-                yield h - np.outer(np.concatenate([b, 0 * c]), np.concatenate([0 * c, -b]))
-
-
-@pytest.mark.parametrize("path", [SEDAN, SUV], ids=["sedan", "suv"])
-def test_eigenvalues_without_the_wrapper_are_numpy_s(path):
-    """margins._eigvals calls np.linalg.eigvals's own LAPACK routine directly: bit for bit its eigenvalues
-    (as complex numbers) on the bundled vehicles' searches, random matrices, and matrices whose
-    eigenvalues are all real (where numpy returns them as reals)."""
-    from ajcli.margins import _eigvals
-
-    rng = np.random.default_rng(7)
-    matrices = list(_matrices_of_the_searches(path)) + [rng.standard_normal((n, n)) for n in (1, 2, 5, 30)]
-    matrices += [np.diag([3.0, -1.0, 0.5]), np.triu(rng.standard_normal((6, 6))), np.zeros((3, 3))]
-    for m in matrices:
-        ours, numpys = _eigvals(m), np.linalg.eigvals(m)
-        assert ours.dtype == complex and np.array_equal(ours, numpys.astype(complex))
-        assert np.array_equal(ours.real, numpys.real) and np.array_equal(np.signbit(ours.real), np.signbit(numpys.real))
-
-
-def test_eigenvalues_without_the_wrapper_refuse_what_numpy_refuses():
-    from ajcli.margins import _eigvals
-
-    for bad in (np.array([[1.0, np.nan], [0.0, 1.0]]), np.array([[np.inf]])):
-        with pytest.raises(np.linalg.LinAlgError):
-            _eigvals(bad)
-    assert np.array_equal(_eigvals(np.eye(2, dtype=np.float32)), np.linalg.eigvals(np.eye(2, dtype=np.float32)))
-
+# ------------------------------------------------------------------ the delay margin's shortcut
 
 @pytest.mark.parametrize("path", [SEDAN, SUV], ids=["sedan", "suv"])
 def test_gain_family_delay_margin_is_the_smallest_delay_of_its_crossovers(path):
