@@ -389,7 +389,9 @@ def test_the_command_fixes_glibc_mallocs_thresholds_before_numpy_loads(monkeypat
     code = ("import sys, ajcli\nfrom ajcli.sweeps import sweep\n"
             "sweep(ajcli.load_vehicle(ajcli.default_vehicle_path()), gears=[8], jobs=1)\n"
             "print('ajcli.__main__' in sys.modules)\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    # from "/": the installed package (in a checkout's root, ``import ajcli`` finds the sources, which do not hold
+    # the bundled vehicles where a non-editable install puts them)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
     assert done.returncode == 0 and done.stdout.strip() == "False", done.stdout + done.stderr
 
 
