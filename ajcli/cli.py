@@ -308,7 +308,8 @@ def margin(file: str | None, gains: list[float] | None, safety: float, fmt: str,
 
     vehicle = _vehicle(file)
     _check_swept(vehicle, None, None, gains)
-    results = [gear_control(vehicle, gear_structure(vehicle, g), gains or (), safety)
+    gains = list(dict.fromkeys(gains or ()))         # a gain listed twice is analysed (and shown) once
+    results = [gear_control(vehicle, gear_structure(vehicle, g), gains, safety)
                for g in select_gears(vehicle, gears)]
     if fmt == "json":
         click.echo(dumps(envelope(vehicle, ecu=ecu_header(vehicle), gears=[r.to_dict() for r in results])))
@@ -327,7 +328,8 @@ def _margin_table(results: list[GearControl], with_gains: bool) -> str:
                "sampled at dead time", "stable total dead times ms", "K affordable"]
     rows = []
     for r in results:
-        for p in (r.p_control, *r.by_gain):
+        # the file's K is the first row; listed again in --gain it is not repeated (json keeps it in by_gain)
+        for p in (r.p_control, *(q for q in r.by_gain if q.gain != r.p_control.gain)):
             intervals = ", ".join(f"{1e3 * lo:.1f}-{1e3 * hi:.1f}" for lo, hi in p.sampled.stable_delay_intervals)
             rows.append([str(r.structure.gear), f"{p.gain:.4g}", _ms(p.three_mass.delay_margin),
                          f"{p.three_mass.frequency:.1f}", _ms(p.detailed.delay_margin),
@@ -629,9 +631,10 @@ def sweep_command(file: str, measurement_dead_times: list[float] | None, actuato
 @_domain_errors
 def export_command(file: str, gears: tuple[int, ...], out_dir: str, formats: tuple[str, ...], precision: str,
                    prefix: str) -> None:
-    """The designed controller of every gear, ready for an ECU: C99 code, JSON and MAT data.
+    """The compensated controller of every gear, ready for an ECU: C99 code, JSON and MAT data.
 
-    Per gear: the discretised observer, the input histories with their weights
+    The controller of the compensated strategy (lash_aware's reversal plan and
+    switched observer are not exported). Per gear: the discretised observer, the input histories with their weights
     (fractional dead times included), the predictor's window terms, the P gain,
     the EM torque limit, and per scenario the ICE plan and reference sampled at
     the ECU rate. Prints what a step costs on the target. Same input, same bytes.

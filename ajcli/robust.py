@@ -37,6 +37,7 @@ from .reduction import ThreeMassModel
 from .reversal import REVERSAL_NAMES
 from .simulation import PLANT_LANES, Case, batch_metrics, simulate_scenarios
 from .structure import gear_structure
+from .tables import csv_cell
 from .uncertainty import DEFAULT_SEED, DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, parameters, perturbed
 from .vehicle import Scenario, Vehicle
 
@@ -285,16 +286,16 @@ def csv_header(draws: Draws) -> list[str]:
     return ["sample", "gear", "strategy", "scenario", "stable"] + list(VALUE_METRICS) + [p.name for p in draws.parameters]
 
 
-def _csv_value(value: float) -> str:
-    return "" if math.isnan(value) else repr(float(value))
+#: The value metrics that are not real numbers (the metrics array holds every metric as a float).
+_CSV_TYPES = {"settled": bool, "lash_crossings": int}
 
 
 def _csv_lines(index: int, metrics: np.ndarray, labels: list[tuple[int, str, str]], params: list[str]) -> str:
+    types = [_CSV_TYPES.get(name, float) for name in VALUE_METRICS]
     out = []
     for (gear, strategy, scenario), row in zip(labels, metrics):
-        stable = "true" if row[0] else "false"
-        out.append(",".join([str(index), str(gear), strategy, scenario, stable]
-                            + [_csv_value(v) for v in row[1:]] + params))
+        cells = ["" if math.isnan(v) else csv_cell(kind(v)) for kind, v in zip(types, row[1:])]
+        out.append(",".join([str(index), str(gear), strategy, scenario, csv_cell(bool(row[0]))] + cells + params))
     return "\n".join(out) + "\n"
 
 

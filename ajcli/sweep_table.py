@@ -7,6 +7,7 @@ import io
 import math
 
 from .sweeps import COLUMNS, SweepResult
+from .tables import csv_cell
 
 __all__ = ["stability_map", "to_csv"]
 
@@ -56,10 +57,10 @@ def stability_map(result: SweepResult) -> str:
 
 
 def to_csv(result: SweepResult) -> str:
-    """A header and one line per row; empty cells for null values."""
+    """A header and one line per row; empty cells for null values, booleans ``true``/``false``."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(COLUMNS)
     for r in result.rows:
-        writer.writerow(["" if getattr(r, c) is None else getattr(r, c) for c in COLUMNS])
+        writer.writerow([csv_cell(getattr(r, c)) for c in COLUMNS])
     return buffer.getvalue()

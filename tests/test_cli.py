@@ -118,6 +118,15 @@ def test_margin_table(run):
     assert len(rows) == 2 and "stable" in rows[0]
 
 
+def test_margin_table_shows_each_gain_once(run):
+    # the file's K (30) listed in --gain, and a gain listed twice: one row each, K affordable on the file's row only
+    result = run("margin", SEDAN, "--gear", "1", "--gain", "100,30,100")
+    assert result.exit_code == 0, result.output
+    rows = [l.split() for l in result.output.splitlines() if l.strip()[:1].isdigit()]
+    assert [r[1] for r in rows] == ["30", "100"]
+    assert rows[0][-1] == "187.9" and rows[1][-1] != "187.9"
+
+
 def test_margin_json_with_gains(run):
     result = run("margin", SUV, "--gear", "5", "--gain", "60,600", "--format", "json")
     assert result.exit_code == 0, result.output

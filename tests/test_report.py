@@ -217,6 +217,19 @@ def suv_view(suv_result):
     return view.design_view(suv_result, jobs=1)
 
 
+def test_the_lash_panel_names_the_lash_it_shows(suv_view):
+    """With two lashes the panel showed "the lash's coupling" without saying which; it is the widest."""
+    titles = [re.findall(r"<text\b[^>]*>([^<]*)</text>", str(g["lash_figure"])) for g in suv_view["gears"]
+              if g["lash_figure"]]
+    assert titles and all(any(t.endswith(": drive shaft lash (0.0300 rad)") for t in ts) for ts in titles)
+    text = SUV.read_text()
+    two = parse_vehicle(edited(text, "[couplings.gearbox]", "[couplings.gearbox]\nbacklash = 0.03"), "two.toml")
+    wider = parse_vehicle(edited(text, "[couplings.gearbox]", "[couplings.gearbox]\nbacklash = 0.05"), "w.toml")
+    assert view.lash_label(two) == "gearbox lash (0.0300 rad), the widest of 2"     # the first of equals
+    assert view.lash_label(wider) == "gearbox lash (0.0500 rad), the widest of 2"
+    assert two.coupling("gearbox").backlash == 0.03
+
+
 def test_bode_covers_every_margin_setting_crossover(result, suv_result):
     # the sedan's 10 K and 20 K loops cross over at several hundred Hz, far above the old 200 Hz axis end
     highest = 0.0
@@ -327,7 +340,7 @@ def test_log_axes_label_1_2_5():
 def test_one_notation_in_the_report(html):
     text = re.sub(r"<svg.*?</svg>", "", html, flags=re.S)
     text = text[:text.index("The vehicle file as read")]           # the user's own file may say anything
-    for ascii_form in ("zeta", "m/s^3", "m/s^2", "rad/s^2", "omega", "tau_"):
+    for ascii_form in ("zeta", "m/s^3", "m/s^2", "m/s^1.75", "rad/s^2", "omega", "tau_"):
         assert ascii_form not in text, ascii_form
 
 

@@ -404,6 +404,24 @@ def test_same_results_for_any_jobs_and_a_local_cluster(coupe, local_files):
     assert json.loads(summary)["samples"] == 6
 
 
+def test_robust_csv_spells_booleans_and_counts_as_sweep_csv(local_files):
+    """settled and lash_crossings, floats in the metrics array, are written as true/false and integers."""
+    from ajcli.robust import VALUE_METRICS, _csv_lines
+    row = np.full(1 + len(VALUE_METRICS), np.nan)
+    row[0] = 1.0
+    row[1 + VALUE_METRICS.index("settled")] = 0.0
+    row[1 + VALUE_METRICS.index("lash_crossings")] = 2.0
+    row[1 + VALUE_METRICS.index("oscillation")] = 0.25
+    cells = _csv_lines(7, row[None, :], [(3, "compensated", "tip-in")], ["0.5"]).rstrip("\n").split(",")
+    named = dict(zip(["sample", "gear", "strategy", "scenario", "stable", *VALUE_METRICS, "p"], cells))
+    assert (named["stable"], named["settled"], named["lash_crossings"], named["oscillation"]) == (
+        "true", "false", "2", "0.25")
+    assert named["overshoot"] == "" and named["p"] == "0.5"
+    lines = local_files[1].splitlines()
+    header = lines[0].split(",")
+    assert {dict(zip(header, line.split(",")))["settled"] for line in lines[1:]} <= {"true", "false"}
+
+
 @pytest.mark.parametrize("name, gears", [("sedan", [1, 8]), ("suv", [1, 7])])
 def test_a_design_s_load_changes_are_the_nominal_sample_bit_for_bit(request, name, gears):
     """What lets ``ajcli design`` skip the robustness section's nominal run: the design's batch
@@ -656,3 +674,35 @@ def test_the_oscillation_plot_labels_its_log_axis_in_plain_numbers(coupe):
     assert "oscillation of y (rad/s)" in labels
     assert not [t for t in labels if "$" in t or "^{" in t or "mathdefault" in t], labels
     assert any(re.fullmatch(r"[0-9.e-]+", t) for t in labels)
+
+
+def test_the_tornado_s_legend_and_title_sit_next_to_its_axes(coupe, monkeypatch):
+    """The legend sat 0.7 inch below the axis label of a two-strategy tornado (its margins were fractions of a
+    figure that grows with the bars): a blank band in the report. Now at most 0.2 inch, for one or two
+    strategies, and the title as close to the top."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from ajcli.report import robust_plots
+
+    figures = []
+    real = robust_plots._svg
+
+    def keep(fig, **kwargs):
+        figures.append(fig)
+        return real(fig, **kwargs)
+
+    monkeypatch.setattr(robust_plots, "_svg", keep)
+    result = robust(coupe, 3, gears=[1], jobs=1)
+    first = [s for s in result.summaries if s.scenario == result.summaries[0].scenario]
+    assert len(first) == 2
+    for summaries in (first[:1], first):
+        robust_plots.tornado(summaries, "Gear 1: sensitivity")
+        fig = figures[-1]
+        FigureCanvasAgg(fig)
+        fig.draw_without_rendering()
+        renderer, dpi = fig.canvas.get_renderer(), fig.dpi
+        ax = fig.axes[0]
+        label, legend = ax.xaxis.label.get_window_extent(renderer), fig.legends[0].get_window_extent(renderer)
+        title = ax.title.get_window_extent(renderer)
+        assert 0.0 < (label.y0 - legend.y1) / dpi < 0.2 and legend.y0 >= 0.0
+        assert 0.0 < fig.get_figheight() - title.y1 / dpi < 0.2

@@ -122,6 +122,10 @@ def test_outputs(band_sweep):
     assert "gear 1 K=300" in text and "|" in text
     lines = to_csv(band_sweep).splitlines()
     assert lines[0] == ",".join(COLUMNS) and len(lines) == 1 + len(band_sweep.rows)
+    # booleans as in sweep.json and robust.csv (true/false, not Python's True/False), empty for null
+    cells = [dict(zip(COLUMNS, line.split(","))) for line in lines[1:]]
+    assert {c["stable"] for c in cells} == {"true", "false"} and {c["settled"] for c in cells} <= {"true", "false"}
+    assert {c["analysis_stable"] for c in cells} == {"true", "false", ""}
     data = band_sweep.to_dict()
     assert data["format"] == 1 and len(data["rows"]) == len(band_sweep.rows)
 
@@ -287,3 +291,12 @@ def test_lash_aware_takes_no_twin_where_a_chunk_pads_its_strategies_differently(
     assert any(calls)                                          # twins were taken in some chunks
     monkeypatch.setattr(lash_control, "compensated_twins", lambda *a: {})
     assert sweep(suv, **args).rows == shared.rows
+
+
+def test_csv_cells_are_spelled_as_in_json():
+    import numpy as np
+    from ajcli.tables import csv_cell
+    assert [csv_cell(v) for v in (True, np.bool_(False), None, float("nan"), np.float64("nan"))] == [
+        "true", "false", "", "", ""]
+    assert [csv_cell(v) for v in (3, np.int64(2), 0.1 + 0.2, np.float64(1.5), 2.0, "tip-in")] == [
+        "3", "2", "0.30000000000000004", "1.5", "2.0", "tip-in"]

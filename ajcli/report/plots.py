@@ -333,12 +333,12 @@ def crosses_lash(panel: LoadChangePanel, gear: int) -> bool:
                                               for i, c in enumerate(panel.cases) if c.gear == gear)
 
 
-def lash_panel(panels: Sequence[LoadChangePanel], gear: int) -> str:
+def lash_panel(panels: Sequence[LoadChangePanel], gear: int, lash: str = "the lash's coupling") -> str:
     """The lash's coupling through each scenario that crosses it: torque, and twist with the gap as a band.
 
     One column per scenario in ``panels`` (each with lash); triangles mark the instants
     contact is made. Time: the panel's window; the scale: the controlled strategies (the
-    uncontrolled baseline may be clipped).
+    uncontrolled baseline may be clipped). ``lash`` names the lash in each title.
     """
     with matplotlib.rc_context(_RC):
         fig, axes = _subplots(2, len(panels), figsize=(6.9, 3.6), squeeze=False, sharex="col")
@@ -366,7 +366,7 @@ def lash_panel(panels: Sequence[LoadChangePanel], gear: int) -> str:
                 twist_ax.plot(made, flank, linestyle="none", marker="v", markersize=4, color=registry.get(name).colour)
             torque_ax.set_xlim(lo_t, hi_t)
             torque_ax.axhline(0.0, color="black", linewidth=0.6)
-            torque_ax.set_title(f"{panel.name}, gear {gear}: the lash's coupling")
+            torque_ax.set_title(f"{panel.name}, gear {gear}: {lash}")
             torque_ax.tick_params(labelbottom=False)
             twist_ax.set_xlabel("time (s); ▼ contact made, gap shaded", fontsize=7)
             if col == 0:

@@ -72,6 +72,9 @@ def oscillation_ranges(summaries: list[CaseSummary], title: str) -> str:
 
 #: Parameters shown in a tornado.
 TORNADO_BARS = 8
+#: A tornado's margins (inches): below the axes the tick labels, the axis label and the legend (or no legend),
+#: above them the title.
+TORNADO_BOTTOM, TORNADO_BOTTOM_BARE, TORNADO_TOP = 0.7, 0.45, 0.3
 
 
 def tornado(summaries: list[CaseSummary], title: str, target: str = "oscillation") -> str:
@@ -101,4 +104,7 @@ def tornado(summaries: list[CaseSummary], title: str, target: str = "oscillation
         ax.set_title(title)
         if top:                       # below the axes: inside, it hid the lowest bars
             fig.legend(loc="lower center", ncol=len(strategies) + 1, frameon=False)
-        return _svg(fig, left=0.3, bottom=0.24 if len(top) > 3 else 0.36, top=0.88)
+        # margins in inches, not fractions: the figure grows with the bars, the title, tick labels and legend do not
+        height = fig.get_figheight()
+        return _svg(fig, left=0.3, bottom=(TORNADO_BOTTOM if top else TORNADO_BOTTOM_BARE) / height,
+                    top=1.0 - TORNADO_TOP / height)

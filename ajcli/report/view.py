@@ -90,7 +90,7 @@ def _report_date() -> str:
 
 
 #: ASCII notation in texts from elsewhere (docstrings, definitions) and its Unicode form in reports.
-_UNICODE = (("m/s^3", "m/s³"), ("m/s^2", "m/s²"), ("omega_em", "ω_EM"), ("omega_wheel", "ω_wheel"),
+_UNICODE = (("m/s^1.75", "m/s¹·⁷⁵"), ("m/s^3", "m/s³"), ("m/s^2", "m/s²"), ("omega_em", "ω_EM"), ("omega_wheel", "ω_wheel"),
             ("omega", "ω"), ("zeta", "ζ"), ("tau_ms", "τ_ms"), ("tau_act", "τ_act"), ("kg m^2", "kg m²"))
 
 
@@ -224,7 +224,7 @@ def settling_text(m: LoadChangeMetrics, observed: float) -> str:
 
 _LOAD_HEADERS = ["scenario", "strategy", "rating", "overshoot (%)", "settling time (s)", "response time (s)",
                  "oscillation (rad/s)", "peak jerk (m/s³)", f"peak jerk, {JERK_LOWPASS_HZ:g} Hz low-pass (m/s³)",
-                 "kick (m/s²)", "delay (s)", "a_w (m/s²)", "MTVV (m/s²)", "VDV (m/s^1.75)", "residual MTVV (m/s²)"]
+                 "kick (m/s²)", "delay (s)", "a_w (m/s²)", "MTVV (m/s²)", "VDV (m/s¹·⁷⁵)", "residual MTVV (m/s²)"]
 
 
 def _load_table(gear: GearDesign, observed: dict[str, float]) -> dict:
@@ -359,13 +359,21 @@ def _gear_view(result: DesignResult, gear: GearDesign) -> dict:
             "margin": Markup(plots.margin_over_gain(gear, total, k_file)),
             "load_table": _load_table(gear, observed), "notes": notes,
             "load_figure": Markup(plots.load_changes(panels, s.gear)),
-            "lash_figure": _lash_figure(panels, s.gear)}
+            "lash_figure": _lash_figure(panels, s.gear, v)}
 
 
-def _lash_figure(panels: list, gear: int) -> Markup | None:
+def _lash_figure(panels: list, gear: int, vehicle: Vehicle) -> Markup | None:
     """The lash panel of the scenarios that cross the lash in ``gear`` (None if none does)."""
     crossing = [p for p in panels if plots.crosses_lash(p, gear)]
-    return Markup(plots.lash_panel(crossing, gear)) if crossing else None
+    return Markup(plots.lash_panel(crossing, gear, lash_label(vehicle))) if crossing else None
+
+
+def lash_label(vehicle: Vehicle) -> str:
+    """Which lash the lash panel shows: the widest (the first of equals, as ``Plant.lash_coupling``), by name."""
+    lashes = [c for c in vehicle.couplings if c.backlash > 0]
+    shown = max(lashes, key=lambda c: c.backlash)
+    label = f"{shown.name.replace('_', ' ')} lash ({_num(shown.backlash, 'rad')})"
+    return label if len(lashes) == 1 else f"{label}, the widest of {len(lashes)}"
 
 
 def _recommendation_text(rec) -> str:
