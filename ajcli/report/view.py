@@ -27,7 +27,7 @@ from ..vehicle import Vehicle
 from . import plots
 
 __all__ = ["design_view", "sweep_view", "load_change_window", "stable_intervals_text", "unicode_notation",
-           "METHOD", "settling_text"]
+           "METHOD", "settling_text", "lash_label"]
 
 METHOD = (
     "The detailed driveline has eight inertias (ICE, separation clutch, EM, gear clutch, input "
