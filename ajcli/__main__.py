@@ -15,16 +15,13 @@ __all__ = ["main", "tune_malloc"]
 
 def main() -> None:
     """Run the ``ajcli`` command line with one BLAS thread per process."""
-    from . import interrupts
+    from . import blas_threads, interrupts
 
     interrupts.install()
     try:                                        # everything up to run() is covered: a signal is one line
-        # numpy's BLAS reads these once, when it loads. The matrices here are small (15 x 15) and the
-        # work is spread over processes instead; measured on the 2-core machine, two BLAS threads in
-        # each of 2 processes made the reference sweep take 6-10 s instead of 1.5-2.2 s. Worker
-        # processes of a library user get the same limit at their start (executor.py).
-        for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(variable, "1")
+        # one BLAS thread (numpy's BLAS reads its variables once, when it loads); forked workers inherit
+        # it and skip their own limit (executor.py)
+        blas_threads.limit_before_numpy()
         tune_malloc()
         from .cli import run
     except KeyboardInterrupt as err:            # while click loads

@@ -577,11 +577,14 @@ def sweep_command(file: str, measurement_dead_times: list[float] | None, actuato
       ajcli sweep vehicles/p2-sedan-8at.toml --tau-ms 0:100:5 --format json
       ajcli sweep vehicles/p2-suv-7at-lash.toml --tau-ms 10 --tau-act 0:40:4 --mode fixed
     """
-    from .jsonout import dumps
-    from .pipeline import select_gears
-    from .sweep_table import stability_map, to_csv
-    from . import strategies
-    from .sweeps import scenarios_to_sweep, sweep as run_sweep, sweep_cases
+    with _start_up():
+        from .jsonout import dumps
+        from .pipeline import load_compiled_code, select_gears
+        from .sweep_table import stability_map, to_csv
+        from . import strategies
+        from .sweeps import scenarios_to_sweep, sweep as run_sweep, sweep_cases
+
+        load_compiled_code()          # numba's compiler target: here with the collector paused, as design has it
 
     vehicle = load_vehicle(file)
     chosen = select_gears(vehicle, gears)

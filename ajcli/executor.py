@@ -43,6 +43,7 @@ from concurrent.futures import Executor as _FuturesExecutor
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
 
+from . import blas_threads
 from .errors import AjcliError
 from .interrupts import deferred, worker_init
 
@@ -317,11 +318,16 @@ def _worker_start(parent: int | None = None) -> None:
     The matrices are small and the processes already use every core: measured on the 2-core
     machine, two BLAS threads in each of 2 processes made the reference sweep take 6-10 s
     instead of 1.5-2.2 s. (Dask's workers start with one BLAS thread by their own default.)
+    Forked from a process whose BLAS loaded single-threaded (the ``ajcli`` command,
+    :func:`ajcli.blas_threads.limit_before_numpy`), a worker has one thread already and skips
+    threadpoolctl (its import and its scan of the loaded libraries: about 11 ms of CPU per worker,
+    before its first task).
     """
     worker_init(parent)
-    from threadpoolctl import threadpool_limits
+    if not blas_threads.single_threaded():
+        from threadpoolctl import threadpool_limits
 
-    threadpool_limits(limits=1)
+        threadpool_limits(limits=1)
 
 
 class SharedPool(Executor):

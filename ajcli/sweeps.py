@@ -15,16 +15,16 @@ from __future__ import annotations
 import collections
 import itertools
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from .errors import DesignError
-from .executor import open_executor
+from .executor import default_jobs, open_executor
 from .jsonout import envelope
 from .metrics import METRIC_NAMES, LoadChangeMetrics
 from .reversal import REVERSAL_NAMES
-from .pipeline import select_gears
+from .pipeline import load_compiled_code, select_gears
 from .discretize import SampledPLoop
 from .ploop import detailed_margin, sampled_loop
 from . import strategies
@@ -71,7 +71,11 @@ class SweepRow:
     gap_time: float | None = None
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The row's fields by name (all scalars: the same dict as ``dataclasses.asdict``, 20 x faster)."""
+        return {name: getattr(self, name) for name in _ROW_FIELDS}
+
+
+_ROW_FIELDS = tuple(f.name for f in fields(SweepRow))
 
 
 @dataclass(frozen=True)
@@ -204,10 +208,15 @@ def sweep(vehicle: Vehicle, measurement_dead_times: Iterable[float] | None = Non
     SweepResult
     """
     grid = _Grid.of(vehicle, measurement_dead_times, actuator_dead_times, gains, gears, mode)
-    work = _Work(vehicle, grid, scenarios_to_sweep(vehicle, scenario), progress)
-    # The processes start first (they need nothing of this sweep but its tasks); the gear structures,
-    # twins, margins and rows are computed here while the workers have tasks queued.
+    scenarios = scenarios_to_sweep(vehicle, scenario)
+    if not scheduler and (jobs or default_jobs()) > 1:
+        # numba's compiler target and the compiled functions, loaded once here and shared by the forked
+        # workers, instead of by each of them at its first task (0.2 s of CPU; nothing where already loaded)
+        load_compiled_code()
+    # The processes start first (they need nothing of this sweep but its tasks); the work items, gear
+    # structures, twins, margins and rows are computed here while the workers have tasks queued.
     with open_executor(jobs, scheduler) as executor:
+        work = _Work(vehicle, grid, scenarios, progress)
         work.collect(executor.map(_gear_item, work.tasks(executor.workers)))
     return SweepResult(vehicle, mode, ", ".join(sc.name for sc in work.scenarios), work.rows())
 

@@ -29,9 +29,11 @@ import sys
 import tempfile
 import time
 
-# one BLAS thread, as the ajcli command sets it (ajcli/__main__.py): the matrices are small
-for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_variable, "1")
+# one BLAS thread, as the ajcli command sets it (ajcli/__main__.py): the matrices are small; and so, as in
+# the command, the forked workers skip their own limit
+from ajcli.blas_threads import limit_before_numpy  # noqa: E402
+
+limit_before_numpy()
 
 from ajcli.__main__ import tune_malloc  # noqa: E402
 

@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 
@@ -402,6 +403,20 @@ def test_the_command_fixes_glibc_mallocs_thresholds_before_numpy_loads(monkeypat
     # the bundled vehicles where a non-editable install puts them)
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
     assert done.returncode == 0 and done.stdout.strip() == "False", done.stdout + done.stderr
+
+
+def test_the_command_sets_one_blas_thread_before_numpy_loads_and_knows_it():
+    """``ajcli`` sets the BLAS variables to 1 before numpy loads (its forked workers then skip threadpoolctl,
+    ``ajcli.blas_threads``); a variable the caller set otherwise is kept, and then the workers limit themselves."""
+    from ajcli import blas_threads
+
+    code = ("import atexit, os, sys\nimport ajcli.__main__ as entry\nfrom ajcli import blas_threads\n"
+            "atexit.register(lambda: print('single', blas_threads.single_threaded(), os.environ['OMP_NUM_THREADS']))\n"
+            "sys.argv = ['ajcli', '--version']\nentry.main()\n")
+    env = {k: v for k, v in os.environ.items() if k not in blas_threads.VARIABLES}
+    for extra, expected in (({}, "single True 1"), ({"OMP_NUM_THREADS": "2"}, "single False 2")):
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**env, **extra})
+        assert done.returncode == 0 and done.stdout.splitlines()[-1] == expected, done.stdout + done.stderr
 
 
 def test_a_closed_stdout_ends_quietly_with_sigpipes_status():

@@ -248,3 +248,52 @@ def test_terminate_stops_workers_in_the_middle_of_a_task():
     while any(p.is_alive() for p in processes) and time.monotonic() - started < 10:
         time.sleep(0.05)
     assert not any(p.is_alive() for p in processes)
+
+
+
+def _blas_threads(_: int) -> int:
+    """The largest thread count of the BLAS and OpenMP libraries loaded in this (worker) process."""
+    from threadpoolctl import threadpool_info
+
+    return max([info["num_threads"] for info in threadpool_info()] or [1])
+
+
+_LIMITED = "AJCLI_TEST_THREADPOOL_LIMITED"
+
+
+def _record_limit(**_) -> None:
+    os.environ[_LIMITED] = "1"
+
+
+def _limited_in_worker(_: int) -> bool:
+    return os.environ.get(_LIMITED) == "1"
+
+
+def test_workers_have_one_blas_thread_and_skip_threadpoolctl_only_where_it_was_set_before_numpy(monkeypatch):
+    """A worker forked from a process whose BLAS loaded with one thread (``ajcli.blas_threads.limit_before_numpy``,
+    as the command calls it) does not run threadpoolctl; a worker of any other process does, and both have one
+    BLAS thread whatever the parent has."""
+    import subprocess
+
+    import threadpoolctl
+
+    from ajcli import blas_threads
+
+    assert blas_threads.limit_before_numpy() is False           # numpy is loaded in this process
+    monkeypatch.delenv(_LIMITED, raising=False)
+    monkeypatch.setattr(threadpoolctl, "threadpool_limits", _record_limit)     # the workers inherit the patch
+    for before_numpy in (False, True):
+        monkeypatch.setattr(blas_threads, "_set_before_numpy", before_numpy)
+        with open_executor(2) as ex:
+            assert set(ex.map(_limited_in_worker, range(4))) == {not before_numpy}
+    assert _LIMITED not in os.environ
+    code = ("import sys\nsys.path.insert(0, {tests!r})\nfrom ajcli import blas_threads\n"
+            "print(blas_threads.limit_before_numpy())\nimport numpy, scipy.linalg\n"
+            "from ajcli.executor import open_executor\nfrom test_executor import _blas_threads\n"
+            "with open_executor(2) as ex:\n    print(sorted(set(ex.map(_blas_threads, range(4)))))\n"
+            ).format(tests=os.path.dirname(os.path.abspath(__file__)))
+    env = {k: v for k, v in os.environ.items() if k not in blas_threads.VARIABLES}
+    for extra, expected in (({}, "True\n[1]\n"), ({"OPENBLAS_NUM_THREADS": "2"}, "False\n[1]\n")):
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**env, **extra},
+                              cwd="/")
+        assert done.returncode == 0 and done.stdout == expected, done.stdout + done.stderr
