@@ -309,6 +309,12 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
         for process in processes:
             with contextlib.suppress(OSError, ValueError, AttributeError):
                 process.join(5.0)
+                # The pool's manager thread joins the same processes, and multiprocessing's Popen is not
+                # thread-safe (CPython gh-130895): where its waitpid reaped the worker first, ours failed with
+                # ECHILD and join returned before the exit code is set; until then is_alive() says True.
+                deadline = time.monotonic() + 1.0
+                while process.exitcode is None and time.monotonic() < deadline:
+                    time.sleep(0.005)
 
 
 def _worker_start(parent: int | None = None) -> None:

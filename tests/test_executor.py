@@ -242,13 +242,42 @@ def test_terminate_stops_workers_in_the_middle_of_a_task():
     started = time.monotonic()
     _terminate(pool)
     assert time.monotonic() - started < 10
-    # dead within 10 s of the call, not after their 30 s task; polled, since once in CI one worker still
-    # reported alive right after _terminate's join returned (the pool's manager thread reaps the same
-    # processes: the suspected race, not reproduced)
-    while any(p.is_alive() for p in processes) and time.monotonic() - started < 10:
-        time.sleep(0.05)
-    assert not any(p.is_alive() for p in processes)
+    assert not any(p.is_alive() for p in processes)            # at once: not after their 30 s task
 
+
+def test_terminate_returns_when_every_worker_s_exit_code_is_known(monkeypatch):
+    """The cause of the flaky check above (a worker "alive" right after _terminate's join): the pool's manager
+    thread joins the same processes, and multiprocessing's Popen is not thread-safe (CPython gh-130895): where
+    the manager's waitpid reaps a worker first, ours fails with ECHILD, join returns, and the exit code is set
+    only when the manager gets to it; until then is_alive() says True. Here waitpid plays that race every time:
+    whoever reaps a worker gets ECHILD, as if another thread had won, and the exit code is set 0.3 s later."""
+    import multiprocessing
+    import threading
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ajcli.executor import _terminate
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        pytest.skip("the reaping race is the fork Popen's")
+    pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork"))
+    for _ in range(2):
+        pool.submit(time.sleep, 30)
+    workers = {p.pid: p for p in pool._processes.values()}
+    time.sleep(0.5)
+    real = os.waitpid
+
+    def waitpid(pid, options):
+        reaped, status = real(pid, options)
+        if pid in workers and reaped == pid:   # the other thread's poll() sets the exit code after its waitpid
+            popen = workers[pid]._popen
+            threading.Timer(0.3, setattr, (popen, "returncode", os.waitstatus_to_exitcode(status))).start()
+            raise ChildProcessError(10, "No child processes")
+        return reaped, status
+
+    monkeypatch.setattr(os, "waitpid", waitpid)
+    _terminate(pool)
+    assert not any(p.is_alive() for p in workers.values())
+    assert all(p.exitcode is not None for p in workers.values())
 
 
 def _blas_threads(_: int) -> int:
