@@ -217,6 +217,34 @@ def suv_view(suv_result):
     return view.design_view(suv_result, jobs=1)
 
 
+def test_phase_margin_labels_overlap_neither_each_other_nor_the_markers(monkeypatch):
+    """An untuned van, 1st gear: the phase margins at K = 600 and 1200 (crossovers at 30.5 and 44.1 Hz, 10 degrees
+    apart) were drawn on top of each other, the offsets being by gain, not by where the labels land."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    figures = []
+    real = plots._svg
+
+    def keep(fig, **kwargs):
+        figures.append(fig)
+        return real(fig, **kwargs)
+
+    van = parse_vehicle((ROOT / "tests" / "data" / "p2-van-9at-two-lashes.toml").read_text(), "van.toml")
+    gear = design(van, gears=(1,), jobs=1).gears[0]
+    monkeypatch.setattr(plots, "_svg", keep)
+    plots.bode(gear)
+    fig = figures[-1]
+    FigureCanvasAgg(fig)
+    fig.draw_without_rendering()
+    renderer = fig.canvas.get_renderer()
+    phase = fig.axes[1]
+    labels = [t.get_window_extent(renderer) for t in phase.texts]
+    markers = [line.get_window_extent(renderer) for line in phase.lines if line.get_marker() == "s"]
+    assert len(labels) == len(markers) == 3
+    assert not [(a, b) for i, a in enumerate(labels) for b in labels[:i] if a.overlaps(b)]
+    assert not [(a, b) for a in labels for b in markers if a.overlaps(b)]
+
+
 def test_the_lash_panel_names_the_lash_it_shows(suv_view):
     """With two lashes the panel showed "the lash's coupling" without saying which; it is the widest."""
     titles = [re.findall(r"<text\b[^>]*>([^<]*)</text>", str(g["lash_figure"])) for g in suv_view["gears"]

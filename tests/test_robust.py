@@ -482,6 +482,7 @@ def test_cli_writes_every_file_and_one_sample_reruns(run, tmp_path, local_files)
     assert (out / "robust.json").read_text() == summary + "\n"
     html = (out / "robust.html").read_text()
     assert "Uncertain parameters" in html and "Gear 1: sensitivity" in html and html.count("<svg") == 3
+    assert "≥ 0.1 × nominal" in html and "≥ 0<" in html and "≥ 0 × nominal" not in html     # damping: ≥ 0
     assert (out / "robust.pdf").read_bytes().startswith(b"%PDF")
     # sample 3 alone: the same parameters and metrics as its rows in the run
     alone = run("robust", COUPE, "--samples", 6, "--seed", 5, "--gear", 1, "--strategy", "p_feedback",

@@ -181,6 +181,7 @@ def bode(gear: GearDesign) -> str:
         phase8 = np.degrees(np.unwrap(np.angle(r.detailed[0])))
         phase.semilogx(f, phase3[::step], color="C0", label="three-mass")
         phase.semilogx(f, phase8[::step], color="C0", linewidth=0.8, linestyle="--", label="detailed chain")
+        labels = []
         for i, model, fc, pm, sets in crossings:
             marker = "o" if model == "three-mass" else "s"
             mag.plot([fc], [0.0], marker=marker, markersize=5 if sets else 3.5, color=f"C{i}",
@@ -188,10 +189,23 @@ def bode(gear: GearDesign) -> str:
             if sets and model == "detailed":
                 at = float(np.interp(math.log(fc), np.log(r.frequency_hz), phase8))
                 phase.plot([fc], [at], marker="s", markersize=5, color=f"C{i}", linestyle="none", zorder=5)
-                right_half = math.log(fc) > 0.5 * (math.log(r.frequency_hz[0]) + math.log(r.frequency_hz[-1]))
-                phase.annotate(f"PM {pm:.3g}° at {fc:.3g} Hz", (fc, at), xytext=(-4 if right_half else 4, 4 + 9 * i),
-                               textcoords="offset points", fontsize=6.5, color=f"C{i}",
-                               ha="right" if right_half else "left")
+                labels.append((at, fc, pm, i))
+        fig.subplots_adjust(bottom=0.22, top=0.93, hspace=0.1)          # as _svg below: the axes' size in points
+        low, high = phase.get_ylim()
+        points_per_degree = phase.get_position().height * fig.get_figheight() * 72.0 / (high - low)
+        centre = 0.5 * (math.log(r.frequency_hz[0]) + math.log(r.frequency_hz[-1]))
+        bottoms: dict[bool, float] = {}        # per side of the plot, the highest label so far (points)
+        # a label runs from its marker towards the middle of the plot (right-aligned in the right half): taken
+        # from the middle outwards, each goes above the labels and markers it runs across
+        for at, fc, pm, i in sorted(labels, key=lambda label: abs(math.log(label[1]) - centre)):
+            right_half = math.log(fc) > centre
+            anchor = (at - low) * points_per_degree
+            bottom = max(anchor + 4.0, bottoms.get(right_half, -math.inf) + 9.0)
+            bottoms[right_half] = bottom
+            phase.annotate(f"PM {pm:.3g}° at {fc:.3g} Hz", (fc, at), xytext=(-4 if right_half else 4, bottom - anchor),
+                           textcoords="offset points", fontsize=6.5, color=f"C{i}",
+                           ha="right" if right_half else "left",
+                           bbox={"facecolor": "white", "alpha": 0.8, "pad": 0.5, "linewidth": 0})
         mag.axhline(0.0, color="black", linewidth=0.6)
         mag.set_xlim(r.frequency_hz[0], r.frequency_hz[-1])
         log_ticks(phase.xaxis)

@@ -36,11 +36,18 @@ def _nominal(p: Parameter) -> str:
     return f"{1e3 * p.nominal:g} ms" if not p.relative else f"{p.nominal:.4g}"
 
 
+def _bound(p: Parameter) -> str:
+    """Where a draw is truncated: "≥ 0.1 × nominal", "≥ 0" (not "≥ 0 × nominal"), "≥ 0 s"."""
+    if not p.relative:
+        return f"≥ {p.lower:g} s"
+    return f"≥ {p.lower:g} × nominal" if p.lower else "≥ 0"
+
+
 def _uncertainty_table(result: RobustResult) -> dict:
     d = result.draws
     counts = d.truncated_by_parameter()
     rows = [[_cell(p.name.replace("_", " ")), _cell(_nominal(p)), _cell(_spread(p, result.uncertainty.distribution)),
-             _cell(f"≥ {p.lower:g}" + (" × nominal" if p.relative else " s")), _cell(str(counts.get(p.name, 0)))]
+             _cell(_bound(p)), _cell(str(counts.get(p.name, 0)))]
             for p in d.parameters]
     return {"headers": ["parameter", "nominal", "spread", "bound", "draws truncated"], "rows": rows}
 
