@@ -284,7 +284,14 @@ def comfort_metrics(t: np.ndarray, acceleration: np.ndarray, start: float, final
         Where the residual vibration is taken from (s); default: ``start``.
     stable : bool
         An unstable response has no comfort figures.
+
+    Returns
+    -------
+    ComfortMetrics
+        a_w, MTVV, VDV, residual MTVV, the filtered peak jerk, the kick and the response delay; every
+        figure None for an unstable or non-finite response.
     """
+
     if not stable or not np.all(np.isfinite(acceleration)):
         return ComfortMetrics()
     after = t >= start

@@ -58,6 +58,25 @@ def observer_poles(model: ThreeMassModel, bandwidth: float, sample_time: float) 
     ill-conditioned); real poles are also kept 5 % apart. Continuous magnitudes are capped
     at (2 + k/2) pi / T0 so that the discrete poles never underflow to a
     repeated zero (a mode far above the Nyquist frequency).
+
+    Parameters
+    ----------
+    model : ThreeMassModel
+        The gear's identified three-mass model.
+    bandwidth : float
+        The least speed of the observer's poles (rad/s, the file's ``observer_bandwidth``).
+    sample_time : float
+        The ECU's sample time T0 (s).
+
+    Returns
+    -------
+    numpy.ndarray
+        Four complex z-plane poles, e^(s T0) of the continuous ones.
+
+    Raises
+    ------
+    DesignError
+        If the model's eigenvalues are not finite.
     """
     s = np.linalg.eigvals(model.A)
     if not np.all(np.isfinite(s)) or s.size != 4:
@@ -88,7 +107,22 @@ def observer_gain(ad: np.ndarray, c: np.ndarray, poles: np.ndarray) -> np.ndarra
     (5e4-9e4 against 3e3-5e3 on the bundled vehicles). The gain of a single-output
     placement is unique; this agrees with ``scipy.signal.place_poles`` to 5e-14
     there, and keeps scipy.signal (most of the import time) out of ajcli.
+
+    Parameters
+    ----------
+    ad : numpy.ndarray
+        The sampled state matrix (n x n).
+    c : numpy.ndarray
+        The output row (n,).
+    poles : numpy.ndarray
+        The n wanted eigenvalues of ``ad - L c`` (complex ones in conjugate pairs).
+
+    Returns
+    -------
+    numpy.ndarray
+        L, shape (n,).
     """
+
     n = ad.shape[0]
     m = ad - np.eye(n)
     coefficients = np.real(np.poly(np.asarray(poles) - 1.0))

@@ -39,6 +39,19 @@ class FlatOutput:
 def flat_output(a: np.ndarray, b: np.ndarray) -> FlatOutput:
     """The flat output of ``x' = A x + b u``, normalised to ``beta = lambda^T A^(n-1) b = 1``.
 
+    Parameters
+    ----------
+    a : numpy.ndarray
+        The state matrix A (n x n).
+    b : numpy.ndarray
+        The input column b (n values).
+
+    Returns
+    -------
+    FlatOutput
+        ``lam`` (z = lam @ x), ``beta``, ``T`` (x to z and its derivatives) and ``kappa``
+        (docs/method.md section 4).
+
     Raises
     ------
     DesignError
@@ -66,7 +79,18 @@ def flat_output(a: np.ndarray, b: np.ndarray) -> FlatOutput:
 
 
 def paper_flat_output(m: ThreeMassModel) -> tuple[np.ndarray, float]:
-    """The paper's closed forms (eq. 8/9): ``lambda^T`` and ``beta`` of the three-mass model."""
+    """The paper's closed forms (eq. 8/9): ``lambda^T`` and ``beta`` of the three-mass model.
+
+    Parameters
+    ----------
+    m : ThreeMassModel
+        The model whose J, c, d and i_g enter the formulas.
+
+    Returns
+    -------
+    tuple of (numpy.ndarray, float)
+        ``lambda^T`` (4 values) and ``beta``, unnormalised as in the paper.
+    """
     lam = np.array([m.J1 * m.d1 ** 2, m.J1 * m.J2 * m.ig * (m.c1 - m.d1 * m.d2 * m.a2), 0.0,
                     -m.J1 * m.J2 * m.d1 * m.ig])
     beta = -m.c1 * m.d1 * m.d2 * m.a2 + m.c2 * m.d1 ** 2 * m.a2 + m.c1 ** 2
@@ -79,7 +103,21 @@ def transition(tau: np.ndarray, order: int = 4, first: int = 0) -> np.ndarray:
     Derivatives are zero outside [0, 1] (the step is flat there).
 
     ``s = sum_k 630 C(4,k) (-1)^k tau^(5+k) / (5+k)``, i.e. s' = 630 tau^4 (1 - tau)^4,
-    clipped outside [0, 1]. Returns an array of shape (order + 1 - first, len(tau)).
+    clipped outside [0, 1].
+
+    Parameters
+    ----------
+    tau : numpy.ndarray
+        Normalised time (t - start) / duration.
+    order : int
+        The highest derivative returned.
+    first : int
+        The lowest derivative returned (0: s itself).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (order + 1 - first, len(tau)): s^(first) ... s^(order) with respect to tau.
     """
     raw = np.asarray(tau, dtype=float)
     tau = np.clip(raw, 0.0, 1.0)
@@ -167,7 +205,27 @@ def fit_transition(model: ThreeMassModel, u0: float, u1: float, start: float, du
 
     A flat trajectory that the ICE cannot follow would be distorted by its rate
     limit and leave oscillation behind, so the transition is lengthened instead.
+
+    Parameters
+    ----------
+    model : ThreeMassModel
+        The gear's identified three-mass model.
+    u0, u1 : float
+        ICE torque before and after the load change (N m).
+    start : float
+        When the transition starts (s).
+    duration : float
+        The shortest transition (s, the file's ``transition_time``).
+    rate_limit : float or None
+        The ICE torque's largest rate (N m/s); None: unlimited.
+
+    Returns
+    -------
+    Feedforward
+        The transition of ``duration``, or lengthened (bisected to 1e-4 relative) until its largest ICE
+        torque rate is within ``rate_limit``.
     """
+
     ff = Feedforward(model, u0, u1, start, duration)
     if rate_limit is None or ff.max_rate() <= rate_limit:
         return ff

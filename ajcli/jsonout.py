@@ -19,6 +19,16 @@ def plain(value: Any) -> Any:
 
     An infinite or NaN number becomes ``None`` (``null``): results.json says
     ``null`` for an infinite delay margin and for metrics of an unstable response.
+
+    Parameters
+    ----------
+    value : object
+        Nested dicts, lists and tuples of numbers (Python or numpy), arrays, strings, booleans and None.
+
+    Returns
+    -------
+    object
+        The same structure of dicts (keys as strings), lists, int, float, bool, str and None.
     """
     if isinstance(value, dict):
         return {str(k): plain(v) for k, v in value.items()}
@@ -37,7 +47,18 @@ def plain(value: Any) -> Any:
 
 
 def vehicle_header(vehicle: Any) -> dict:
-    """The ``vehicle`` entry of every JSON document: the vehicle's name and the file it came from."""
+    """The ``vehicle`` entry of every JSON document: the vehicle's name and the file it came from.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Anything with ``name`` and ``source``.
+
+    Returns
+    -------
+    dict
+        ``{"name": ..., "file": ...}``.
+    """
     return {"name": vehicle.name, "file": vehicle.source}
 
 
@@ -47,6 +68,20 @@ def envelope(vehicle: Any, **sections: Any) -> dict:
     results.json, ``ajcli modal/margin --format json`` and sweep.json all start with
     ``{"format": 1, "ajcli_version": ..., "vehicle": {"name": ..., "file": ...}}``.
 
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Anything with ``name`` and ``source``.
+    **sections : object
+        The document's own entries, after the head, in this order.
+
+    Returns
+    -------
+    dict
+        The document, ready for :func:`dumps`.
+
+    Examples
+    --------
     >>> from types import SimpleNamespace
     >>> doc = envelope(SimpleNamespace(name="sedan", source="s.toml"), rows=[])
     >>> list(doc), doc["vehicle"]
@@ -63,7 +98,23 @@ def dumps(value: Any) -> str:
     (tested), in one pass: the json module's indented encoder is its pure-Python one, and with
     :func:`plain` before it took 0.025 s of CPU for a design's results.json (450 kB), serial at
     the end of ``ajcli design``.
+
+    Parameters
+    ----------
+    value : object
+        What :func:`plain` accepts (an :func:`envelope` document, a result's ``to_dict()``).
+
+    Returns
+    -------
+    str
+        Indented JSON (2 spaces), no final newline; non-finite numbers as ``null``.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` holds something JSON cannot represent.
     """
+
     parts: list[str] = []
     _encode(value, "\n", parts)
     return "".join(parts)

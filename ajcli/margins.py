@@ -537,7 +537,23 @@ def _with_sample_delay(loop: _Loop, n: int) -> _Loop:
 
 def state_space_delay_margin(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float = 0.0,
                              dt: float = 0.0) -> DelayMargin:
-    """:func:`delay_margin` of the SISO loop ``(a, b, c, d)`` (``dt`` = 0: continuous)."""
+    """:func:`delay_margin` of the SISO loop ``(a, b, c, d)`` (``dt`` = 0: continuous).
+
+    Parameters
+    ----------
+    a, b, c : numpy.ndarray
+        The open loop's state matrix (n x n), input column and output row (n values each).
+    d : float
+        Its feed-through.
+    dt : float
+        0: continuous; else the sample time (s) of a discrete loop.
+
+    Returns
+    -------
+    DelayMargin
+        As :func:`delay_margin`, without python-control.
+    """
+
     return _margins(_Loop(np.asarray(a, float), np.ravel(b).astype(float), np.ravel(c).astype(float),
                           float(d), float(dt)))
 

@@ -267,8 +267,15 @@ def load_change_metrics(t: np.ndarray, acceleration: np.ndarray, y: np.ndarray, 
     u_em, em_limit : ndarray and float, optional
         The EM torque and its limit: an EM still hitting its limit in the last
         third of the window is a limit cycle, not a settling response.
+
+    Returns
+    -------
+    LoadChangeMetrics
+        stable, overshoot, settling time (None with ``settled`` False where the run ends first), response
+        time, peak jerk and oscillation; every metric but ``stable`` None for an unstable response.
     """
-    return load_change_metrics_rows(t, np.asarray(acceleration)[None], np.asarray(y)[None], start, [transition_time],
+    return load_change_metrics_rows(
+t, np.asarray(acceleration)[None], np.asarray(y)[None], start, [transition_time],
                                     None if final is None else [final],
                                     None if u_em is None else np.asarray(u_em)[None], em_limit)[0]
 

@@ -102,7 +102,19 @@ def modal_analysis(driveline: LinearDriveline) -> ModalAnalysis:
     their twist shapes (modal assurance criterion), not by sorting, so a
     strongly damped mode cannot swap places with its neighbour.
 
+    Parameters
+    ----------
+    driveline : LinearDriveline
+        The gear's linear detailed chain (:func:`ajcli.driveline.linear_driveline`).
+
+    Returns
+    -------
+    ModalAnalysis
+        The seven flexible modes, ascending by frequency: undamped frequency, damping ratio of the matching
+        damped eigenvalue, shape reflected to the ICE shaft, dominant coupling.
+
     Raises
+
     ------
     DesignError
         If the rigid-body mode is not at zero frequency (a chain that is not free).

@@ -100,8 +100,34 @@ def gear_control(vehicle: Vehicle, structure: GearStructure, gains: Iterable[flo
                  safety_factor: float = 1.5, curve: bool = False, scan_gains: bool = True) -> GearControl:
     """P-loop margins at the file's gain and at ``gains``, the affordable gain, optionally the curve.
 
-    ``scan_gains=False`` skips the stable-interval scan for the extra gains.
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The vehicle file as read: its gain K, ECU and dead times.
+    structure : GearStructure
+        The gear's models (:func:`ajcli.structure.gear_structure`).
+    gains : iterable of float
+        Further gains (N m s/rad) to analyse, in this order (the file's K among them as well).
+    safety_factor : float
+        The affordable gain keeps the detailed delay margin above this times the total dead time.
+    curve : bool
+        Also compute the delay margin over a log grid of gains from K/10 to 30 K.
+    scan_gains : bool
+        False: no stable-interval scan of the sampled loop for ``gains`` (their verdicts at the file's dead
+        times are still computed).
+
+    Returns
+    -------
+    GearControl
+        ``p_control`` at the file's K, ``by_gain`` one analysis per entry of ``gains``, the affordable gain
+        and the curve (None unless asked for).
+
+    Raises
+    ------
+    DesignError
+        If a numerical step fails; the message names the gear.
     """
+
     k = vehicle.controller.feedback_gain
     with design_step(f"gear {structure.gear}"):
         zoh = sampled_plant(structure, vehicle.ecu.sample_time)          # shared by every gain's sampled loop

@@ -125,13 +125,22 @@ def recommend(ratings: Mapping[str, Mapping[str, Rating]], file_gain: float, aff
         Per scenario, per strategy, its :class:`Rating`.
     file_gain, affordable_gain : float
         The file's feedback gain and the largest gain whose detailed margin keeps ``safety_factor``.
+    safety_factor : float
+        The factor over the total dead time that the affordable gain's margin keeps (named in the reason).
     gain_strategies : iterable of str
         The strategies that use the feedback gain.
     p_loop : str or None
         The strategy whose loop is the delay-margin analysis's P loop.
     linear_stable : mapping
         Per strategy with a linear verdict on the detailed chain at the file's dead times, that verdict.
+
+    Returns
+    -------
+    Recommendation
+        The strategy with the best worst-case rating over the scenarios, its gain (None where it uses none;
+        the affordable gain, marked not simulated, where plain P feedback's K lacks the margin) and why.
     """
+
     uses_gain = set(gain_strategies)
     order = list(next(iter(ratings.values()))) if ratings else []
     worst = {s: max((per[s] for per in ratings.values()), key=rank) for s in order}

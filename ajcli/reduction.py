@@ -234,10 +234,23 @@ def identify(driveline: LinearDriveline, modal: ModalAnalysis, vehicle_inertia: 
              ) -> Identification:
     """Identify the three-mass model of one gear from its detailed modes.
 
-    ``vehicle_inertia`` is m r_w^2 (kg m^2), the paper's J3 for its shortcut; default
-    the chain's last inertia.
+    Parameters
+    ----------
+    driveline : LinearDriveline
+        The gear's linear detailed chain.
+    modal : ModalAnalysis
+        Its modes (:func:`ajcli.modal.modal_analysis`): the first two are matched.
+    vehicle_inertia : float, optional
+        m r_w^2 (kg m^2), the paper's J3 for its shortcut model; default the chain's last inertia.
+
+    Returns
+    -------
+    Identification
+        The three-mass model whose two modes have the detailed first two frequencies and damping ratios,
+        the paper's shortcut models and the fit's errors.
 
     Raises
+
     ------
     DesignError
         If no three-mass model with these inertias has the two frequencies

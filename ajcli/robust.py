@@ -65,7 +65,22 @@ VALUE_METRICS = tuple(m for m in METRIC_NAMES if m != "stable") + REVERSAL_NAMES
 
 
 def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95 % by default)."""
+    """Wilson score interval of a binomial proportion (95 % by default).
+
+    Parameters
+    ----------
+    successes : int
+        Counted events (unstable samples).
+    trials : int
+        Samples.
+    z : float
+        The normal quantile of the interval (1.96 for 95 %).
+
+    Returns
+    -------
+    tuple of float
+        The interval's ends, within [0, 1] and around the observed proportion; (0, 1) for no trials.
+    """
     if trials == 0:
         return 0.0, 1.0
     p = successes / trials
@@ -92,8 +107,19 @@ def average_ranks(x: np.ndarray) -> np.ndarray:
 
 
 def rank_correlation(x: np.ndarray, y: np.ndarray) -> float | None:
-    """Spearman's rank correlation of finite ``x`` and ``y`` (ties averaged); None when either side is
-    constant or too short."""
+    """Spearman's rank correlation of finite ``x`` and ``y`` (ties averaged).
+
+    Parameters
+    ----------
+    x, y : numpy.ndarray
+        Paired finite values.
+
+    Returns
+    -------
+    float or None
+        rho in [-1, 1]; None when either side is constant or has fewer than 3 values.
+    """
+
     return _correlation(_centred_ranks(x), _centred_ranks(y))
 
 

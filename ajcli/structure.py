@@ -39,7 +39,27 @@ class GearStructure:
 
 
 def gear_structure(vehicle: Vehicle, gear: int) -> GearStructure:
-    """Modal analysis and three-mass identification of ``vehicle`` in ``gear``."""
+    """Modal analysis and three-mass identification of ``vehicle`` in ``gear``.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The vehicle file as read (:func:`ajcli.load_vehicle`).
+    gear : int
+        The gear, numbered from 1.
+
+    Returns
+    -------
+    GearStructure
+        The linear detailed chain of the gear, its modes (:func:`ajcli.modal.modal_analysis`) and the
+        identified three-mass model (:func:`ajcli.reduction.identify`).
+
+    Raises
+    ------
+    DesignError
+        If a numerical step fails; the message names the gear.
+    """
+
     with design_step(f"gear {gear}"):
         driveline = linear_driveline(vehicle, gear)
         modal = modal_analysis(driveline)

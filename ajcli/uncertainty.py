@@ -103,7 +103,20 @@ UNCERTAINTY_KEYS = ("distribution", "sampling") + tuple(GROUP_DEFAULTS) + MEMBER
 
 
 def read_uncertainty(root: TableReader) -> Uncertainty:
-    """The ``[uncertainty]`` table of a vehicle file (problems recorded on ``root``)."""
+    """The ``[uncertainty]`` table of a vehicle file (problems recorded on ``root``).
+
+    Parameters
+    ----------
+    root : TableReader
+        The reader of the whole file (``ajcli.validation``), which collects every problem.
+
+    Returns
+    -------
+    Uncertainty
+        The spreads with group and member keys applied, the distribution and the sampling;
+        :data:`DEFAULT_UNCERTAINTY` without the table.
+    """
+
     t = root.table("uncertainty", UNCERTAINTY_KEYS, required=False)
     if t is None:
         return DEFAULT_UNCERTAINTY
@@ -175,6 +188,19 @@ def parameters(vehicle: Vehicle, uncertainty: Uncertainty) -> tuple[Parameter, .
     no road load) changes nothing and is left out; with a damper characteristic,
     ``damper_table`` scales the table and the damper's stiffness together and
     ``stiffness_torsional_damper`` is left out (the table is the damper's spring).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The nominal vehicle file as read.
+    uncertainty : Uncertainty
+        Its ``[uncertainty]`` table (``vehicle.uncertainty``) or another.
+
+    Returns
+    -------
+    tuple of Parameter
+        The sampled dimensions in the table's order: name, spread, nominal value, relative or absolute,
+        lower bound.
     """
     has_table = vehicle.coupling("torsional_damper").characteristic is not None
     out = []
@@ -232,6 +258,22 @@ def unit_draws(dimensions: int, samples: int, sampling: str, seed: int) -> np.nd
 
     Sobol points are the first ``samples`` of the 2^m sequence (its prefix is
     still balanced and does not depend on ``samples``).
+
+    Parameters
+    ----------
+    dimensions : int
+        The number of sampled parameters.
+    samples : int
+        The number of points.
+    sampling : str
+        ``"sobol"`` or ``"lhs"``.
+    seed : int
+        The scrambling's (or the hypercube's) seed.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (samples, dimensions).
     """
     import numpy as np
     from scipy.stats import qmc
@@ -245,7 +287,25 @@ def unit_draws(dimensions: int, samples: int, sampling: str, seed: int) -> np.nd
 
 
 def draw(vehicle: Vehicle, uncertainty: Uncertainty, samples: int, seed: int) -> Draws:
-    """The values of every sample (see the module docstring)."""
+    """The values of every sample (see the module docstring).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The nominal vehicle file as read.
+    uncertainty : Uncertainty
+        What to sample and how (distribution, sampling).
+    samples : int
+        The number of samples.
+    seed : int
+        The seed of the sequence: the same seed gives the same draws.
+
+    Returns
+    -------
+    Draws
+        One row per sample of factors (relative parameters) or seconds (dead times), each clipped to its
+        physical bound, with which draws were clipped.
+    """
     import numpy as np
     from scipy.stats import norm
 
@@ -263,7 +323,21 @@ def draw(vehicle: Vehicle, uncertainty: Uncertainty, samples: int, seed: int) ->
 
 
 def perturbed(vehicle: Vehicle, values: dict[str, float]) -> Vehicle:
-    """``vehicle`` with the sampled ``values`` applied (relative factors, dead times in s)."""
+    """``vehicle`` with the sampled ``values`` applied (relative factors, dead times in s).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The nominal vehicle.
+    values : dict of str to float
+        One sample (:meth:`Draws.row`): a factor per relative parameter, seconds per dead time; a parameter
+        left out keeps its nominal value.
+
+    Returns
+    -------
+    Vehicle
+        The perturbed copy (``vehicle`` itself when ``values`` is empty).
+    """
     if not values:
         return vehicle
     get = values.get

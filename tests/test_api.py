@@ -111,7 +111,23 @@ DOCUMENTED = ["ajcli." + n for n in ("load_vehicle", "parse_vehicle", "default_v
     "ajcli.lash_control.compensated_twins", "ajcli.lash_control.reversal_plan", "ajcli.lash_control.lash_aware_plan",
     "ajcli.pipeline.select_gears", "ajcli.output.write_folder_atomic", "ajcli.output.staged_file",
     "ajcli.gap_kernel.kernel_args", "ajcli.gap_kernel.dead_zone_torque", "ajcli.gap_kernel.contact_offsets",
-    "ajcli.gap_kernel.gap_terms", "ajcli.gap_kernel.ecu_terms", "ajcli.gap_kernel.add_observer"]
+    "ajcli.gap_kernel.gap_terms", "ajcli.gap_kernel.ecu_terms", "ajcli.gap_kernel.add_observer"] + [
+    # the steps of a design a library user calls first, the reports, the export and reading it back
+    "ajcli.structure.gear_structure", "ajcli.pipeline.gear_control", "ajcli.modal.modal_analysis",
+    "ajcli.reduction.identify", "ajcli.feedback.observer_poles", "ajcli.feedback.observer_gain",
+    "ajcli.feedforward.flat_output", "ajcli.feedforward.paper_flat_output", "ajcli.feedforward.transition",
+    "ajcli.feedforward.fit_transition", "ajcli.margins.state_space_delay_margin", "ajcli.jsonout.plain",
+    "ajcli.jsonout.vehicle_header", "ajcli.jsonout.envelope", "ajcli.jsonout.dumps",
+    "ajcli.uncertainty.read_uncertainty", "ajcli.uncertainty.parameters", "ajcli.uncertainty.unit_draws",
+    "ajcli.uncertainty.draw", "ajcli.uncertainty.perturbed", "ajcli.robust.wilson_interval",
+    "ajcli.robust.rank_correlation", "ajcli.robust.significant_correlation",
+    "ajcli.report.build.design_report_html", "ajcli.report.build.sweep_report_html",
+    "ajcli.report.build.robust_report_html", "ajcli.report.render.render_html", "ajcli.report.render.html_to_pdf",
+    "ajcli.export.build_export", "ajcli.export.rebuild_controller", "ajcli.export.files.export_files",
+    "ajcli.export.json_file.to_json", "ajcli.export.json_file.to_dict", "ajcli.export.json_file.from_dict",
+    "ajcli.export.json_file.from_json", "ajcli.export.mat_file.to_mat", "ajcli.export.mat_file.from_mat",
+    "ajcli.tables.csv_cell", "ajcli.comfort.comfort_metrics", "ajcli.metrics.load_change_metrics",
+    "ajcli.rating.recommend"]
 
 
 @pytest.mark.parametrize("dotted", DOCUMENTED)
@@ -125,6 +141,7 @@ def test_public_functions_have_numpydoc_parameters_and_returns(dotted):
         documented = " ".join(line for line in doc.split("\nParameters\n")[1].splitlines()
                               if line and not line.startswith(" "))
         for param in inspect.signature(func).parameters:
-            assert param in documented.replace(",", " ").split(), f"{dotted}: parameter {param!r} not documented"
+            assert param in documented.replace(",", " ").replace("*", "").split(), \
+                f"{dotted}: parameter {param!r} not documented"
     if inspect.signature(func).return_annotation not in (None, "None"):   # works in place: nothing to return
         assert "\nReturns\n-------\n" in doc or "\nYields\n------\n" in doc, f"{dotted}: no Returns section"

@@ -17,8 +17,30 @@ def export_files(exp: ControllerExport, formats: tuple[str, ...], prefix: str = 
                  precision: str = "double") -> dict[str, str | bytes]:
     """``{file name: content}``: PREFIX.h and PREFIX.c, PREFIX.json, PREFIX.mat as asked.
 
-    ``precision`` applies to the C code; JSON and MAT hold doubles.
+    Parameters
+    ----------
+    exp : ControllerExport
+        What :func:`ajcli.export.build_export` made.
+    formats : tuple of str
+        Any of ``"c"``, ``"json"``, ``"mat"``.
+    prefix : str
+        Start of every generated C name and of the file names (a C identifier).
+    precision : str
+        ``"double"`` or ``"single"``: the C code's number type; JSON and MAT hold doubles.
+
+    Returns
+    -------
+    dict of str to str or bytes
+        The files' names and contents (text for C and JSON, bytes for MAT).
+
+    Raises
+    ------
+    DesignError
+        If ``prefix`` cannot start a C identifier.
+    ValueError
+        If ``precision`` is neither.
     """
+
     check_prefix(prefix)
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}")

@@ -50,7 +50,19 @@ def _plain(value):
 
 
 def to_dict(exp: ControllerExport) -> dict:
-    """The JSON document as Python data."""
+    """The JSON document as Python data.
+
+    Parameters
+    ----------
+    exp : ControllerExport
+        What :func:`ajcli.export.build_export` made.
+
+    Returns
+    -------
+    dict
+        Plain lists, numbers and strings, in the key order of the file.
+    """
+
     gears = []
     for g in exp.gears:
         entry = {"gear": g.gear, "total_ratio": g.total_ratio,
@@ -70,12 +82,35 @@ def to_dict(exp: ControllerExport) -> dict:
 
 
 def to_json(exp: ControllerExport) -> str:
-    """The JSON file's text (deterministic: fixed key order, repr numbers)."""
+    """The JSON file's text (deterministic: fixed key order, repr numbers).
+
+    Parameters
+    ----------
+    exp : ControllerExport
+        What :func:`ajcli.export.build_export` made.
+
+    Returns
+    -------
+    str
+        The document of docs/export-format.md, indented, with a final newline.
+    """
     return json.dumps(to_dict(exp), indent=1, allow_nan=False) + "\n"
 
 
 def from_dict(data: dict, source: str = "<json>") -> ControllerExport:
     """Rebuild the export from the JSON document ``data``.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed JSON document.
+    source : str
+        Its name in error messages.
+
+    Returns
+    -------
+    ControllerExport
+        The export whose arrays step bit for bit like the original (:func:`ajcli.export.rebuild_controller`).
 
     Raises
     ------
@@ -114,7 +149,26 @@ def _gear(g: dict) -> GearExport:
 
 
 def from_json(text: str, source: str = "<json>") -> ControllerExport:
-    """Rebuild the export from a JSON file's text."""
+    """Rebuild the export from a JSON file's text.
+
+    Parameters
+    ----------
+    text : str
+        The file's text (:func:`to_json`'s).
+    source : str
+        Its name in error messages.
+
+    Returns
+    -------
+    ControllerExport
+        As :func:`from_dict`.
+
+    Raises
+    ------
+    ExportFileError
+        If the text is not JSON, or not an ajcli controller export of format 1.
+    """
+
     try:
         data = json.loads(text)
     except json.JSONDecodeError as err:

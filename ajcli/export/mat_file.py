@@ -42,7 +42,19 @@ def _no_none(d: dict) -> dict:
 
 
 def to_mat(exp: ControllerExport) -> bytes:
-    """The MAT file's bytes."""
+    """The MAT file's bytes.
+
+    Parameters
+    ----------
+    exp : ControllerExport
+        What :func:`ajcli.export.build_export` made.
+
+    Returns
+    -------
+    bytes
+        A MATLAB 5 MAT file (the same names as the JSON file), its header's date replaced by fixed text so
+        that the same input gives the same bytes.
+    """
     gears = []
     for g in exp.gears:
         row = {"gear": g.gear, "total_ratio": g.total_ratio, "observer_poles": np.asarray(g.observer_poles)}
@@ -71,7 +83,20 @@ def _records(value) -> list:
 def from_mat(data: bytes, source: str = "<mat>") -> ControllerExport:
     """Rebuild the export from a MAT file's bytes.
 
+    Parameters
+    ----------
+    data : bytes
+        The file's bytes (:func:`to_mat`'s).
+    source : str
+        Its name in error messages.
+
+    Returns
+    -------
+    ControllerExport
+        The export whose arrays step bit for bit like the original (:func:`ajcli.export.rebuild_controller`).
+
     Raises
+
     ------
     ExportFileError
         If it is not an ajcli controller export of format 1.

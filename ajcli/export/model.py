@@ -136,6 +136,19 @@ def _design_controller(vehicle: Vehicle, structure) -> CompensatedFeedback:
 def build_export(vehicle: Vehicle, gears: tuple[int, ...]) -> ControllerExport:
     """Design the compensated feedback of ``gears`` and sample every scenario at the ECU rate.
 
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The vehicle file as read (:func:`ajcli.load_vehicle`).
+    gears : tuple of int
+        The gears to export, numbered from 1.
+
+    Returns
+    -------
+    ControllerExport
+        The vehicle's identity (name, file name, SHA-256 of the file's text), the design parameters and per
+        gear the controller's arrays and the scenarios' ICE plan and reference tables.
+
     Raises
     ------
     DesignError
@@ -162,8 +175,17 @@ def build_export(vehicle: Vehicle, gears: tuple[int, ...]) -> ControllerExport:
 def rebuild_controller(*gears: GearExport) -> CompensatedFeedbackBatch:
     """A controller that steps the exported arrays of ``gears`` (e.g. read back from a file).
 
-    One gear: a single controller; several: one batch whose axis 0 runs over them.
+    Parameters
+    ----------
+    *gears : GearExport
+        One or more gears of a :class:`ControllerExport` (its ``gears``).
+
+    Returns
+    -------
+    CompensatedFeedbackBatch
+        One gear: a single controller; several: one batch whose axis 0 runs over them.
     """
+
     if len(gears) == 1:
         return CompensatedFeedbackBatch(gears[0].design, gears[0].equilibrium)
     return CompensatedFeedbackBatch(CompensatorDesign.stack([g.design for g in gears]),

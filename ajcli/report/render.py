@@ -28,7 +28,27 @@ def _environment(template_dir: str | Path | None) -> jinja2.Environment:
 
 
 def render_html(template: str, view: dict, template_dir: str | Path | None = None) -> str:
-    """Render ``template`` (e.g. ``report.html.j2``) with the view model."""
+    """Render ``template`` (e.g. ``report.html.j2``) with the view model.
+
+    Parameters
+    ----------
+    template : str
+        The template's file name.
+    view : dict
+        The names the template reads (e.g. :func:`ajcli.report.view.design_view`'s).
+    template_dir : str or Path, optional
+        A folder to take the templates from instead of the shipped ones.
+
+    Returns
+    -------
+    str
+        The rendered text.
+
+    Raises
+    ------
+    ReportError
+        If the template is missing, has a syntax error or fails while rendering (with its name and line).
+    """
     try:
         return _environment(template_dir).get_template(template).render(**view)
     except jinja2.TemplateNotFound as err:
@@ -69,12 +89,28 @@ def _svg_as_image(match: re.Match) -> str:
 
 
 def html_to_pdf(html: str) -> bytes:
-    """The PDF of ``html`` by WeasyPrint (print CSS: A4, page numbers, a page per gear).
+    """The PDF of ``html`` by WeasyPrint (print CSS: A4, page numbers, each gear from a new page).
 
     The inline SVG plots are handed to WeasyPrint as data-URI images of the same
     SVG: it then neither cascades CSS through every plot element nor lays them
     out as part of the page, which halves the time of an 8-gear report.
+
+    Parameters
+    ----------
+    html : str
+        A report's HTML (:func:`ajcli.report.build.design_report_html` or the others).
+
+    Returns
+    -------
+    bytes
+        The PDF file.
+
+    Raises
+    ------
+    ReportError
+        If WeasyPrint fails (its message, no traceback).
     """
+
     import logging
 
     from weasyprint import HTML
