@@ -706,7 +706,7 @@ def robust_command(file: str, samples: int, seed: int, gears: tuple[int, ...], s
       ajcli robust vehicles/p2-sedan-8at.toml --samples 256 --sample 17
       ajcli robust car.toml --samples 10000 --scheduler tcp://10.0.0.5:8786 --format csv > rows.csv
     """
-    from .jsonout import dumps
+    from .jsonout import dumps, envelope
     from .pipeline import select_gears
     from .robust import DEFAULT_STRATEGIES, one_sample, robust
     from .robust_table import sample_table, summary_table
@@ -726,8 +726,8 @@ def robust_command(file: str, samples: int, seed: int, gears: tuple[int, ...], s
         if fmt == "table":
             click.echo(sample_table(sample, values, rows), nl=False)
         else:
-            click.echo(dumps({"format": 1, "sample": sample, "seed": seed, "samples": samples,
-                              "parameters": values, "results": rows}))
+            click.echo(dumps(envelope(vehicle, sample=sample, seed=seed, samples=samples, parameters=values,
+                                      results=rows)))
         return
     sinks = []
     if fmt == "csv":

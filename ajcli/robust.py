@@ -313,11 +313,11 @@ def csv_header(draws: Draws) -> list[str]:
 
 
 #: The value metrics that are not real numbers (the metrics array holds every metric as a float).
-_CSV_TYPES = {"settled": bool, "lash_crossings": int}
+_VALUE_TYPES = {"settled": bool, "lash_crossings": int}
 
 
 def _csv_lines(index: int, metrics: np.ndarray, labels: list[tuple[int, str, str]], params: list[str]) -> str:
-    types = [_CSV_TYPES.get(name, float) for name in VALUE_METRICS]
+    types = [_VALUE_TYPES.get(name, float) for name in VALUE_METRICS]
     out = []
     for (gear, strategy, scenario), row in zip(labels, metrics):
         cells = ["" if math.isnan(v) else csv_cell(kind(v)) for kind, v in zip(types, row[1:])]
@@ -596,9 +596,10 @@ def _tasks(plan: _Plan, draws: Draws, size: int) -> Iterator[tuple[_Plan, tuple]
         yield plan, tuple((i, draws.row(i)) for i in range(start, min(start + size, n)))
 
 
-def _metric_dict(row: np.ndarray) -> dict[str, float | bool | None]:
-    out: dict[str, float | bool | None] = {"stable": bool(row[0])}
-    out.update({k: None if math.isnan(v) else float(v) for k, v in zip(VALUE_METRICS, row[1:])})
+def _metric_dict(row: np.ndarray) -> dict[str, float | int | bool | None]:
+    out: dict[str, float | int | bool | None] = {"stable": bool(row[0])}
+    # settled a boolean and lash_crossings a count, as in results.json (they were 1.0 / 0.0 and 2.0)
+    out.update({k: None if math.isnan(v) else _VALUE_TYPES.get(k, float)(v) for k, v in zip(VALUE_METRICS, row[1:])})
     return out
 
 

@@ -47,6 +47,6 @@ def sample_table(index: int, values: dict[str, float], rows: list[dict]) -> str:
         "no uncertain parameter"
     headers = ["gear", "strategy", "scenario", "stable"] + list(VALUE_METRICS)
     body = [[str(r["gear"]), r["strategy"], r["scenario"], "yes" if r["stable"] else "NO"]
-            + [_g(r[m], ".4g") for m in VALUE_METRICS] for r in rows]
+            + [("yes" if r[m] else "no") if m == "settled" else _g(r[m], ".4g") for m in VALUE_METRICS] for r in rows]
     return (f"sample {index}\n" + params + "\n(relative parameters are factors of the nominal value, dead "
             "times in s)\n\n" + render_table(headers, body) + "\n")

@@ -420,6 +420,8 @@ def test_robust_csv_spells_booleans_and_counts_as_sweep_csv(local_files):
     lines = local_files[1].splitlines()
     header = lines[0].split(",")
     assert {dict(zip(header, line.split(",")))["settled"] for line in lines[1:]} <= {"true", "false"}
+    for case in json.loads(local_files[0])["results"]:          # robust.json too (settled was 1.0)
+        assert type(case["worst"]["settled"]) is bool and type(case["nominal"]["settled"]) is bool
 
 
 @pytest.mark.parametrize("name, gears", [("sedan", [1, 8]), ("suv", [1, 7])])
@@ -493,8 +495,14 @@ def test_cli_writes_every_file_and_one_sample_reruns(run, tmp_path, local_files)
     mine = [dict(zip(header.split(","), line.split(","))) for line in lines if line.startswith("3,")]
     assert [r["oscillation"] for r in mine] == [repr(r["oscillation"]) for r in data["results"]]
     assert float(mine[0]["stiffness_drive_shaft"]) == data["parameters"]["stiffness_drive_shaft"]
+    # the common head of every JSON document, and the metrics typed as in results.json (settled was 1.0)
+    assert list(data)[:3] == ["format", "ajcli_version", "vehicle"] and data["vehicle"]["file"] == str(COUPE)
+    assert {type(r["settled"]) for r in data["results"]} == {bool}
+    assert [r["settled"] for r in data["results"]] == [r["settled"] == "true" for r in mine]
     table = run("robust", COUPE, "--samples", 6, "--seed", 5, "--gear", 1, "--sample", 3)
     assert table.exit_code == 0 and "stiffness_drive_shaft" in table.output and "sample 3" in table.output
+    rows_of_table = [line.split() for line in table.output.splitlines() if line.startswith("   1 ")]
+    assert rows_of_table and {r[6] for r in rows_of_table} <= {"yes", "no"}          # settled, not 1 / 0
 
 
 def test_given_draws_are_the_drawn_ones(coupe):
