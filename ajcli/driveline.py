@@ -122,7 +122,20 @@ class LinearDriveline:
 
 
 def coupling_ratios(vehicle: Vehicle, gear: int) -> np.ndarray:
-    """r_k of the seven couplings in ``gear``."""
+    """r_k of the seven couplings in ``gear``.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The vehicle file as read.
+    gear : int
+        The gear, numbered from 1.
+
+    Returns
+    -------
+    numpy.ndarray
+        Seven ratios: the gear's at the gearbox, the final drive's at the propeller shaft, 1 elsewhere.
+    """
     r = np.ones(7)
     r[4] = vehicle.gear_ratios[gear - 1]
     r[5] = vehicle.final_drive_ratio
@@ -130,7 +143,26 @@ def coupling_ratios(vehicle: Vehicle, gear: int) -> np.ndarray:
 
 
 def linear_driveline(vehicle: Vehicle, gear: int) -> LinearDriveline:
-    """Assemble the detailed linear chain of ``vehicle`` in ``gear`` (1-based)."""
+    """Assemble the detailed linear chain of ``vehicle`` in ``gear`` (1-based).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The vehicle file as read: its inertias (the vehicle's own m r_w^2 + wheels last), couplings'
+        stiffness and damping (the nonlinear keys are the simulation's, not used here) and ratios.
+    gear : int
+        The gear, numbered from 1.
+
+    Returns
+    -------
+    LinearDriveline
+        The eight-inertia chain's matrices, ratios and the ICE, EM and y vectors.
+
+    Raises
+    ------
+    ValueError
+        If the vehicle has no such gear.
+    """
     if not 1 <= gear <= len(vehicle.gear_ratios):
         raise ValueError(f"gear {gear} does not exist (the vehicle has {len(vehicle.gear_ratios)})")
     return build_chain(
@@ -146,6 +178,24 @@ def build_chain(inertias, stiffness, damping, ratios, gear: int = 0,
 
     The ICE acts on the first inertia, the EM on ``em_index``, the load on the
     last; y is the EM speed over the total ratio behind it minus the last speed.
+
+    Parameters
+    ----------
+    inertias : sequence of float
+        The n inertias, each on its own shaft (kg m^2).
+    stiffness, damping : sequence of float
+        The n - 1 couplings' stiffness and damping, on the output side of their ratio.
+    ratios : sequence of float
+        The n - 1 couplings' ratios r_k (twist phi_k / r_k - phi_k+1).
+    gear : int
+        The gear number it is labelled with (0: none).
+    em_index : int
+        The inertia the EM acts on.
+
+    Returns
+    -------
+    LinearDriveline
+        The chain; its total ratio is the product of the ratios from ``em_index`` on.
     """
     inertias = np.asarray(inertias, dtype=float)
     r = np.asarray(ratios, dtype=float)
@@ -177,7 +227,24 @@ def road_load_force(road: Road, mass: float, speed: np.ndarray,
     ``F = m g (f_r cos(grade) + sin(grade)) + rho/2 c_w A v |v|``; rolling
     resistance opposes the motion and is faded in over ``standstill_speed`` so
     that it has no discontinuity at standstill.
+
+    Parameters
+    ----------
+    road : Road
+        The file's ``[road]`` table.
+    mass : float
+        The vehicle mass (kg).
+    speed : numpy.ndarray
+        Vehicle speed (m/s).
+    standstill_speed : float
+        The speed (m/s) over which rolling resistance fades in (a tanh).
+
+    Returns
+    -------
+    numpy.ndarray
+        F (N), the shape of ``speed``.
     """
+
     speed = np.asarray(speed, dtype=float)
     rolling = mass * GRAVITY * road.rolling_resistance * np.cos(road.grade) * np.tanh(speed / standstill_speed)
     climbing = mass * GRAVITY * np.sin(road.grade)

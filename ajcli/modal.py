@@ -82,14 +82,36 @@ class ModalAnalysis:
 def undamped_modes(driveline: LinearDriveline) -> tuple[np.ndarray, np.ndarray]:
     """Squared natural frequencies and M-orthonormal mode shapes of ``K v = w^2 M v``.
 
-    Returns all eight, ascending; the first is the rigid-body mode.
+    Parameters
+    ----------
+    driveline : LinearDriveline
+        The gear's linear detailed chain.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        All eight squared frequencies ((rad/s)^2, ascending; the first is the rigid-body mode's, zero up to
+        rounding) and the shapes as the columns of an 8 x 8 array.
     """
     w2, v = scipy.linalg.eigh(driveline.stiffness_matrix, driveline.mass_matrix)
     return w2, v
 
 
 def damped_eigenvalues(driveline: LinearDriveline) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues and twist parts of the eigenvectors of the damped chain (no rigid mode)."""
+    """Eigenvalues and twist parts of the eigenvectors of the damped chain (no rigid mode).
+
+    Parameters
+    ----------
+    driveline : LinearDriveline
+        The gear's linear detailed chain.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        The 14 eigenvalues of the chain in twists and twist rates (rad/s, complex, unsorted) and the
+        eigenvectors' 7 twist components as columns.
+    """
+
     a, _, _ = driveline.relative_state_space()
     s, vec = np.linalg.eig(a)
     return s, vec[: a.shape[0] // 2]

@@ -61,7 +61,23 @@ def _value(name: str, metrics: LoadChangeMetrics, comfort: ComfortMetrics) -> fl
 
 
 def rate(metrics: LoadChangeMetrics, comfort: ComfortMetrics, thresholds: ReportThresholds) -> Rating:
-    """The rating of one load change (see the module docstring)."""
+    """The rating of one load change (see the module docstring).
+
+    Parameters
+    ----------
+    metrics : LoadChangeMetrics
+        Its metrics (stability, overshoot, oscillation).
+    comfort : ComfortMetrics
+        Its comfort figures (the residual MTVV).
+    thresholds : ReportThresholds
+        The file's ``[report]`` table.
+
+    Returns
+    -------
+    Rating
+        ``unstable``, or the worst of good / acceptable / poor over the criteria, with a score (the largest
+        value over its good threshold) and the reasons.
+    """
     if not metrics.stable:
         return Rating("unstable", float("inf"), ("does not settle",))
     level, score, reasons = 0, 0.0, []
@@ -81,12 +97,35 @@ def rate(metrics: LoadChangeMetrics, comfort: ComfortMetrics, thresholds: Report
 
 
 def rank(rating: Rating) -> tuple[int, float]:
-    """Sort key: better ratings first."""
+    """Sort key: better ratings first.
+
+    Parameters
+    ----------
+    rating : Rating
+        A load change's rating.
+
+    Returns
+    -------
+    tuple of (int, float)
+        The level's place (good first) and the score.
+    """
     return LEVELS.index(rating.level), rating.score
 
 
 def best_strategy(ratings: Mapping[str, Rating]) -> str | None:
-    """The best rated strategy (first in order among equals); None when none settles."""
+    """The best rated strategy (first in order among equals); None when none settles.
+
+    Parameters
+    ----------
+    ratings : mapping of str to Rating
+        Per strategy, in the registry's order, its rating in one scenario.
+
+    Returns
+    -------
+    str or None
+        The strategy's name.
+    """
+
     settled = [name for name, r in ratings.items() if r.level != "unstable"]
     return min(settled, key=lambda name: rank(ratings[name])) if settled else None
 

@@ -180,7 +180,18 @@ class Identification:
 
 
 def lumped_inertias(driveline: LinearDriveline) -> tuple[float, float, float]:
-    """J1 (ICE), J2 (damper to drive shaft, at EM speed), J3 (vehicle at the wheel)."""
+    """J1 (ICE), J2 (damper to drive shaft, at EM speed), J3 (vehicle at the wheel).
+
+    Parameters
+    ----------
+    driveline : LinearDriveline
+        The gear's linear detailed chain.
+
+    Returns
+    -------
+    tuple of float
+        J1, J2, J3 (kg m^2): the first inertia, the inner ones reflected to the EM shaft, the last.
+    """
     factors = driveline.reflection_factors(shaft=driveline.em_index)  # phi_i * factor_i = EM angle
     j = driveline.inertias
     j2 = float(np.sum(j[1:-1] / factors[1:-1] ** 2))
@@ -188,7 +199,19 @@ def lumped_inertias(driveline: LinearDriveline) -> tuple[float, float, float]:
 
 
 def behind_em_stiffness(driveline: LinearDriveline) -> float:
-    """Series stiffness of the couplings from the EM to the wheel, at the wheel."""
+    """Series stiffness of the couplings from the EM to the wheel, at the wheel.
+
+    Parameters
+    ----------
+    driveline : LinearDriveline
+        The gear's linear detailed chain.
+
+    Returns
+    -------
+    float
+        N m/rad at the wheel: the inverse of the summed compliances, each reflected through the ratios
+        behind it.
+    """
     r = driveline.ratios
     ratios_after = np.array([np.prod(r[k + 1:]) for k in range(r.size)])
     compliance = 1.0 / (driveline.stiffness * ratios_after ** 2)
@@ -223,8 +246,25 @@ def frequency_response_error(driveline: LinearDriveline, model: ThreeMassModel,
                              detailed: tuple[np.ndarray, np.ndarray] | None = None) -> float:
     """max |G_model - G_detailed| / max |G_detailed| of u_EM -> y over ``band_hz``.
 
-    ``detailed``: the driveline's ``(s, G_detailed)`` for this band, if already known.
+    Parameters
+    ----------
+    driveline : LinearDriveline
+        The gear's linear detailed chain.
+    model : ThreeMassModel
+        Its three-mass model.
+    band_hz : tuple of float
+        The frequency band (Hz).
+    points : int
+        Frequencies in the band (log-spaced).
+    detailed : tuple of numpy.ndarray, optional
+        The driveline's ``(s, G_detailed)`` for this band, if already known.
+
+    Returns
+    -------
+    float
+        The largest deviation relative to the detailed response's peak.
     """
+
     s, detailed = _detailed_response(driveline, band_hz, points) if detailed is None else detailed
     reduced = siso_response(model.A, model.B[:, 1], model.C[0], s)
     return float(np.max(np.abs(reduced - detailed)) / np.max(np.abs(detailed)))

@@ -127,7 +127,11 @@ DOCUMENTED = ["ajcli." + n for n in ("load_vehicle", "parse_vehicle", "default_v
     "ajcli.export.json_file.to_json", "ajcli.export.json_file.to_dict", "ajcli.export.json_file.from_dict",
     "ajcli.export.json_file.from_json", "ajcli.export.mat_file.to_mat", "ajcli.export.mat_file.from_mat",
     "ajcli.tables.csv_cell", "ajcli.comfort.comfort_metrics", "ajcli.metrics.load_change_metrics",
-    "ajcli.rating.recommend"]
+    "ajcli.rating.recommend", "ajcli.rating.rate", "ajcli.rating.rank", "ajcli.rating.best_strategy",
+    "ajcli.driveline.coupling_ratios", "ajcli.driveline.linear_driveline", "ajcli.driveline.build_chain",
+    "ajcli.driveline.road_load_force", "ajcli.modal.undamped_modes", "ajcli.modal.damped_eigenvalues",
+    "ajcli.reduction.lumped_inertias", "ajcli.reduction.behind_em_stiffness",
+    "ajcli.reduction.frequency_response_error"]
 
 
 @pytest.mark.parametrize("dotted", DOCUMENTED)
