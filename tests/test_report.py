@@ -245,6 +245,18 @@ def test_phase_margin_labels_overlap_neither_each_other_nor_the_markers(monkeypa
     assert not [(a, b) for a in labels for b in markers if a.overlaps(b)]
 
 
+def test_the_uncertainty_table_says_when_one_factor_scales_several_lashes():
+    """The van's two lashes (0.012 and 0.02 rad) were listed as "lash 0.02 ±30 %", as if it had one."""
+    from ajcli.report.robust_view import robust_view
+    from ajcli.robust import robust
+
+    van = parse_vehicle((ROOT / "tests" / "data" / "p2-van-9at-two-lashes.toml").read_text(), "van.toml")
+    rows = robust_view(robust(van, 2, gears=[9], strategies=["compensated"], jobs=1))["section"]["uncertainty"]["rows"]
+    nominal = {r[0]["text"]: r[1]["text"] for r in rows}
+    assert nominal["lash"] == "0.02 (largest of 2)" and nominal["friction"] == "15"
+    assert nominal["mass"] == "3100" and nominal["measurement dead time"] == "15 ms"
+
+
 def test_the_lash_panel_names_the_lash_it_shows(suv_view):
     """With two lashes the panel showed "the lash's coupling" without saying which; it is the widest."""
     titles = [re.findall(r"<text\b[^>]*>([^<]*)</text>", str(g["lash_figure"])) for g in suv_view["gears"]

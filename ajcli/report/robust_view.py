@@ -7,6 +7,7 @@ from markupsafe import Markup
 from .. import __version__
 from ..robust import CaseSummary, RobustResult
 from ..uncertainty import Parameter
+from ..vehicle import Vehicle
 from . import robust_plots
 from .view import _report_date
 
@@ -32,8 +33,13 @@ def _spread(p: Parameter, distribution: str) -> str:
     return f"{kind}{1e3 * p.spread:g} ms" if not p.relative else f"{kind}{100 * p.spread:g} %"
 
 
-def _nominal(p: Parameter) -> str:
-    return f"{1e3 * p.nominal:g} ms" if not p.relative else f"{p.nominal:.4g}"
+def _nominal(p: Parameter, vehicle: Vehicle) -> str:
+    if not p.relative:
+        return f"{1e3 * p.nominal:g} ms"
+    # friction and lash: one factor scales every coupling that has it; the nominal shown is the largest
+    shared = {"friction": "hysteresis", "lash": "backlash"}.get(p.name)
+    count = sum(getattr(c, shared) > 0 for c in vehicle.couplings) if shared else 1
+    return f"{p.nominal:.4g}" + (f" (largest of {count})" if count > 1 else "")
 
 
 def _bound(p: Parameter) -> str:
@@ -46,7 +52,7 @@ def _bound(p: Parameter) -> str:
 def _uncertainty_table(result: RobustResult) -> dict:
     d = result.draws
     counts = d.truncated_by_parameter()
-    rows = [[_cell(p.name.replace("_", " ")), _cell(_nominal(p)), _cell(_spread(p, result.uncertainty.distribution)),
+    rows = [[_cell(p.name.replace("_", " ")), _cell(_nominal(p, result.vehicle)), _cell(_spread(p, result.uncertainty.distribution)),
              _cell(_bound(p)), _cell(str(counts.get(p.name, 0)))]
             for p in d.parameters]
     return {"headers": ["parameter", "nominal", "spread", "bound", "draws truncated"], "rows": rows}
