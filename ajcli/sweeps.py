@@ -242,7 +242,7 @@ class _Work:
     Per scenario and gear (a *block*; blocks in row order): the gear's chunks of cases, then, in the
     first scenario, the spectral radii of its sampled loop; up to GROUP_CHUNKS chunks and the radii
     per item, except in the last blocks (one item per chunk, so that no worker waits for another's
-    last long item). The gear's structure is computed when
+    last long item). The gear's row points, cases and structure are computed when
     its first item is asked for, so the first items are handed over after one gear's structure,
     not all of them; a block's rows are built as soon as its items are done, while the workers run
     later ones. Results come back in item order, so every item of a block is done once an item of a
@@ -253,13 +253,10 @@ class _Work:
                  progress: Callable[[int], None] | None):
         self.vehicle, self.grid, self.scenarios, self.progress = vehicle, grid, scenarios, progress
         self.entries = strategies.strategies()
-        self.points = {g: [] for g in grid.gears}           # gear -> [(tau_ms, tau_act, gain, row cases)]
-        gear_cases: dict[int, dict[Case, None]] = {g: {} for g in grid.gears}
-        for g, m, a, k in grid.points():
-            group = [grid.case(g, e.name, m, a, k) for e in self.entries]
-            self.points[g].append((m, a, k, group))
-            gear_cases[g].update(dict.fromkeys(group))
-        self.gear_cases = {g: list(c) for g, c in gear_cases.items()}     # grid.cases() of the gear
+        # gear -> [(tau_ms, tau_act, gain, row cases)] and grid.cases() of the gear, built when the stream
+        # reaches the gear (the first items are handed over sooner)
+        self.points: dict[int, list] = {}
+        self.gear_cases: dict[int, list[Case]] = {}
         self.blocks = [(sc, g) for sc in scenarios for g in grid.gears]
         self.structures: dict = {}
         self.models: dict = {}
@@ -269,6 +266,17 @@ class _Work:
         self.twins: dict[int, dict[Case, Case]] = {}
         self._sent: collections.deque = collections.deque()   # (block, what, cases or triples) per item
         self._rows: dict[int, list[SweepRow]] = {}
+
+    def _gear(self, gear: int) -> list[Case]:
+        """The gear's row points and distinct cases (computed once)."""
+        if gear not in self.points:
+            grid, points, cases = self.grid, [], {}
+            for m, a, k in itertools.product(grid.measurement_dead_times, grid.actuator_dead_times, grid.gains):
+                group = [grid.case(gear, e.name, m, a, k) for e in self.entries]
+                points.append((m, a, k, group))
+                cases.update(dict.fromkeys(group))
+            self.points[gear], self.gear_cases[gear] = points, list(cases)
+        return self.gear_cases[gear]
 
     def _structure(self, gear: int):
         if gear not in self.structures:
@@ -280,7 +288,7 @@ class _Work:
         """The work items in order (each recorded for :meth:`collect` as it is handed over)."""
         sample_time = self.vehicle.ecu.sample_time
         for b, (sc, g) in enumerate(self.blocks):
-            structure, cases = self._structure(g), self.gear_cases[g]
+            cases, structure = self._gear(g), self._structure(g)
             models = {g: self.models[g]}
             twins = self.twins[b] = _twins(self.vehicle, sc, models, cases)
             # chunks sized for the kernel; each comes back as metrics only (memory flat in the cases)

@@ -17,7 +17,8 @@ same run):
    on the sedan's reference cases of two gears;
 4. the per-case loop the obvious way (the ECU in Python, solve_ivp between samples,
    one p_feedback case at a time) against the sweep's time per case;
-5. a 1,504-case sweep with 1 and 2 processes, alternately, from the same state (below).
+5. a 1,504-case sweep with 1 and 2 processes, alternately, from the same state (below), with the CPU
+   of this process and its workers (their ratio bounds what 2 cores can give).
 """
 
 from __future__ import annotations
@@ -175,19 +176,32 @@ def scaling(vehicle, runs: int) -> None:
     sweep(vehicle, measurement_dead_times=taus[:2], gears=[vehicle.gears[0]], jobs=1)        # the kernel loaded
     for state in ("fresh", "filled"):
         walls: dict[int, list[float]] = {1: [], 2: []}
+        cpus: dict[int, list[float]] = {1: [], 2: []}
         if state == "filled":
             sweep(vehicle, measurement_dead_times=taus, gains=[30.0, 100.0], jobs=1)          # fills them
         for _ in range(runs):
             for jobs in (1, 2):
                 if state == "fresh":
                     clear_caches()
+                before = processes_cpu()
                 with Clock() as c:
                     sweep(vehicle, measurement_dead_times=taus, gains=[30.0, 100.0], jobs=jobs)
                 walls[jobs].append(c.wall)
+                cpus[jobs].append(processes_cpu() - before)
         ratios = sorted(one / two for one, two in zip(walls[1], walls[2]))
         print(f"5. {n}-case sweep, caches {state}: {min(walls[1]):.2f} s with 1 process, {min(walls[2]):.2f} s "
               f"with 2 (best of {runs}): {min(walls[1]) / min(walls[2]):.2f} x; per run "
-              f"{', '.join(f'{r:.2f}' for r in ratios)} x (meaningful on a quiet machine only)")
+              f"{', '.join(f'{r:.2f}' for r in ratios)} x (meaningful on a quiet machine only); CPU "
+              f"{min(cpus[1]):.3f} s with 1 process, {min(cpus[2]):.3f} s with 2 (this process and its workers): "
+              f"{min(cpus[2]) / min(cpus[1]):.3f}, so at most {2 * min(cpus[1]) / min(cpus[2]):.2f} x on 2 cores")
+
+
+def processes_cpu() -> float:
+    """CPU seconds of this process and of its children that have ended (the workers of a finished sweep)."""
+    import resource
+
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 if __name__ == "__main__":
