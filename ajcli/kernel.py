@@ -72,7 +72,8 @@ from numba.extending import intrinsic, overload
 from .gap_kernel import GapForm, add_observer, ecu_terms, kernel_args
 from .jit import KERNEL_COMPILE
 
-__all__ = ["TappedController", "ChainLaws", "GroupInputs", "GroupOutputs", "run_group", "U_TAPS", "ICE_TAPS",
+__all__ = ["TappedController", "ChainLaws", "GroupInputs", "GroupOutputs", "run_group", "load_compiled", "U_TAPS",
+           "ICE_TAPS",
            "ENERGY_TERMS", "EVENT_CAPACITY"]
 
 N_TWIST, N_STATE = 7, 15
@@ -309,6 +310,28 @@ def run_group(g: GroupInputs, track_energy: bool = False, event_capacity: int | 
         if result.event_count is None or int(result.event_count.max(initial=0)) <= capacity:
             return result
         capacity = int(result.event_count.max())
+
+
+def load_compiled() -> None:
+    """Load the kernel's machine code for both plant layouts (shared: a sweep's and a design's scenarios;
+    per lane: the Monte Carlo samples) and the traces' transposition, from numba's cache, by running a group
+    of one lane over two samples in each (microseconds): the same argument types as every simulation's calls.
+
+    Loading one layout of the loop costs about 0.03 s of CPU (numba parses the cached LLVM bitcode that goes
+    with the machine code); a process that forks workers calls this first, and each worker inherits them.
+    """
+    z = np.zeros
+    laws = ChainLaws(z(N_TWIST, bool), z(N_TWIST), z(N_TWIST), z(N_TWIST, np.int64), z((N_TWIST, 2)),
+                     z((N_TWIST, 2)), z(N_TWIST), z(N_TWIST), z(N_TWIST), np.ones(N_TWIST), np.array([0, 0, 0, 1.0, 1.0]))
+    shared = GroupInputs(z((1, 3, N_STATE, N_STATE)), np.array([1e-3]), np.ones((1, 1), bool), np.ones((1, 1), bool),
+                         z(1, np.int64), z(1, np.int64), z(1, bool), np.ones(N_TWIST + 1), np.ones(N_TWIST),
+                         np.ones(N_TWIST), np.ones(N_TWIST), 1.0, 2, z((1, 2)), z((1, N_STATE)), np.inf, laws,
+                         TappedController.static(z(1), z((1, 2))))
+    run_group(shared)
+    per_plant = ("propagators", "step_lengths", "inertias", "ratios", "stiffness", "damping", "total_ratio", "em_limit")
+    run_group(GroupInputs(**{**{f: getattr(shared, f) for f in GroupInputs.__dataclass_fields__},
+                             **{f: np.asarray(getattr(shared, f), dtype=float)[None] for f in per_plant},
+                             "laws": ChainLaws.stack([laws])}))
 
 
 def _plant_field(value, lanes: int, shared_ndim: int, per_lane: bool) -> np.ndarray:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .comfort import ComfortMetrics, comfort_metrics, frequency_weighted, kick
-from .discretize import spectral_radius
+from .discretize import SampledPLoop, spectral_radius
 from .errors import DesignError, design_step
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
@@ -23,7 +23,7 @@ from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, SampledVerdict, af
                     default_gain_grid, loop_response, margin_curve, sampled_plant)
 from .reduction import ThreeMassModel
 from . import strategies
-from .simulation import Case, Trace, run_length, simulate, trace_metrics
+from .simulation import Case, Trace, load_compiled, run_length, simulate, trace_metrics
 from .structure import GearStructure, gear_structure
 from .vehicle import Scenario, Vehicle
 
@@ -322,6 +322,10 @@ def load_compiled_code() -> None:
     GainFamily.of(np.array([[0.0, 1.0], [-1.0, -0.1]]), np.array([0.0, 1.0]), np.array([1.0, 0.0])
                   ).crossover_frequencies(2.0)             # a resonance: complex poles, as every driveline's
     frequency_weighted(np.arange(4) * 1e-3, np.zeros(4))
+    # the sampled loops' root scan (the gear analyses) and everything a load change calls compiled, both kernel
+    # layouts included (about 0.09 s of loading in each worker: simulation.load_compiled)
+    SampledPLoop(np.array([[0.0, 1.0], [-1.0, -0.1]]), np.array([0.0, 1.0]), np.array([1.0, 0.0]), 1e-3).radius(5e-4, 1.0)
+    load_compiled()
 
 
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,

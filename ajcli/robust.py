@@ -35,7 +35,7 @@ from .metrics import METRIC_NAMES
 from .pipeline import DesignResult, select_gears
 from .reduction import ThreeMassModel
 from .reversal import REVERSAL_NAMES
-from .simulation import PLANT_LANES, Case, batch_metrics, simulate_scenarios
+from .simulation import PLANT_LANES, Case, batch_metrics, load_compiled, simulate_scenarios
 from .structure import gear_structure
 from .tables import csv_cell
 from .uncertainty import DEFAULT_SEED, DEFAULT_UNCERTAINTY, Draws, Uncertainty, draw, parameters, perturbed
@@ -467,6 +467,8 @@ def robust(vehicle: Vehicle, samples: int, seed: int = DEFAULT_SEED, gears: Iter
             per_sample = max(time.perf_counter() - started, 1e-3)
         work = None if per_sample is None else per_sample * samples
         if executor is None:
+            if samples > 1:          # the tasks' per-lane kernel: loaded here, not again in each forked worker
+                load_compiled()
             executor = stack.enter_context(open_executor(jobs, work=work))
         if csv_out is not None:
             csv_out.write(",".join(csv_header(draws)) + "\n")

@@ -39,7 +39,7 @@ from .vehicle import EM_INDEX, Ecu, Scenario, Vehicle
 
 __all__ = ["INITIAL_SPEED", "MAX_STEP", "CHUNK_CASES", "kernel_chunks", "Case", "Trace", "trace_metrics", "batch_metrics", "rate_limited", "simulate",
            "simulate_plants", "simulate_scenarios", "PLANT_LANES",
-           "slowest_shuffle_period", "run_length", "window_start"]
+           "slowest_shuffle_period", "run_length", "window_start", "load_compiled"]
 
 #: Vehicle speed when the load change starts (m/s).
 INITIAL_SPEED = 10.0
@@ -293,6 +293,18 @@ def window_start(context: strategies.StrategyContext, gear: int) -> float:
     return context.scenario.start + longest
 
 
+def load_compiled() -> None:
+    """Load every compiled function a simulation calls (the kernel's two layouts, kernel.load_compiled; the ICE
+    rate limit; the metrics' pass) from numba's cache, with the argument types of the simulations' calls: about
+    0.08 s of CPU that each worker forked after this call no longer spends at its first load change."""
+    from . import kernel
+
+    kernel.load_compiled()
+    rate_limited(np.zeros((1, 2)), 1.0, 1.0)
+    load_change_metrics_rows(np.arange(3.0), np.zeros((1, 3)), np.zeros((1, 3)), 0.0, np.zeros(1), np.zeros(1),
+                             np.zeros((1, 3)), 1.0)
+
+
 def rate_limited(u: np.ndarray, rate: float | None, sample_time: float) -> np.ndarray:
     """The sequence ``u`` (rows = cases) with steps of at most ``rate * T0``."""
     if rate is None:
@@ -531,8 +543,8 @@ def simulate_scenarios(vehicles: Sequence[Vehicle], cases: Sequence[Sequence[Cas
     # the plants of a scenario share its window starts when their plans are all the design vehicle's
     batches = []
     for scenario in scenarios:
-        windows = None if design_vehicle is None else {}
-        batches.append([_Batch(v, list(c), scenario, models, max_step, compiled, design_vehicle, setup, windows)
+        shared = None if design_vehicle is None else _Shared()
+        batches.append([_Batch(v, list(c), scenario, models, max_step, compiled, design_vehicle, setup, shared)
                         for v, c, setup in zip(vehicles, cases, setups)])
     kernel_parts = [part for row in batches for batch in row for part in batch.kernel_parts]
     outputs = _run_groups([group for part in kernel_parts for group in part.groups], track_energy)
@@ -599,6 +611,37 @@ class _Setup:
         return self._parts[key]
 
 
+class _Shared:
+    """What the plants of one scenario share when their plans and controllers are designed on a design vehicle
+    (a Monte Carlo study's samples, :func:`simulate_scenarios` with ``design_vehicle``).
+
+    The ECU knows the file, not the sampled car: a batch's commands (plans, rate-limited ICE torques,
+    controllers) are built on the design vehicle (the context's ``vehicle`` and ``design_vehicle`` both) for
+    cases whose dead times are their design dead times (:meth:`design_cases`), so they are a function of
+    :meth:`key` alone: the scenario, the time grid and each case's gear, strategy, gain and design ECU. The
+    window starts of a gear and the commands of a batch are found once for every plant with the same key.
+    Only commands whose controllers all run on the kernel are shared (nothing steps them, so none keeps
+    state for one plant); the others are built per plant, the same way."""
+
+    def __init__(self):
+        self.windows: dict = {}
+        self.commands: dict = {}
+
+    @staticmethod
+    def key(cases: Sequence[Case], samples: int, t0: float) -> tuple:
+        return samples, t0, tuple((c.gear, c.strategy, c.gain, c.design_ecu(t0)) for c in cases)
+
+    @staticmethod
+    def design_cases(cases: Sequence[Case], t0: float) -> list[Case]:
+        """The cases as the ECU sees them: their dead times replaced by their design dead times."""
+        out = []
+        for c in cases:
+            ecu = c.design_ecu(t0)
+            out.append(Case(c.gear, c.strategy, ecu.measurement_dead_time, ecu.actuator_dead_time, c.gain,
+                            ecu.measurement_dead_time, ecu.actuator_dead_time))
+        return out
+
+
 class _Batch:
     """One plant's batch as :func:`simulate` prepares it: the kernel's part and the numpy loop's.
 
@@ -610,11 +653,11 @@ class _Batch:
 
     ``setup``: the scenario-independent set-up of this vehicle's batches, keyed by their cases
     (:func:`simulate_scenarios` shares it between the scenarios of a plant; the same arrays either way);
-    ``windows``: the window starts of the scenario (:class:`_Commands`), shared by the plants of one design.
+    ``shared``: what the plants of one design share in this scenario (:class:`_Shared`), or None.
     """
 
     def __init__(self, vehicle, cases, scenario, models, max_step, compiled, design_vehicle, setup=None,
-                 windows=None):
+                 shared=None):
         t0 = vehicle.ecu.sample_time
         self.n = n = len(cases)
         setup = {} if setup is None else setup
@@ -623,18 +666,27 @@ class _Batch:
             known = setup[tuple(cases)] = _Setup(vehicle, cases, max_step)
         if known.counts is not None:
             self.subs = [(rows, _Batch(vehicle, [cases[i] for i in rows], scenario, models, max_step, compiled,
-                                       design_vehicle, setup, windows)) for rows in known.counts]
+                                       design_vehicle, setup, shared)) for rows in known.counts]
             self.kernel_parts = [part for _, sub in self.subs for part in sub.kernel_parts]
             return
         self.subs = []
         plant = known.plant
         samples = int(round(run_length(vehicle, scenario) / t0))
         t = np.arange(samples + 1) * t0
-        commands = _Commands(vehicle, cases, scenario, models, t, design_vehicle, windows)
+        if shared is None:
+            commands = _Commands(vehicle, cases, scenario, models, t)
+        else:
+            key = shared.key(cases, samples, t0)
+            commands = shared.commands.get(key)
+            if commands is None:
+                commands = _Commands(design_vehicle, _Shared.design_cases(cases, t0), scenario, models, t,
+                                     design_vehicle, shared.windows)
         x = plant.quasi_steady_state(commands.u_ice[:, 0], INITIAL_SPEED)
         kernel = commands.kernel_rows() if compiled is not False else np.zeros(n, dtype=bool)
         if compiled and not kernel.all():
             raise ValueError("a controller of this batch has no kernel form; simulate with compiled=False or None")
+        if shared is not None and kernel.all():     # nothing steps the controllers: their kernel forms are shared
+            shared.commands[key] = commands
         schedule = known.schedule
         self.kernel_parts, self.python_parts = [], []
         for rows, parts in ((np.nonzero(kernel)[0], self.kernel_parts), (np.nonzero(~kernel)[0], self.python_parts)):
@@ -782,7 +834,21 @@ class _Commands:
         return part
 
     def tapped_forms(self):
-        """Every case's controller in the kernel's form (no EM torque where none), or None if one has none."""
+        """Every case's controller in the kernel's form (no EM torque where none), or None if one has none;
+        found once (the controllers' forms are of the whole run, before any step)."""
+        if "_forms" not in vars(self):
+            self._forms = self._tapped_forms()
+        return self._forms
+
+    def forms_of(self, rows: np.ndarray):
+        """:meth:`tapped_forms` of cases ``rows`` (kernel.TappedController.take), found once per set of rows."""
+        taken = vars(self).setdefault("_taken", {})
+        key = rows.tobytes()
+        if key not in taken:
+            taken[key] = self.tapped_forms().take(rows)
+        return taken[key]
+
+    def _tapped_forms(self):
         from .kernel import TappedController
 
         n, samples = self.u_ice.shape
@@ -822,7 +888,6 @@ def _kernel_groups(part: _Part) -> list:
 
     plant, commands, prop, t = part.plant, part.commands, part.prop, part.t
     h, after_switch, record, n_ms, n_act, mu_act = part.schedule
-    forms = commands.tapped_forms()
     lash = plant.lash_coupling
     step_starts = np.cumsum(h, axis=1) - h          # as the Python loop's LashRecorder is given them
     laws = _chain_laws(plant) if part.laws is None else part.laws
@@ -835,7 +900,7 @@ def _kernel_groups(part: _Part) -> list:
             prop.matrices[u], np.array(schedule), after_switch[rows], record[rows], n_ms[rows], n_act[rows],
             mu_act[rows] > 0, plant.inertias[first], plant.ratios[first], plant.stiffness[first],
             plant.damping[first], float(plant.total_ratio[first]), EM_INDEX, commands.u_ice[rows], part.x[rows],
-            limit, laws, forms.take(rows), -1 if lash is None else lash, t, h[rows], step_starts[rows])))
+            limit, laws, commands.forms_of(rows), -1 if lash is None else lash, t, h[rows], step_starts[rows])))
     return groups
 
 
@@ -967,8 +1032,8 @@ def _compiled_trace(part: _Part, results: list, track_energy: bool) -> Trace:
     extra = ({} if lash is None else
              {"lash_twist": out["lash_twist"], "lash_torque": out["lash_torque"],
               "lash_width": plant.laws[lash].backlash, "contacts": tuple(contacts)})
-    return Trace(t, out["acceleration"], out["y"], commands.u_ice.copy(), out["u_em"], commands.transition_time,
-                 commands.window_start, final, out["y_measured"], out["em_command"], energy, **extra)
+    return Trace(t, out["acceleration"], out["y"], commands.u_ice.copy(), out["u_em"], commands.transition_time.copy(),
+                 commands.window_start.copy(), final, out["y_measured"], out["em_command"], energy, **extra)
 
 
 def _merged(parts: list[tuple[np.ndarray, Trace]], n: int) -> Trace:

@@ -26,7 +26,7 @@ How the simulation uses an entry (simulation.py), per scenario and batch of case
 A strategy that needs more than a :class:`Plan` (an EM feedforward part, the
 planned lash crossing, ...) returns a subclass of :class:`Plan` from its ``plan``
 and reads the extra fields in its own ``controller``; a controller may keep any
-state of its own and reads the vehicle (lash, gear ratios) from the context.
+state of its own and reads the vehicle (lash, gear ratios) from the context's ``design``.
 
 >>> [s.name for s in strategies()]
 ['none', 'feedforward', 'p_feedback', 'compensated', 'lash_aware']
@@ -105,8 +105,12 @@ class StrategyContext:
     three-mass model (the controllers' design model) of every simulated gear.
     ``vehicle`` is the simulated plant; ``design_vehicle`` the file the controllers
     and plans are designed on (default the same; robust.py's samples perturb only
-    the plant). Work shared by strategies (the feedforward of a gear) is done once
-    per context.
+    the plant). Plans and controllers read the vehicle through ``design`` (and
+    ``sample_time``) and of a case its gear, strategy, gain and ``design_ecu``: with a
+    design vehicle the simulation builds the context on it (``vehicle`` is the design
+    vehicle too, the cases' dead times their design ones) and shares a batch's
+    commands across the Monte Carlo samples of a task (simulation._Shared). Work
+    shared by strategies (the feedforward of a gear) is done once per context.
     """
 
     vehicle: Vehicle

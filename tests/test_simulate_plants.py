@@ -168,3 +168,58 @@ def test_the_plants_of_one_design_share_their_window_starts(sedan, monkeypatch):
     for scenario, traces in zip(sedan.scenarios, together):
         alone = simulate(plants[-1], cases[-1], scenario, models, design_vehicle=sedan)
         assert np.array_equal(alone.window_start, traces[-1].window_start)
+
+
+def test_the_plants_of_one_design_share_their_commands(sedan, monkeypatch):
+    """With a design vehicle every plan and controller is the design's (it reads neither the plant nor its dead
+    times): a batch's commands (plans, ICE torques, the controllers' kernel forms) are built once per scenario for
+    every plant, and each plant's traces stay those of simulate() alone, bit for bit. On the numpy
+    loop (compiled=False) the controllers are stepped, so every plant builds its own."""
+    import ajcli.simulation as simulation
+    plants = samples_of(sedan, 3)
+    models = {g: gear_structure(sedan, g).three_mass for g in (2, 5)}
+    cases = [[Case(g, s, p.ecu.measurement_dead_time, p.ecu.actuator_dead_time, 30.0,
+                   sedan.ecu.measurement_dead_time, sedan.ecu.actuator_dead_time)
+              for g in (2, 5) for s in ("p_feedback", "compensated")] for p in plants]
+    built, init = [], simulation._Commands.__init__
+    monkeypatch.setattr(simulation._Commands, "__init__", lambda self, *a, **k: built.append(1) or init(self, *a, **k))
+    together = simulate_scenarios(plants, cases, sedan.scenarios, models, track_energy=True, design_vehicle=sedan)
+    assert len(built) == len(sedan.scenarios)
+    for scenario, traces in zip(sedan.scenarios, together):
+        for plant, case, trace in zip(plants, cases, traces):
+            assert_identical(simulate(plant, case, scenario, models, track_energy=True, design_vehicle=sedan), trace)
+        assert len({id(trace.window_start) for trace in traces}) == len(traces)     # each trace its own arrays
+    built.clear()
+    simulate_scenarios(plants, cases, sedan.scenarios[:1], models, design_vehicle=sedan, compiled=False)
+    assert len(built) == len(plants)
+
+
+def test_a_design_and_its_robustness_section_load_no_compiled_code_after_load_compiled_code():
+    """pipeline.load_compiled_code (ajcli design, before it forks its workers) loads every compiled function of
+    ajcli that a design of the sedan, its scenarios and its robustness section's tasks call, with their argument
+    types (both kernel layouts: a shared plant, per-lane plants): in the same fresh process, the design and a
+    task of two samples (per-lane plants) add no signature to any of them (each worker would load its own, about
+    0.09 s of CPU)."""
+    import subprocess
+    import sys
+
+    from references import SEDAN
+
+    code = ("import sys\nimport ajcli.pipeline as p\nfrom numba.core.dispatcher import Dispatcher\n"
+            "from ajcli import robust\nfrom ajcli.uncertainty import DEFAULT_UNCERTAINTY, draw\n"
+            "from ajcli.vehicle import load_vehicle\n"
+            "p.load_compiled_code()\n"
+            "def signatures():\n"
+            "    return {f'{n}.{k}': len(f.signatures) for n, m in list(sys.modules.items()) if n.startswith('ajcli')\n"
+            "            for k, f in vars(m).items() if isinstance(f, Dispatcher)}\n"
+            "before = signatures()\n"
+            f"v = load_vehicle({str(SEDAN)!r})\n"
+            "p.design(v, gears=(3,), jobs=1)\n"
+            "plan = robust.make_plan(v, gears=(3,))\n"
+            "values = draw(v, DEFAULT_UNCERTAINTY, 2, 1)\n"
+            "robust.run_samples(plan, [values.row(0), values.row(1)])\n"
+            "after = signatures()\n"
+            "print(sorted(k for k in after if after[k] != before.get(k, 0)))\n"
+            "print(before['ajcli.kernel._loop'])\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split("\n")[:2] == ["[]", "2"], done.stdout
