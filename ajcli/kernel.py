@@ -96,7 +96,11 @@ class TappedController:
     ``gain``, ``dy``, ``limit`` (n,); ``reference`` rho (n, samples); ``a`` (n, q, q);
     ``by``, ``bu``, ``c``, ``q0`` (n, q); ``u_lags`` (n, U_TAPS) and ``u_taps``
     (n, U_TAPS, q); ``ice_lags`` (n, ICE_TAPS) and ``ice_taps`` (n, ICE_TAPS, q).
-    Unused taps are zero.
+    Unused taps are zero. ``own_states`` (n,): each case's own number of states, where the
+    batch pads some (:meth:`concatenate`); None: every case has :attr:`states`. The kernel
+    skips the state work of the lanes without states that follow the last lane with states
+    (callers put them last), so a stateless case's arithmetic does not depend on the states
+    of its neighbours' controllers.
     """
 
     gain: np.ndarray
@@ -114,6 +118,7 @@ class TappedController:
     ice_taps: np.ndarray
     #: lash_aware's switched terms on some cases (gap_kernel.py), None: none.
     gap: GapForm | None = None
+    own_states: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -123,6 +128,11 @@ class TappedController:
     def states(self) -> int:
         return self.a.shape[-1]
 
+    @property
+    def case_states(self) -> np.ndarray:
+        """Each case's own number of states (:attr:`own_states`, or :attr:`states` for all)."""
+        return np.full(self.size, self.states, np.int64) if self.own_states is None else self.own_states
+
     @classmethod
     def static(cls, gain: np.ndarray, reference: np.ndarray, dy: float = 1.0) -> TappedController:
         """``u = G (rho[k] - dy y_meas)`` without state or limit: P feedback; G = 0: no EM torque."""
@@ -131,7 +141,7 @@ class TappedController:
         return cls(gain, np.asarray(reference, dtype=float), np.full(n, float(dy)), np.full(n, np.inf),
                    np.zeros((n, 0, 0)), np.zeros((n, 0)), np.zeros((n, 0)), np.zeros((n, 0)), np.zeros((n, 0)),
                    np.zeros((n, U_TAPS), np.int64), np.zeros((n, U_TAPS, 0)),
-                   np.zeros((n, ICE_TAPS), np.int64), np.zeros((n, ICE_TAPS, 0)))
+                   np.zeros((n, ICE_TAPS), np.int64), np.zeros((n, ICE_TAPS, 0)), own_states=np.zeros(n, np.int64))
 
     @staticmethod
     def concatenate(parts: list[TappedController]) -> TappedController:
@@ -143,8 +153,10 @@ class TappedController:
         if any(p.gap is not None for p in parts):
             samples = parts[0].reference.shape[1]
             fields["gap"] = GapForm.concatenate([p.gap or GapForm.absent(p.size, samples) for p in parts])
+        if any(p.own_states is not None or p.states != q for p in parts):
+            fields["own_states"] = np.concatenate([p.case_states for p in parts])
         for name in TappedController.__dataclass_fields__:
-            if name == "gap":
+            if name in ("gap", "own_states"):
                 continue
             arrays = [getattr(p, name) for p in parts]
             if all(arr.shape[1:] == arrays[0].shape[1:] for arr in arrays):    # nothing to pad
@@ -166,8 +178,10 @@ class TappedController:
 
     def take(self, rows: np.ndarray) -> TappedController:
         """The controllers of cases ``rows``."""
-        return TappedController(**{f: getattr(self, f)[rows] for f in self.__dataclass_fields__ if f != "gap"},
-                                gap=None if self.gap is None else self.gap.take(rows))
+        return TappedController(**{f: getattr(self, f)[rows] for f in self.__dataclass_fields__
+                                   if f not in ("gap", "own_states")},
+                                gap=None if self.gap is None else self.gap.take(rows),
+                                own_states=None if self.own_states is None else self.own_states[rows])
 
 
 @dataclass(frozen=True)
@@ -388,6 +402,9 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
     count = np.zeros(lanes, np.int64)
     t = np.ascontiguousarray
     per = g.per_lane
+    # the lanes whose controllers have states: up to the last of them (the state work skips the rest)
+    with_states = np.nonzero(c.case_states > 0)[0]
+    stateful = int(with_states[-1]) + 1 if with_states.size else 0
 
     def plant(value, shared_ndim):
         return _plant_field(value, lanes, shared_ndim, per)
@@ -404,7 +421,7 @@ def _run_group_once(g: GroupInputs, track_energy: bool, capacity: int) -> GroupO
           t(c.ice_lags.T.astype(np.int64)), t(np.transpose(c.ice_taps, (1, 2, 0))),
           x, friction, work, bool(track_energy), energy,
           int(g.lash_coupling), t(times, dtype=float), t(starts.T, dtype=float), t(widths.T, dtype=float),
-          events[0], events[1], count, kernel_args(c.gap, lanes, samples))
+          events[0], events[1], count, kernel_args(c.gap, lanes, samples), stateful)
     out = np.empty((work.shape[0], lanes, samples))       # the traces as the callers read them, a row per lane
     _transpose(work, out)
     traces = (out[0], out[1], out[2], out[3], out[4], x.T.copy(), friction.T.copy(), energy if track_energy else None)
@@ -713,7 +730,7 @@ def _contacts(x0, x1, k, half, ratios, t_k, starts, widths, events, made, count)
 def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, ratios,
           stiffness, damping, total_ratio, em_index, structure, law_k, law_d, size, tx, ty, hysteresis, stick, half,
           width, road, u_ice, em_limit, cgain, cref, cdy, climit, ca, cby, cbu, cc, q, u_lags, u_taps, ice_lags, ice_taps,
-          x, friction, out, track_energy, energy, lash_k, times, starts, widths, events, made, count, gap):
+          x, friction, out, track_energy, energy, lash_k, times, starts, widths, events, made, count, gap, stateful):
     samples, lanes = u_ice.shape
     steps = mats.shape[0]
     nq = q.shape[0]
@@ -781,7 +798,7 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             y_meas[lane] = ym
             output[lane] = 0.0
         for m in range(nq):
-            for lane in range(lanes):
+            for lane in range(stateful):
                 output[lane] += cc[m, lane] * q[m, lane]
         if switched:
             ecu_terms(gap, k, q, u_own, u_ice, output, u_ff, observer)
@@ -792,22 +809,22 @@ def _loop(mats, h, after_switch, record, n_ms, n_act, fractional_act, inertias, 
             u_own[k, lane] = u
             cmd_out[k, lane] = min(max(u, -_lane(em_limit[0], lane)), _lane(em_limit[0], lane))
         for r in range(nq):
-            for lane in range(lanes):
+            for lane in range(stateful):
                 q_new[r, lane] = cby[r, lane] * y_meas[lane] + cbu[r, lane] * u_k[lane]
             for m in range(nq):
-                for lane in range(lanes):
+                for lane in range(stateful):
                     q_new[r, lane] += ca[r, m, lane] * q[m, lane]
             for tap in range(u_lags.shape[0]):
-                for lane in range(lanes):
+                for lane in range(stateful):
                     j = k - u_lags[tap, lane]
                     if j >= 0:
                         q_new[r, lane] += u_taps[tap, r, lane] * u_own[j, lane]
             for tap in range(ice_lags.shape[0]):
-                for lane in range(lanes):
+                for lane in range(stateful):
                     j = max(k - ice_lags[tap, lane], 0)
                     q_new[r, lane] += ice_taps[tap, r, lane] * u_ice[j, lane]
         for r in range(nq):
-            for lane in range(lanes):
+            for lane in range(stateful):
                 q[r, lane] = q_new[r, lane]
         if switched:
             add_observer(gap, q, observer)

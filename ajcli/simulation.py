@@ -893,8 +893,11 @@ def _kernel_groups(part: _Part) -> list:
     laws = _chain_laws(plant) if part.laws is None else part.laws
     limit = plant.vehicle.controller.em_torque_limit or np.inf
     groups = []
+    stateless = commands.tapped_forms().case_states == 0
     for u, schedule in enumerate(prop.schedules):
         rows = np.nonzero(prop.group == u)[0]
+        # the cases whose controllers have states first: the kernel skips the state work of the rest
+        rows = np.concatenate([rows[~stateless[rows]], rows[stateless[rows]]])
         first = rows[0]
         groups.append((rows, GroupInputs(
             prop.matrices[u], np.array(schedule), after_switch[rows], record[rows], n_ms[rows], n_act[rows],
@@ -932,18 +935,22 @@ def _run_groups(groups: list, track_energy: bool) -> list:
             parts = {}                   # the chunk's lanes of each group, in order
             for i, lane in chunk:
                 parts.setdefault(i, []).append(lane)
-            result = kernel.run_group(_per_lane_group([(groups[i][1], np.array(at)) for i, at in parts.items()]),
-                                      track_energy)
+            group, order = _per_lane_group([(groups[i][1], np.array(at)) for i, at in parts.items()])
+            result = kernel.run_group(group, track_energy)
+            place = np.empty(order.size, dtype=int)        # where each lane of the chunk is in the call
+            place[order] = np.arange(order.size)
             for i in dict.fromkeys(i for i, _ in chunk):
-                at = [j for j, (m, _) in enumerate(chunk) if m == i]
+                at = [int(place[j]) for j, (m, _) in enumerate(chunk) if m == i]
                 piece = _lanes_of(result, at)
                 outputs[i] = piece if outputs[i] is None else _joined(outputs[i], piece)
     return outputs
 
 
 def _per_lane_group(parts: list):
-    """One kernel group of lanes ``rows`` of each group of ``parts`` ((group, rows), each group of one plant), in
-    order: every lane with its own plant."""
+    """One kernel group of lanes ``rows`` of each group of ``parts`` ((group, rows), each group of one plant):
+    every lane with its own plant; and ``order``, the lanes of ``parts`` in the group's order: in the order of
+    ``parts`` but the lanes whose controllers have states first (kernel.TappedController.own_states: the kernel
+    skips the state work of the rest)."""
     from .kernel import ChainLaws, GroupInputs, TappedController
 
     first = parts[0][0]
@@ -967,7 +974,15 @@ def _per_lane_group(parts: list):
     fields["laws"] = ChainLaws(**{f: np.repeat(getattr(laws, f), sizes, axis=0) for f in ChainLaws.__dataclass_fields__})
     fields["controller"] = TappedController.concatenate([g.controller if every else g.controller.take(rows)
                                                          for (g, rows), every in zip(parts, whole)])
-    return GroupInputs(**fields)
+    stateless = fields["controller"].case_states == 0
+    order = np.argsort(stateless, kind="stable")
+    if (order == np.arange(order.size)).all():
+        return GroupInputs(**fields), order
+    for name in per_case | per_plant:
+        fields[name] = fields[name][order]
+    fields["laws"] = ChainLaws(**{f: getattr(fields["laws"], f)[order] for f in ChainLaws.__dataclass_fields__})
+    fields["controller"] = fields["controller"].take(order)
+    return GroupInputs(**fields), order
 
 
 def _lanes_of(result, at: list[int]):

@@ -252,3 +252,40 @@ def test_a_one_lane_group_run_again_for_its_contact_events_starts_from_its_own_s
         ref = getattr(reference, name)[0]
         assert np.max(np.abs(getattr(alone, name)[0] - ref)) <= 1e-9 * np.max(np.abs(ref)), name
     np.testing.assert_allclose(alone.contacts[0].time, reference.contacts[0].time, rtol=0, atol=1e-9)
+
+
+
+def test_a_lane_without_controller_states_skips_the_padded_state_work(sedan, monkeypatch):
+    """P feedback has no controller states; in a kernel group beside compensated cases (8 states) it carried 8
+    zero-padded ones through every state update. TappedController.own_states records each case's own count and
+    the callers put the stateless cases last (simulation._kernel_groups, _per_lane_group): the kernel skips the
+    state work of every lane after the last with states. So a stateless lane's run does not depend on the
+    padding at all (shown with NaN in it: skipped, it cannot reach the lane) and is bit for bit its run alone,
+    in a shared group (a sweep, a design) and in a per-lane one (robust samples)."""
+    import dataclasses
+
+    scenario, ecu = sedan.scenarios[0], sedan.ecu
+    models = {3: gear_structure(sedan, 3).three_mass}
+    cases = [Case(3, s, ecu.measurement_dead_time, ecu.actuator_dead_time, 30.0)
+             for s in ("p_feedback", "compensated", "none", "compensated")]
+    seen, run_group = [], kernel.run_group
+    monkeypatch.setattr(kernel, "run_group", lambda g, *a, **k: seen.append(g) or run_group(g, *a, **k))
+    together = simulate(sedan, cases, scenario, models)
+    per_lane = simulation.simulate_plants([sedan, dataclasses.replace(sedan, mass=sedan.mass * 1.01)], [cases] * 2,
+                                          scenario, models)
+    monkeypatch.undo()
+    shared, lanes = seen[0], seen[-1]
+    assert shared.controller.states == 8 and list(shared.controller.case_states) == [8, 8, 0, 0]
+    assert lanes.per_lane and list(lanes.controller.case_states) == [8, 8, 8, 8, 0, 0, 0, 0]
+    for i, case in enumerate(cases):
+        alone = simulate(sedan, [case], scenario, models)
+        for trace in (together, per_lane[0]):
+            for name in ("y", "acceleration", "u_em", "y_measured", "em_command"):
+                assert np.array_equal(getattr(alone, name)[0], getattr(trace, name)[i]), (case.strategy, name)
+    c = shared.controller
+    poisoned = dataclasses.replace(c, q0=np.where(c.case_states[:, None] > 0, c.q0, np.nan),
+                                   a=np.where(c.case_states[:, None, None] > 0, c.a, np.nan))
+    clean, dirty = run_group(shared), run_group(dataclasses.replace(shared, controller=poisoned))
+    assert np.array_equal(clean.y, dirty.y) and np.array_equal(clean.em_command, dirty.em_command)
+    everything = run_group(dataclasses.replace(shared, controller=dataclasses.replace(poisoned, own_states=None)))
+    assert np.isnan(everything.em_command[2:]).all() and np.isfinite(everything.em_command[:2]).all()
