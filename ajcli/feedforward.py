@@ -18,6 +18,7 @@ from math import comb
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from .errors import DesignError
 from .reduction import ThreeMassModel
@@ -118,12 +119,53 @@ def transition(tau: np.ndarray, order: int = 4, first: int = 0) -> np.ndarray:
     -------
     numpy.ndarray
         Shape (order + 1 - first, len(tau)): s^(first) ... s^(order) with respect to tau.
+
+    Notes
+    -----
+    Evaluated compiled (``_transition_rows``, about 4 x faster than numpy.polynomial on the
+    transition fit's 4,001 points): Horner's scheme in numpy's polyval's order of operations,
+    so the values are :func:`_transition_numpy`'s bit for bit (tested).
     """
     raw = np.asarray(tau, dtype=float)
+    if not first <= order < len(_TRANSITION_DERIVATIVES):
+        return _transition_numpy(raw, order, first)
+    flat = np.ascontiguousarray(raw.reshape(-1))
+    out = np.empty((order + 1 - first, flat.size))
+    _transition_rows(flat, _TRANSITION_COEFFICIENTS, _TRANSITION_SIZES, order, first, out)
+    return out.reshape((order + 1 - first,) + raw.shape)
+
+
+def _transition_numpy(raw: np.ndarray, order: int, first: int) -> np.ndarray:
+    """:func:`transition` with numpy.polynomial (the reference of the compiled evaluation)."""
     tau = np.clip(raw, 0.0, 1.0)
     inside = (raw > 0.0) & (raw < 1.0)
     return np.array([np.where(inside, p(tau), 0.0) if m else p(tau)
                      for m, p in enumerate(_TRANSITION_DERIVATIVES[:order + 1]) if m >= first])
+
+
+@njit(cache=True, error_model="numpy")
+def _transition_rows(raw, coefficients, sizes, order, first, out):
+    """out[m - first] = polynomial m at raw clipped to [0, 1], 0 outside (0, 1) for m > 0: numpy's polyval
+    (c0 = c[-1] + x * 0, then c0 = c[-i] + c0 * x) point by point, without fused multiply-adds."""
+    n = raw.size
+    x = np.empty(n)
+    for j in range(n):
+        r = raw[j]
+        x[j] = 0.0 if r < 0.0 else (1.0 if r > 1.0 else r)      # np.clip (NaN stays NaN)
+    for m in range(first, order + 1):
+        row = out[m - first]
+        size = sizes[m]
+        top = coefficients[m, size - 1]
+        for j in range(n):
+            row[j] = top + x[j] * 0.0
+        for i in range(2, size + 1):
+            c = coefficients[m, size - i]
+            for j in range(n):
+                row[j] = c + row[j] * x[j]
+        if m:
+            for j in range(n):
+                if not (raw[j] > 0.0 and raw[j] < 1.0):
+                    row[j] = 0.0
 
 
 def _transition_polynomials(order: int = 6) -> tuple[np.polynomial.Polynomial, ...]:
@@ -136,6 +178,12 @@ def _transition_polynomials(order: int = 6) -> tuple[np.polynomial.Polynomial, .
 
 
 _TRANSITION_DERIVATIVES = _transition_polynomials()
+# their coefficients for the compiled evaluation (the default domain and window: numpy maps tau to itself)
+_TRANSITION_SIZES = np.array([p.coef.size for p in _TRANSITION_DERIVATIVES], dtype=np.int64)
+_TRANSITION_COEFFICIENTS = np.zeros((len(_TRANSITION_DERIVATIVES), int(_TRANSITION_SIZES.max())))
+for _m, _p in enumerate(_TRANSITION_DERIVATIVES):
+    _TRANSITION_COEFFICIENTS[_m, :_p.coef.size] = _p.coef
+del _m, _p
 
 
 @dataclass(frozen=True)
@@ -164,9 +212,7 @@ class Feedforward:
 
     def flat_trajectory(self, t: np.ndarray, order: int = 4, first: int = 0) -> np.ndarray:
         """z_ref and its derivatives first..order at the times ``t``, shape (order + 1 - first, len(t))."""
-        flat = self.flat
-        z0 = flat.lam @ self.model.equilibrium(self.u0)
-        z1 = flat.lam @ self.model.equilibrium(self.u1)
+        z0, z1 = _flat_level(self.model, self.u0), _flat_level(self.model, self.u1)
         s = transition((np.asarray(t, dtype=float) - self.start) / self.duration, order, first)
         scale = (z1 - z0) / self.duration ** np.arange(order + 1)
         out = s * scale[first:, None]
@@ -241,6 +287,12 @@ def fit_transition(model: ThreeMassModel, u0: float, u1: float, start: float, du
         if hi - lo < 1e-4 * hi:
             break
     return Feedforward(model, u0, u1, start, hi)
+
+
+@functools.lru_cache(maxsize=1024)
+def _flat_level(model: ThreeMassModel, u: float) -> float:
+    """z of ``model``'s equilibrium at ICE torque ``u`` (every duration the transition's fit tries shares it)."""
+    return model_flat_output(model).lam @ model.equilibrium(u)
 
 
 @functools.lru_cache(maxsize=256)

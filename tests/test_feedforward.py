@@ -89,3 +89,21 @@ def test_feedforwards_of_a_model_share_one_read_only_flat_output(model):
         assert np.array_equal(getattr(first.flat, name), getattr(fresh, name))
         with pytest.raises(ValueError):
             getattr(first.flat, name)[0] = 1.0
+
+
+def test_the_compiled_transition_is_numpy_polynomial_s_bit_for_bit():
+    """feedforward.transition evaluates the step's polynomials compiled (Horner's scheme in numpy's polyval's order,
+    no fused multiply-adds): bit for bit numpy.polynomial's values (_transition_numpy), for every order and first
+    derivative, inside, outside and on the ends of [0, 1], NaN and signed zeros, any input shape."""
+    from ajcli.feedforward import _transition_numpy, transition
+
+    rng = np.random.default_rng(3)
+    tau = np.concatenate([rng.uniform(-0.5, 1.5, 20000), np.linspace(0.0, 1.0, 4001), rng.uniform(0.0, 1e-3, 500),
+                          1.0 - rng.uniform(0.0, 1e-3, 500), [0.0, -0.0, 1.0, np.nan, np.inf, -np.inf, 1e-300]])
+    for order in range(7):
+        for first in range(order + 1):
+            np.testing.assert_array_equal(transition(tau, order, first), _transition_numpy(tau, order, first))
+    grid = tau[:600].reshape(20, 30)
+    np.testing.assert_array_equal(transition(grid, 5, 1), _transition_numpy(grid, 5, 1))
+    assert transition(0.25, 0)[0] == _transition_numpy(np.asarray(0.25), 0, 0)[0]
+    assert transition(tau, 9, 8).shape == _transition_numpy(tau, 9, 8).shape          # beyond the polynomials kept
