@@ -326,10 +326,11 @@ def run_group(g: GroupInputs, track_energy: bool = False, event_capacity: int | 
         capacity = int(result.event_count.max())
 
 
-def load_compiled() -> None:
+def load_compiled(per_lane: bool = True) -> None:
     """Load the kernel's machine code for both plant layouts (shared: a sweep's and a design's scenarios;
-    per lane: the Monte Carlo samples) and the traces' transposition, from numba's cache, by running a group
-    of one lane over two samples in each (microseconds): the same argument types as every simulation's calls.
+    per lane: the Monte Carlo samples; ``per_lane=False``: the shared one only) and the traces'
+    transposition, from numba's cache, by running a group of one lane over two samples in each
+    (microseconds): the same argument types as every simulation's calls.
 
     Loading one layout of the loop costs about 0.03 s of CPU (numba parses the cached LLVM bitcode that goes
     with the machine code); a process that forks workers calls this first, and each worker inherits them.
@@ -342,6 +343,8 @@ def load_compiled() -> None:
                          np.ones(N_TWIST), np.ones(N_TWIST), 1.0, 2, z((1, 2)), z((1, N_STATE)), np.inf, laws,
                          TappedController.static(z(1), z((1, 2))))
     run_group(shared)
+    if not per_lane:
+        return
     per_plant = ("propagators", "step_lengths", "inertias", "ratios", "stiffness", "damping", "total_ratio", "em_limit")
     run_group(GroupInputs(**{**{f: getattr(shared, f) for f in GroupInputs.__dataclass_fields__},
                              **{f: np.asarray(getattr(shared, f), dtype=float)[None] for f in per_plant},

@@ -310,11 +310,12 @@ def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int,
     return trace, metrics, comfort
 
 
-def load_compiled_code() -> None:
+def load_compiled_code(per_lane: bool = True) -> None:
     """Load numba's compiler target in this process (about 0.15 s of CPU, what a process's first
     compiled call costs) and import the simulation's compiled kernel (its modules: about 0.03 s, the
     numba functions they define): called before forking workers, they share both instead of each
-    loading them (each worker imported the kernel at its first load change)."""
+    loading them (each worker imported the kernel at its first load change). ``per_lane=False``: without
+    the kernel's per-lane-plant layout, which only Monte Carlo tasks run (simulation.load_compiled)."""
     kick(np.zeros(1), 1.0, 0.0)
     from . import kernel, lash_control  # noqa: F401
     # the crossover search's and the comfort filters' compiled functions, with the argument types of the
@@ -325,7 +326,7 @@ def load_compiled_code() -> None:
     # the sampled loops' root scan (the gear analyses) and everything a load change calls compiled, both kernel
     # layouts included (about 0.09 s of loading in each worker: simulation.load_compiled)
     SampledPLoop(np.array([[0.0, 1.0], [-1.0, -0.1]]), np.array([0.0, 1.0]), np.array([1.0, 0.0]), 1e-3).radius(5e-4, 1.0)
-    load_compiled()
+    load_compiled(per_lane)
 
 
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,

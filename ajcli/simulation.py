@@ -293,13 +293,17 @@ def window_start(context: strategies.StrategyContext, gear: int) -> float:
     return context.scenario.start + longest
 
 
-def load_compiled() -> None:
-    """Load every compiled function a simulation calls (the kernel's two layouts, kernel.load_compiled; the ICE
-    rate limit; the metrics' pass) from numba's cache, with the argument types of the simulations' calls: about
-    0.08 s of CPU that each worker forked after this call no longer spends at its first load change."""
+def load_compiled(per_lane: bool = True) -> None:
+    """Load every compiled function a simulation calls (the kernel's two layouts, kernel.load_compiled; the
+    feedforward's transition; the ICE rate limit; the metrics' pass) from numba's cache, with the argument types
+    of the simulations' calls: about 0.08 s of CPU that each worker forked after this call no longer spends at
+    its first load change. ``per_lane=False``: not the kernel's per-lane-plant layout (only Monte Carlo tasks
+    run it; about 0.03 s)."""
     from . import kernel
+    from .feedforward import transition
 
-    kernel.load_compiled()
+    kernel.load_compiled(per_lane)
+    transition(np.zeros(2), 5, 1)
     rate_limited(np.zeros((1, 2)), 1.0, 1.0)
     load_change_metrics_rows(np.arange(3.0), np.zeros((1, 3)), np.zeros((1, 3)), 0.0, np.zeros(1), np.zeros(1),
                              np.zeros((1, 3)), 1.0)

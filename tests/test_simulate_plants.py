@@ -223,3 +223,15 @@ def test_a_design_and_its_robustness_section_load_no_compiled_code_after_load_co
             "print(before['ajcli.kernel._loop'])\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.split("\n")[:2] == ["[]", "2"], done.stdout
+
+
+def test_load_compiled_code_without_the_per_lane_layout():
+    """load_compiled_code(per_lane=False) (a sweep's parent: a sweep runs shared plants only) loads the kernel's
+    shared layout alone; the default loads both."""
+    import subprocess
+    import sys
+
+    code = ("import ajcli.pipeline as p\nfrom ajcli import kernel\np.load_compiled_code(per_lane=False)\n"
+            "print(len(kernel._loop.signatures))\np.load_compiled_code()\nprint(len(kernel._loop.signatures))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["1", "2"]
