@@ -434,11 +434,15 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
                 # imports), looked up here, where the draws' child is still at work, and not at the end,
                 # where the workers wait for this process to write the results
                 from . import __version__  # noqa: F401
+                if robust_samples:
+                    # the section's module, which the workers import to run its tasks (about 0.01 s each) and
+                    # this process while they analyse the gears (competing with them for the cores)
+                    from . import robust  # noqa: F401
         if early:
             executor.start()                              # the workers start with the collector on
         for i, (path, vehicle, target) in enumerate(zip(paths, vehicles, targets)):
             _design_one(path, vehicle, target, formats, gears, template_dir, jobs, robust_samples, executor,
-                        None if draws is None else (draws, i))
+                        None if draws is None else (draws, i), last=i == len(paths) - 1)
 
 
 @contextlib.contextmanager
@@ -474,9 +478,10 @@ def _robust_draws(vehicles: list[Vehicle], samples: int) -> list:
 
 def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, ...], gears: tuple[int, ...],
                 template_dir: str | None, jobs: int, robust_samples: int, executor: SharedPool,
-                prefetched: tuple | None = None) -> None:
+                prefetched: tuple | None = None, last: bool = False) -> None:
     """``ajcli design`` of one file into its folder; ``prefetched``: (a Prefetch of every file's draws, this
-    file's index)."""
+    file's index); ``last``: no file after it (its workers stop once its tasks are done, unless a report's
+    plots need them)."""
     from .jsonout import dumps
     from .pipeline import design as run_design, select_gears
 
@@ -504,6 +509,8 @@ def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, .
         from .robust import robust
         draws = None if prefetched is None else prefetched[0].result()[prefetched[1]]
         robustness = robust(vehicle, robust_samples, gears=chosen, executor=executor, design=result, draws=draws)
+    if last and "html" not in formats and "pdf" not in formats:
+        executor.finish()                          # every task is done: the workers stop while this writes
     outputs = {}                                   # everything is built before anything is written
     if "json" in formats:
         data = result.to_dict()

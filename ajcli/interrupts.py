@@ -92,6 +92,16 @@ def deferred() -> Iterator[None]:
 _PR_SET_PDEATHSIG = 1
 
 
+def _prctl():
+    """The C library's ``prctl``: from the symbols the process has loaded (``dlopen(NULL)``), where the C
+    library always is; by name only where that fails. ``ctypes.util.find_library("c")`` runs ``ldconfig -p``
+    in a subprocess: 5-6 ms of every worker's start, measured, before its first task."""
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).prctl
+
+
 def worker_init(parent: int | None = None) -> None:
     """Initializer of worker processes: ignore Ctrl-C, die with the parent (Linux).
 
@@ -104,8 +114,7 @@ def worker_init(parent: int | None = None) -> None:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
     if sys.platform.startswith("linux"):
         try:
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+            _prctl()(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
         except OSError:            # no libc to ask: the parent still terminates its workers
             pass
     if parent is not None and os.getppid() != parent:

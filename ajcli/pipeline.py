@@ -353,9 +353,10 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         ignored): e.g. a command's :func:`~ajcli.executor.shared_pool`, whose workers
         later batches reuse.
     while_gears : callable, optional
-        Called once, when the first gear's analysis has returned and the others are handed to
-        the executor: what it hands to the same executor runs before the scenarios (which wait
-        for every gear), e.g. ``ajcli design``'s robustness section (robust.queue).
+        Called once, when every gear's analysis is handed to the executor (:meth:`Executor.submit`)
+        and before any has returned: what it hands to the same executor runs after the gears and
+        before the scenarios (which wait for every gear), e.g. ``ajcli design``'s robustness
+        section (robust.queue).
 
     Returns
     -------
@@ -375,11 +376,18 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
     with contextlib.ExitStack() as stack:
         if executor is None:
             executor = stack.enter_context(shared_pool(jobs))
+        jobs = [(vehicle, g) for g in chosen]
+        if while_gears is None:
+            results = executor.map(_analyse_gear, jobs)
+        else:
+            # every gear handed over before while_gears's tasks (map's window of 2 x workers + 2 would hold the
+            # last gears back behind them, and the scenarios, which wait for every gear, behind those)
+            waits = [executor.submit(_analyse_gear, job) for job in jobs]
+            while_gears()
+            results = (wait() for wait in waits)
         analysed = []
-        for g, result in zip(chosen, executor.map(_analyse_gear, [(vehicle, g) for g in chosen])):
+        for g, result in zip(chosen, results):
             analysed.append(result)
-            if while_gears is not None and len(analysed) == 1:
-                while_gears()
             if progress:
                 progress(f"gear {g}")
         models = {c.structure.gear: c.structure.three_mass for c, _, _ in analysed}

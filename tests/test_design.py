@@ -189,3 +189,24 @@ def test_load_compiled_code_loads_what_the_workers_call():
             "print(before, [len(f.signatures) for f in fns])\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[1, 1, 1, 1] [1, 1, 1, 1]"
+
+
+def test_every_gear_is_handed_over_before_while_gears_tasks(sedan):
+    """design(while_gears=...): every gear's analysis goes to the executor before what while_gears hands it (ajcli
+    design's robustness tasks), so the scenarios, which wait for every gear, never wait for a gear queued behind
+    them (map's window of 2 x workers + 2 held the last gears back); the results are the same."""
+    from ajcli.executor import Executor
+
+    order = []
+
+    class Recording(Executor):
+        workers = 2
+
+        def submit(self, func, item):
+            order.append(func.__name__)
+            return super().submit(func, item)
+
+    executor = Recording()
+    result = design(sedan, executor=executor, while_gears=lambda: order.append("while_gears"))
+    assert order == ["_analyse_gear"] * len(sedan.gears) + ["while_gears"]
+    assert dumps(result.to_dict()) == dumps(design(sedan, jobs=1).to_dict())

@@ -326,3 +326,24 @@ def test_workers_have_one_blas_thread_and_skip_threadpoolctl_only_where_it_was_s
         done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**env, **extra},
                               cwd="/")
         assert done.returncode == 0 and done.stdout == expected, done.stdout + done.stderr
+
+
+def _pid(_: int) -> int:
+    return os.getpid()
+
+
+def test_a_finished_shared_pool_stops_its_workers_before_its_block_ends():
+    """SharedPool.finish (ajcli design once its last tasks are done): the workers stop in the background, the
+    block waits for them; finishing twice, or a pool that never started, is nothing."""
+    with shared_pool(2) as executor:
+        executor.finish()                            # not started: nothing to stop
+        executor.start()
+        pids = set(executor.map(_pid, range(6)))
+        executor.finish()
+        executor.finish()
+        with pytest.raises(RuntimeError):
+            executor.submit(_pid, 0)
+    assert pids and os.getpid() not in pids
+    for pid in pids:                                 # reaped: not even a zombie is left
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)

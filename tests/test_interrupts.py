@@ -145,3 +145,36 @@ def test_ctrl_c_between_the_handlers_and_the_command_is_one_line():
             "type(os.environ).setdefault = interrupted\nentry.main()\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 130 and done.stderr.strip() == "Error: interrupted", done.stderr
+
+
+@linux_only
+def test_a_worker_arms_its_death_signal_without_searching_for_the_c_library(monkeypatch):
+    """worker_init takes prctl from the process's own symbols: ctypes.util.find_library, which runs ldconfig in a
+    subprocess (5-6 ms of every worker's start), is not called, and the death signal is SIGTERM."""
+    import ctypes
+    import ctypes.util
+
+    from ajcli.interrupts import worker_init
+
+    def no_search(name):
+        raise AssertionError("find_library called")
+
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            os.close(read)
+            monkeypatch.setattr(ctypes.util, "find_library", no_search)
+            worker_init(os.getppid())
+            value = ctypes.c_int(0)
+            ctypes.CDLL(None).prctl(2, ctypes.byref(value), 0, 0, 0)        # PR_GET_PDEATHSIG
+            os.write(write, str(value.value).encode())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write)
+    with os.fdopen(read) as pipe:
+        got = pipe.read()
+    _, status = os.waitpid(pid, 0)
+    assert status == 0 and got == str(int(signal.SIGTERM))
