@@ -12,6 +12,9 @@ eigenvalues of the Hamiltonian of ``1 - L~ L`` (exact, no grid to miss a narrow
 resonance), merged with sign changes on a frequency grid refined around lightly
 damped poles, each polished by root finding on ``log |L|``. Discrete loops are
 mapped to the imaginary axis by the bilinear transform z = (1 + s) / (1 - s).
+:meth:`GainFamily.delay_margin` of a stable continuous loop finds the crossovers
+of every gain from the monotone pieces of ``log |L|`` between its stationary
+points instead (docs/method.md section 3).
 """
 
 from __future__ import annotations
@@ -405,6 +408,52 @@ class _CompiledLogGainError:
         return x
 
 
+#: A root of the stationary-point pencil counts as on the imaginary axis (x = -w^2 real and negative) within this
+#: relative imaginary part: generous, since an extra end only splits a monotone piece in two (measured on the
+#: bundled gears: at most 2.2e-6 for a stationary point, above 1e-3 for none that is not one).
+STATIONARY_TOLERANCE = 1e-3
+
+
+def _stationary_frequencies(poles: np.ndarray, residues: np.ndarray) -> np.ndarray | None:
+    """The w > 0 where ``|L0(j w)|`` is stationary, ascending, for ``L0(s) = sum r_k / (s - p_k)`` with every
+    pole in the open left half-plane; None if the eigenproblem gives nothing finite to use.
+
+    ``Phi(s) = L0(s) L0(-s) = sum_k c_k / (s^2 - p_k^2)`` with ``c_k = 2 p_k r_k L0(-p_k)`` (the residues of
+    Phi at p_k and -p_k are ``r_k L0(-p_k)`` and its negative), and ``|L0(j w)|^2 = Phi(j w)``. With
+    ``x = s^2``: ``dPhi/ds = 2 s dPhi/dx``, so besides w = 0 the stationary points are the roots x = -w^2 of
+    ``dPhi/dx = -sum_k c_k / (x - p_k^2)^2``: the zeros of a state space of 2 states per pole (a Jordan
+    block at p_k^2), the finite generalized eigenvalues of its (2n + 1) Rosenbrock pencil. Gain-independent:
+    computed once per loop instead of a Hamiltonian eigenproblem per gain.
+    """
+    import scipy.linalg
+
+    n = poles.size
+    at_mirror = (residues[None, :] / (-poles[:, None] - poles[None, :])).sum(axis=1)     # L0(-p_k)
+    weights = 2.0 * poles * residues * at_mirror
+    squares = poles * poles
+    scale = np.maximum(np.abs(squares), 1e-300)
+    pencil = np.zeros((2 * n + 1, 2 * n + 1), dtype=complex)
+    k = np.arange(n)
+    pencil[2 * k, 2 * k] = squares
+    pencil[2 * k + 1, 2 * k + 1] = squares
+    pencil[2 * k + 1, 2 * k] = scale
+    pencil[2 * k, 2 * n] = 1.0
+    pencil[2 * n, 2 * k + 1] = weights / scale
+    mass = np.eye(2 * n + 1)
+    mass[2 * n, 2 * n] = 0.0
+    try:
+        alpha, beta = scipy.linalg.eig(pencil, mass, right=False, homogeneous_eigvals=True)
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    finite = np.abs(beta) > 1e-14 * np.abs(alpha)
+    if not np.isfinite(alpha).all() or not finite.any():
+        return None
+    x = alpha[finite] / beta[finite]
+    on_axis = (x.real < 0) & (np.abs(x.imag) <= STATIONARY_TOLERANCE * np.abs(x))
+    w = np.unique(np.sqrt(-x.real[on_axis]))
+    return w[w > 0]
+
+
 def _merge(values: list[float], rel: float = 1e-7) -> np.ndarray:
     out: list[float] = []
     for v in sorted(values):
@@ -421,11 +470,20 @@ class GainFamily:
     bilinear continuous realisation. Per gain remain the closed loop's
     eigenvalues, the Hamiltonian's (the exact crossover candidates) and the root
     polishing of ``log K + log|L0| = 0``.
+
+    :meth:`delay_margin` of a stable continuous strictly proper L0 in modal form does not need
+    the Hamiltonian per gain: the stationary points of ``|L0(j w)|`` (:func:`_stationary_frequencies`,
+    once) cut w > 0 into pieces on which ``log|L0|`` is monotone, so each gain's crossovers are one
+    root per piece whose ends straddle ``-log K`` (:meth:`_level_crossings`); the same crossovers as
+    :meth:`crossover_frequencies` to their root finder's tolerance (tested on every bundled gear).
     """
 
     #: Continuous loops in modal form search their crossovers with the compiled log|L| and root
     #: finder (:func:`_brentq_log_gain_error`); False: the Python ones (the reference the tests hold it to).
     compiled: bool = True
+    #: :meth:`delay_margin` from the monotone pieces of log|L0| where they apply (:meth:`_level_crossings`);
+    #: False: from :meth:`crossover_frequencies` at every gain (the reference the tests hold it to).
+    gain_independent: bool = True
 
     def __init__(self, loop: _Loop):
         self.loop = loop
@@ -484,7 +542,84 @@ class GainFamily:
         if not self.closed_loop_stable(gain):
             return 0.0
         loop = self.loop                        # the delays of crossovers(gain), without the rest of them
-        return min((_delay_of(gain * loop.value(w), w) for w in self.crossover_frequencies(gain)), default=np.inf)
+        found = self._level_crossings(float(np.log(gain))) if self.gain_independent else None
+        if found is None:
+            found = self.crossover_frequencies(gain)
+        return min((_delay_of(gain * loop.value(w), w) for w in found), default=np.inf)
+
+    @cached_property
+    def _pieces(self) -> tuple[np.ndarray, np.ndarray, tuple] | None:
+        """``(ends, log|L0(j ends)|, the compiled search's loop arguments)``: 0 and every stationary point of
+        ``|L0(j w)|``, between which ``log|L0|`` is monotone (ascending ends), or None where that is not
+        established: a discrete, non-modal or not strictly proper loop, a pole not strictly in the left
+        half-plane, or the frequency grid showing a turn that no end accounts for."""
+        loop = self.loop
+        modal = loop._transfer.modal if not loop.dt else None
+        if modal is None or not self.compiled or loop.d != 0.0:
+            return None
+        poles, residues = modal
+        if not np.all(poles.real < -1e-9 * np.maximum(np.abs(poles), 1.0)):
+            return None
+        stationary = _stationary_frequencies(poles, residues)
+        if stationary is None:
+            return None
+        ends = np.concatenate([[0.0], stationary])
+        args = _CompiledLogGainError(loop._transfer, 0.0).args[1:]
+        values = np.array([_log_gain_error(w, 0.0, *args) for w in ends])
+        if not np.isfinite(values[1:]).all() or np.isnan(values[0]) or values[0] == np.inf:
+            return None
+        # a check on the grid of the crossover search: within a piece no turn of log|L0| beyond rounding
+        piece = np.searchsorted(ends, self.grid)          # grid point i lies in (ends[piece[i] - 1], ends[piece[i]]]
+        step = np.diff(self.log_magnitude)
+        inside = (piece[1:] == piece[:-1]) & (np.abs(step) > 1e-9 * (1.0 + np.abs(self.log_magnitude[1:])))
+        rises = np.zeros(ends.size + 1, dtype=bool)
+        falls = np.zeros(ends.size + 1, dtype=bool)
+        rises[piece[1:][inside & (step > 0)]] = True
+        falls[piece[1:][inside & (step < 0)]] = True
+        if np.any(rises & falls):
+            return None
+        return ends, values, args
+
+    def _level_crossings(self, log_gain: float) -> np.ndarray | None:
+        """Every w > 0 with ``log_gain + log|L0(j w)| = 0`` from :attr:`_pieces`: one root (Brent's method,
+        compiled) in each piece whose ends straddle the level, the last piece bounded by doubling; None
+        where the pieces do not apply or a search fails (then :meth:`crossover_frequencies` is used)."""
+        pieces = self._pieces
+        if pieces is None:
+            return None
+        ends, values, args = pieces
+        level = log_gain + values
+        if level[0] == -np.inf and level[1] > 0:        # L0(0) = 0: a finite lower end below the first turn
+            lo = ends[1]
+            for _ in range(2000):
+                lo *= 0.5
+                if lo == 0.0:
+                    return None
+                if log_gain + _log_gain_error(lo, 0.0, *args) < 0:
+                    break
+            else:
+                return None
+            ends, level = ends.copy(), level.copy()
+            ends[0], level[0] = lo, log_gain + _log_gain_error(lo, 0.0, *args)
+        found = [float(w) for w in ends[1:][level[1:] == 0.0]]
+        brackets = [(ends[i], ends[i + 1]) for i in np.nonzero(np.sign(level[:-1]) * np.sign(level[1:]) < 0)[0]]
+        if level[-1] > 0:                                # above the level after the last turn: |L0| -> 0
+            lo = hi = ends[-1]
+            for _ in range(2000):
+                lo, hi = hi, 2.0 * hi
+                if not np.isfinite(hi):
+                    return None
+                if log_gain + _log_gain_error(hi, 0.0, *args) < 0:
+                    break
+            else:
+                return None
+            brackets.append((lo, hi))
+        for lo, hi in brackets:
+            w, status = _brentq_log_gain_error(lo, hi, XTOL, RTOL, MAXITER, log_gain, *args)
+            if status != 0:
+                return None
+            found.append(w)
+        return _merge(found)
 
     def phase_crossover_frequencies(self) -> np.ndarray:
         """Every w > 0 where L0 is real and negative (the same for every gain K > 0)."""

@@ -1,3 +1,6 @@
+import contextlib
+from pathlib import Path
+
 import control
 import numpy as np
 import pytest
@@ -255,4 +258,107 @@ def test_gain_family_delay_margin_is_the_smallest_delay_of_its_crossovers(path):
             for k in gains:
                 expected = (min((c.delay for c in family.crossovers(k)), default=np.inf)
                             if family.closed_loop_stable(k) else 0.0)
-                assert family.delay_margin(k) == expected
+                with _reference_delay_margin():
+                    assert family.delay_margin(k) == expected
+                assert family.delay_margin(k) == pytest.approx(expected, rel=1e-12, abs=0)
+
+
+# ------------------------------------------------------------------ the delay margin from monotone pieces
+
+@contextlib.contextmanager
+def _reference_delay_margin():
+    """GainFamily.delay_margin from the Hamiltonian crossover search at every gain (the reference)."""
+    GainFamily.gain_independent = False
+    try:
+        yield
+    finally:
+        GainFamily.gain_independent = True
+
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.mark.parametrize("path", [SEDAN, SUV, *sorted(DATA.glob("*.toml"))], ids=lambda p: Path(p).stem)
+def test_the_delay_margin_from_monotone_pieces_is_the_hamiltonian_search(path):
+    """Every gear of the bundled and test vehicles, both models, 300 gains from 1e-2 to 1e5 and the margin curve's:
+    the crossovers from the monotone pieces of log|L0| (GainFamily._level_crossings, stationary points once per
+    loop) are the Hamiltonian search's at each gain (the same number, to 1e-12 relative: they differ only in
+    the root finder's bracket), and so the delay margins (measured: at most 1.2e-14 relative); the pieces are
+    what the design takes on every one of these loops."""
+    from ajcli.ploop import _detailed_loop, _three_mass_loop, default_gain_grid
+    from ajcli.vehicle import load_vehicle
+
+    vehicle = load_vehicle(path)
+    gains = np.concatenate([np.geomspace(1e-2, 1e5, 300), default_gain_grid(vehicle.controller.feedback_gain)])
+    for gear in vehicle.gears:
+        structure = gear_structure(vehicle, gear)
+        for loop in (_three_mass_loop(structure), _detailed_loop(structure)):
+            family = GainFamily.of(*loop)
+            assert family._pieces is not None
+            for k in gains:
+                found = family._level_crossings(float(np.log(k)))
+                expected = family.crossover_frequencies(k)
+                assert found is not None and found.size == expected.size
+                assert_allclose(found, expected, rtol=1e-12, atol=0)
+                with _reference_delay_margin():
+                    reference = family.delay_margin(k)
+                assert family.delay_margin(k) == pytest.approx(reference, rel=1e-12, abs=0)
+
+
+@pytest.mark.parametrize("path", [SEDAN, SUV], ids=["sedan", "suv"])
+def test_the_stationary_points_are_every_turn_of_the_gain_on_a_fine_grid(path):
+    """Brute force, none of the pencil: d/dw log|L0(j w)| from the modal form on 400,000 log-spaced frequencies
+    plus 20,001 around every pole changes sign only next to a stationary point of
+    margins._stationary_frequencies, and every such sign change has one: within 1e-5 relative of the
+    change's grid interval (measured: 7e-7 at worst, a flat turn of the SUV's detailed chain near 1,760 rad/s,
+    where log|L0| is then within ~1e-13 of its turning value: a crossing pair hidden there would need
+    a gain within that of the one at which it is born)."""
+    from ajcli.margins import _stationary_frequencies
+    from ajcli.ploop import _detailed_loop, _three_mass_loop
+    from ajcli.vehicle import load_vehicle
+
+    vehicle = load_vehicle(path)
+    for gear in vehicle.gears:
+        structure = gear_structure(vehicle, gear)
+        for loop in (_three_mass_loop(structure), _detailed_loop(structure)):
+            poles, residues = GainFamily.of(*loop).loop._transfer.modal
+            found = _stationary_frequencies(poles, residues)
+            w = np.unique(np.concatenate([np.geomspace(1e-3, 1e6, 400_000)] +
+                                         [abs(p) * (1 + np.linspace(-0.5, 0.5, 20_001)) for p in poles]))
+            s = 1j * w
+            value = (residues / (s[:, None] - poles)).sum(axis=1)
+            slope = np.real(1j * -(residues / (s[:, None] - poles) ** 2).sum(axis=1) / value)
+            turns = np.nonzero(np.sign(slope[:-1]) * np.sign(slope[1:]) < 0)[0]
+            assert turns.size == found.size
+            for i in turns:
+                assert np.any((found >= w[i] * (1 - 1e-5)) & (found <= w[i + 1] * (1 + 1e-5)))
+
+
+def test_the_monotone_pieces_where_they_apply_and_where_not():
+    """The pieces need a stable, continuous, strictly proper loop in modal form; elsewhere delay_margin takes the
+    Hamiltonian search (None). A loop with L0(0) = 0, a crossover above its last turn and one below its first
+    are found (a lower end by halving, an upper one by doubling)."""
+    def family(num, den, dt=0.0):
+        sys = control.ss(control.tf(num, den))
+        if dt:
+            sys = control.c2d(sys, dt)
+        return GainFamily.of(np.asarray(sys.A, float), np.asarray(sys.B, float), np.asarray(sys.C, float),
+                             float(np.asarray(sys.D).ravel()[0]), dt)
+
+    assert family([1], [1, 3, 3, 1], dt=0.01)._pieces is None          # discrete
+    assert family([1], [1, 1, -2])._pieces is None                      # an unstable pole
+    assert family([1, 2], [1, 3])._pieces is None                       # not strictly proper
+    assert family([1], [1, 1e-12, 1])._pieces is None                   # poles on the axis (to 1e-9)
+    band = family([1, 0], [1, 0.2, 100])                                # s / (s^2 + 0.2 s + 100): L0(0) = 0
+    ends, values, args = band._pieces
+    assert ends[0] == 0.0 and values[0] < -30 and ends[1:] == pytest.approx([10.0], rel=1e-9)   # L0(0) = 0 to rounding
+    exact_zero = GainFamily.of(band.loop.a, band.loop.b, band.loop.c)
+    exact_zero.__dict__["_pieces"] = (ends, np.concatenate([[-np.inf], values[1:]]), args)     # as L0(0) = 0 exactly
+    for k in (0.1, 1.0, 5.0, 19.0, 50.0, 3e4):          # |L0| peaks at 5 (w = 10): crossings from K = 0.2
+        for f in (band, exact_zero):
+            found = f._level_crossings(float(np.log(k)))
+            assert found is not None and found.size == (2 if k > 0.2 else 0)
+            assert_allclose(found, f.crossover_frequencies(k), rtol=1e-12)
+            with _reference_delay_margin():
+                reference = f.delay_margin(k)
+            assert f.delay_margin(k) == pytest.approx(reference, rel=1e-12)
