@@ -499,7 +499,8 @@ def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, .
     with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
         try:
             result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), executor=executor,
-                                while_gears=queue_robustness if early else None)
+                                while_gears=queue_robustness if early else None,
+                                traces="html" in formats or "pdf" in formats)      # only the reports plot them
         except DesignError as err:
             raise DesignError(f"{path}: {err}") from err
     robustness = None

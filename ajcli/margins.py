@@ -539,7 +539,7 @@ class GainFamily:
 
         The same number as ``delay_margin(gain * L0).delay_margin``.
         """
-        if not self.closed_loop_stable(gain):
+        if not (self._stable(gain) if self.gain_independent else self.closed_loop_stable(gain)):
             return 0.0
         loop = self.loop                        # the delays of crossovers(gain), without the rest of them
         found = self._level_crossings(float(np.log(gain))) if self.gain_independent else None
@@ -579,6 +579,67 @@ class GainFamily:
         if np.any(rises & falls):
             return None
         return ends, values, args
+
+    @cached_property
+    def _critical_gains(self) -> np.ndarray | None:
+        """The gains K > 0 at which the closed loop of ``K L0`` can change stability, ascending, or None where
+        :attr:`_pieces` does not apply (the same loops) or the search grid shows a phase crossing unaccounted for.
+
+        A closed-loop pole crosses the imaginary axis at s = j w only where ``1 + K L0(j w) = 0``: L0(j w) real
+        and negative, K = 1 / |L0(j w)|. ``Im L0(j w) = 0`` (w > 0) where ``L0(s) - L0(-s) = 2 s sum_k r_k /
+        (s^2 - p_k^2)`` vanishes: the roots x = -w^2 of ``sum_k r_k / (x - p_k^2)``, the finite eigenvalues of
+        an (n + 1) pencil; w = 0 where L0(0) < 0. The poles no gain moves (not controllable or observable) are
+        among L0's modal poles, all stable where the pieces apply."""
+        if self._pieces is None:
+            return None
+        import scipy.linalg
+
+        poles, residues = self.loop._transfer.modal
+        n = poles.size
+        pencil = np.zeros((n + 1, n + 1), dtype=complex)
+        pencil[np.arange(n), np.arange(n)] = poles * poles
+        pencil[:n, n] = 1.0
+        pencil[n, :n] = residues
+        mass = np.eye(n + 1)
+        mass[n, n] = 0.0
+        try:
+            alpha, beta = scipy.linalg.eig(pencil, mass, right=False, homogeneous_eigvals=True)
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        finite = np.abs(beta) > 1e-14 * np.abs(alpha)
+        if not np.isfinite(alpha).all():
+            return None
+        x = alpha[finite] / beta[finite]
+        on_axis = (x.real < 0) & (np.abs(x.imag) <= STATIONARY_TOLERANCE * np.abs(x))
+        crossings = np.unique(np.sqrt(-x.real[on_axis]))
+        crossings = crossings[crossings > 0]
+        # a check on the crossover search's grid: every sign change of Im L0 next to one of them
+        imag = self.grid_response.imag
+        for i in np.nonzero(np.sign(imag[:-1]) * np.sign(imag[1:]) < 0)[0]:
+            lo, hi = self.grid[i], self.grid[i + 1]
+            if not np.any((crossings >= lo * (1 - 1e-6)) & (crossings <= hi * (1 + 1e-6))):
+                return None
+        values = np.array([self.loop.value(w) for w in crossings] + [self.loop.value(0.0)])
+        negative = values[(values.real < 0) & np.isfinite(values.real)]
+        return np.unique(1.0 / np.abs(negative))
+
+    def _stable(self, gain: float) -> bool:
+        """:meth:`closed_loop_stable`, evaluated once per interval between :attr:`_critical_gains` (within which
+        it cannot change) and at the gain itself within 1e-9 relative of one of them."""
+        critical = self._critical_gains
+        if critical is None:
+            return self.closed_loop_stable(gain)
+        i = int(np.searchsorted(critical, gain))
+        if (i < critical.size and gain >= critical[i] * (1 - 1e-9)) or (i > 0 and gain <= critical[i - 1] * (1 + 1e-9)):
+            return self.closed_loop_stable(gain)
+        known = self._stable_between
+        if i not in known:
+            known[i] = self.closed_loop_stable(gain)
+        return known[i]
+
+    @cached_property
+    def _stable_between(self) -> dict[int, bool]:
+        return {}
 
     def _level_crossings(self, log_gain: float) -> np.ndarray | None:
         """Every w > 0 with ``log_gain + log|L0(j w)| = 0`` from :attr:`_pieces`: one root (Brent's method,

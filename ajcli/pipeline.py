@@ -20,7 +20,7 @@ from .margins import GainFamily
 from .export.cost import PRECISIONS, StepCost, step_cost
 from .rating import Rating, Recommendation, rate, recommend
 from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, SampledVerdict, affordable_gain, analyse_p_loop,
-                    default_gain_grid, loop_response, margin_curve, sampled_plant)
+                    default_gain_grid, detailed_family, loop_response, margin_curve, sampled_plant)
 from .reduction import ThreeMassModel
 from . import strategies
 from .simulation import Case, Trace, load_compiled, run_length, simulate, trace_metrics
@@ -132,14 +132,15 @@ def gear_control(vehicle: Vehicle, structure: GearStructure, gains: Iterable[flo
     with design_step(f"gear {structure.gear}"):
         zoh = sampled_plant(structure, vehicle.ecu.sample_time)          # shared by every gain's sampled loop
         p_control = analyse_p_loop(structure, k, vehicle.ecu, zoh=zoh)
+        detailed = detailed_family(structure)                 # shared by the affordable gain and the curve
         return GearControl(
             structure=structure,
             p_control=p_control,
             by_gain=tuple(_at_file_gain(p_control, scan_gains) if g == k else
                           analyse_p_loop(structure, g, vehicle.ecu, scan=scan_gains, zoh=zoh) for g in gains),
-            affordable_gain=affordable_gain(structure, vehicle.ecu.total_dead_time, safety_factor),
+            affordable_gain=affordable_gain(structure, vehicle.ecu.total_dead_time, safety_factor, detailed=detailed),
             safety_factor=safety_factor,
-            curve=margin_curve(structure, default_gain_grid(k)) if curve else None,
+            curve=margin_curve(structure, default_gain_grid(k), detailed) if curve else None,
         )
 
 
@@ -294,9 +295,12 @@ def _verdicts(vehicle: Vehicle, control: GearControl, compensated: CompensatedSu
 
 
 def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int, ThreeMassModel]]
-                       ) -> tuple[Trace, list[LoadChangeMetrics], list[ComfortMetrics]]:
-    """One scenario's load changes and their metrics and comfort (one parallel work item)."""
-    vehicle, cases, scenario, models = job
+                       | tuple[Vehicle, tuple[Case, ...], Scenario, dict[int, ThreeMassModel], bool]
+                       ) -> tuple[Trace | None, list[LoadChangeMetrics], list[ComfortMetrics]]:
+    """One scenario's load changes and their metrics and comfort (one parallel work item); the trace is
+    returned unless the job's fifth item is False (then None: 4 MB less to send back for the sedan)."""
+    vehicle, cases, scenario, models = job[:4]
+    keep = job[4] if len(job) > 4 else True
     with design_step(f"scenario {scenario.name!r}"):
         trace = simulate(vehicle, list(cases), scenario, models)
     metrics, comfort = [], []
@@ -307,7 +311,7 @@ def _simulate_scenario(job: tuple[Vehicle, tuple[Case, ...], Scenario, dict[int,
             comfort.append(comfort_metrics(trace.t, trace.acceleration[i], scenario.start,
                                            float(trace.final_acceleration[i]), float(trace.window_start[i]),
                                            m.stable))
-    return trace, metrics, comfort
+    return (trace if keep else None), metrics, comfort
 
 
 def load_compiled_code(per_lane: bool = True) -> None:
@@ -331,7 +335,8 @@ def load_compiled_code(per_lane: bool = True) -> None:
 
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
            progress: Callable[[str], None] | None = None, jobs: int | None = None,
-           executor: Executor | None = None, while_gears: Callable[[], object] | None = None) -> DesignResult:
+           executor: Executor | None = None, while_gears: Callable[[], object] | None = None,
+           traces: bool = True) -> DesignResult:
     """Run the whole pipeline for ``vehicle``.
 
     Per gear: modal analysis, three-mass identification, P-loop margins (file's
@@ -357,6 +362,10 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         and before any has returned: what it hands to the same executor runs after the gears and
         before the scenarios (which wait for every gear), e.g. ``ajcli design``'s robustness
         section (robust.queue).
+    traces : bool
+        Keep the simulated traces (the reports' plots); False: ``traces`` is empty, for a caller that
+        needs only the numbers (``ajcli design --format json``: the workers do not send back the
+        scenarios' traces, 3.9 MB each for the sedan, at the very end of the design).
 
     Returns
     -------
@@ -393,11 +402,12 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         models = {c.structure.gear: c.structure.three_mass for c, _, _ in analysed}
         cases = tuple(Case(g, s, vehicle.ecu.measurement_dead_time, vehicle.ecu.actuator_dead_time, k)
                       for g in chosen for s in strategies.names())
-        traces, metrics, comfort = {}, {g: {} for g in chosen}, {g: {} for g in chosen}
-        work = [(vehicle, cases, scenario, models) for scenario in vehicle.scenarios]
+        kept, metrics, comfort = {}, {g: {} for g in chosen}, {g: {} for g in chosen}
+        work = [(vehicle, cases, scenario, models, traces) for scenario in vehicle.scenarios]
         for scenario, (trace, by_case, comfort_by_case) in zip(vehicle.scenarios,
                                                                executor.map(_simulate_scenario, work)):
-            traces[scenario.name] = (cases, trace)
+            if trace is not None:
+                kept[scenario.name] = (cases, trace)
             for case, m, c in zip(cases, by_case, comfort_by_case):
                 metrics[case.gear].setdefault(scenario.name, {})[case.strategy] = m
                 comfort[case.gear].setdefault(scenario.name, {})[case.strategy] = c
@@ -408,4 +418,4 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         g = c.structure.gear
         ratings, recommendation = _verdicts(vehicle, c, comp, metrics[g], comfort[g])
         gears_out.append(GearDesign(c, comp, metrics[g], response, comfort[g], ratings, recommendation))
-    return DesignResult(vehicle, tuple(gears_out), traces)
+    return DesignResult(vehicle, tuple(gears_out), kept)

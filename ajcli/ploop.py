@@ -22,7 +22,7 @@ from .vehicle import Ecu
 __all__ = ["SCAN_FACTOR", "SCAN_MIN", "SCAN_POINTS", "BOUNDARY_TOLERANCE", "em_loop", "three_mass_margin",
            "detailed_margin", "SampledVerdict", "PLoopAnalysis", "sampled_loop", "sampled_radius", "sampled_plant",
            "sampled_verdict",
-           "analyse_p_loop", "MarginCurve", "margin_curve", "default_gain_grid", "affordable_gain",
+           "analyse_p_loop", "MarginCurve", "margin_curve", "detailed_family", "default_gain_grid", "affordable_gain",
            "LoopResponse", "loop_response"]
 
 #: Delays are scanned up to this multiple of the file's dead time (and at least SCAN_MIN).
@@ -202,14 +202,21 @@ class MarginCurve:
         return {"gains": self.gains, "delay_margin": self.three_mass, "delay_margin_detailed": self.detailed}
 
 
-def margin_curve(structure: GearStructure, gains: np.ndarray) -> MarginCurve:
+def detailed_family(structure: GearStructure) -> GainFamily:
+    """The gain family of the detailed chain's P loop, for :func:`margin_curve` and :func:`affordable_gain` to share."""
+    return GainFamily.of(*_detailed_loop(structure))
+
+
+def margin_curve(structure: GearStructure, gains: np.ndarray, detailed: GainFamily | None = None) -> MarginCurve:
     """Delay margin vs gain (the paper's argument for dead-time compensation).
 
     Equal to :func:`three_mass_margin` and :func:`detailed_margin` at every gain;
-    what does not depend on the gain is computed once per model (:class:`GainFamily`).
+    what does not depend on the gain is computed once per model (:class:`GainFamily`;
+    ``detailed``: the structure's :func:`detailed_family` if already made).
     """
     gains = np.asarray(gains, dtype=float)
-    three_mass, detailed = GainFamily.of(*_three_mass_loop(structure)), GainFamily.of(*_detailed_loop(structure))
+    three_mass = GainFamily.of(*_three_mass_loop(structure))
+    detailed = detailed or detailed_family(structure)
     return MarginCurve(
         gains,
         np.array([three_mass.delay_margin(k) for k in gains]),
@@ -223,13 +230,14 @@ def default_gain_grid(gain: float, points: int = 41) -> np.ndarray:
 
 
 def affordable_gain(structure: GearStructure, total_dead_time: float, safety: float = 1.5,
-                    k_min: float = 1e-2, k_max: float = 1e5) -> float:
+                    k_min: float = 1e-2, k_max: float = 1e5, detailed: GainFamily | None = None) -> float:
     """Largest K such that every gain up to it keeps the detailed margin above ``safety`` x dead time.
 
-    Scans a log grid of gains and bisects the first failure; ``k_max`` when none fails.
+    Scans a log grid of gains and bisects the first failure; ``k_max`` when none fails. ``detailed``: the
+    structure's :func:`detailed_family` if already made.
     """
     need = safety * total_dead_time
-    family = GainFamily.of(*_detailed_loop(structure))
+    family = detailed or detailed_family(structure)
 
     def ok(k: float) -> bool:
         return family.delay_margin(k) > need

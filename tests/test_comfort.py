@@ -187,3 +187,62 @@ def test_filters_equal_scipy_signal_realisation_and_first_order_hold(dt):
     for sections in (comfort._sections(), [([w ** 2], [1.0, math.sqrt(2) * w, w ** 2])]):
         expected = _scipy_signal_response(sections, t, u)
         assert np.max(np.abs(comfort._filtered(sections, t, u) - expected)) <= 1e-12 * np.max(np.abs(expected))
+
+
+def test_the_uniformity_check_decides_as_allclose():
+    """comfort._uniform refuses what np.allclose(steps, steps[0], rtol=1e-6, atol=0) refused (finite steps), without
+    its cost: uniform, jittered within and beyond 1e-6 of the first step, descending, NaN, inf, two samples."""
+    from ajcli.comfort import _uniform
+
+    rng = np.random.default_rng(7)
+    base = np.arange(3200) * 1e-3 + 0.25
+    records = [base, base[:2], -base, np.array([0.0, 0.1, 0.3]), base * 1e6]
+    for jitter in (1e-12, 4e-10, 9e-10, 1.1e-9, 1e-8):
+        records.append(base + rng.uniform(-jitter, jitter, base.size))
+    for bad in (np.nan, np.inf):
+        t = base.copy()
+        t[100] = bad
+        records.append(t)
+    for t in records:
+        steps = np.diff(t)
+        expected = np.allclose(steps, steps[0], rtol=1e-6, atol=0.0)
+        try:
+            _uniform(t)
+            accepted = True
+        except ValueError:
+            accepted = False
+        assert accepted == expected
+    for short in (np.zeros(0), np.zeros(1)):
+        with pytest.raises(ValueError, match="uniformly"):
+            _uniform(short)
+
+
+@pytest.mark.parametrize("path", ["SEDAN", "SUV"])
+def test_the_vibration_dose_value_of_every_design_load_change_is_the_pow_one(path):
+    """vibration_dose_value takes x^4 as (x^2)^2 instead of numpy's pow (60 times longer on a 2,000-sample record):
+    on every load change of the bundled vehicles' designs (both scenarios, every gear and strategy, the Wd-weighted
+    acceleration as comfort_metrics takes it) the same VDV as (trapz x**4)^(1/4) to 1e-12 relative
+    (measured: 1.9e-16 at most here, 2.1e-16 on the test vehicles)."""
+    import references
+    from ajcli import strategies
+    from ajcli.pipeline import gear_structure
+    from ajcli.simulation import Case, simulate
+    from ajcli.vehicle import load_vehicle
+
+    vehicle = load_vehicle(getattr(references, path))
+    models = {g: gear_structure(vehicle, g).three_mass for g in vehicle.gears}
+    e, k = vehicle.ecu, vehicle.controller.feedback_gain
+    cases = [Case(g, s, e.measurement_dead_time, e.actuator_dead_time, k) for g in vehicle.gears
+             for s in strategies.names()]
+    worst = 0.0
+    for scenario in vehicle.scenarios:
+        trace = simulate(vehicle, cases, scenario, models)
+        after = trace.t >= scenario.start
+        ta = trace.t[after]
+        for a in trace.acceleration[:, after]:
+            if not np.all(np.isfinite(a)):
+                continue
+            weighted = frequency_weighted(ta, a - a[0], True)
+            reference = float(np.trapezoid(weighted ** 4, ta) ** 0.25)
+            worst = max(worst, abs(vibration_dose_value(ta, weighted) - reference) / reference)
+    assert worst <= 1e-12

@@ -210,3 +210,12 @@ def test_every_gear_is_handed_over_before_while_gears_tasks(sedan):
     result = design(sedan, executor=executor, while_gears=lambda: order.append("while_gears"))
     assert order == ["_analyse_gear"] * len(sedan.gears) + ["while_gears"]
     assert dumps(result.to_dict()) == dumps(design(sedan, jobs=1).to_dict())
+
+
+def test_a_design_without_traces_has_the_same_numbers(sedan):
+    """design(traces=False) (ajcli design --format json: the workers do not send the scenarios' traces back) gives
+    the same results.json and no traces; with them, a trace per scenario."""
+    kept = design(sedan, gears=(2, 6), jobs=2)
+    dropped = design(sedan, gears=(2, 6), jobs=2, traces=False)
+    assert dropped.traces == {} and set(kept.traces) == {s.name for s in sedan.scenarios}
+    assert dumps(dropped.to_dict()) == dumps(kept.to_dict())

@@ -303,6 +303,34 @@ def test_the_delay_margin_from_monotone_pieces_is_the_hamiltonian_search(path):
                 with _reference_delay_margin():
                     reference = family.delay_margin(k)
                 assert family.delay_margin(k) == pytest.approx(reference, rel=1e-12, abs=0)
+                assert family._stable(k) == family.closed_loop_stable(k)
+            assert family._critical_gains is not None
+
+
+@pytest.mark.parametrize("num, den, critical", [
+    ([1], [1, 6, 11, 6], [60.0]),                             # 1/((s+1)(s+2)(s+3)): unstable above K = 60 (w = sqrt 11)
+    ([1, 1], [1, 0.2, 4.0, 0.1], None),                       # a resonance
+    ([50.0], [1, 2.2, 14.4, 26.0, 25.0], None),               # two resonances
+    ([1, -2], [1, 4, 6, 4], None),                            # a zero in the right half-plane
+])
+def test_closed_loop_stability_changes_only_at_the_critical_gains(num, den, critical):
+    """GainFamily._stable (delay_margin's) is closed_loop_stable at 2,000 gains from 1e-3 to 1e4, evaluated once per
+    interval between the gains at which K L0 reaches -1 (margins._critical_gains, from the pencil of Im L0 = 0)."""
+    sys = control.ss(control.tf(num, den))
+    family = GainFamily.of(np.asarray(sys.A, float), np.asarray(sys.B, float), np.asarray(sys.C, float))
+    gains = family._critical_gains
+    assert gains is not None
+    if critical is not None:
+        assert gains[gains < 1e10] == pytest.approx(critical, rel=1e-9)
+    changes = 0
+    previous = None
+    for k in np.geomspace(1e-3, 1e4, 2000):
+        stable = family.closed_loop_stable(k)
+        assert family._stable(k) == stable
+        changes += previous is not None and stable != previous
+        previous = stable
+    assert len(family._stable_between) <= gains.size + 1
+    assert changes <= gains.size
 
 
 @pytest.mark.parametrize("path", [SEDAN, SUV], ids=["sedan", "suv"])
