@@ -417,7 +417,7 @@ def design(files: tuple[str, ...], out_dir: str, formats: tuple[str, ...], gears
                 # rest of scipy.stats (about 0.3 s) and draws
                 import scipy.linalg  # noqa: F401
                 import scipy.optimize  # noqa: F401
-                draws = Prefetch(_robust_draws, vehicles, robust_samples)
+                draws = Prefetch(_robust_draws, vehicles, robust_samples, gears)
                 stack.callback(draws.close)
             from .executor import shared_pool
             from .pipeline import load_compiled_code, select_gears
@@ -468,12 +468,18 @@ def _start_up() -> Iterator[None]:
             gc.enable()
 
 
-def _robust_draws(vehicles: list[Vehicle], samples: int) -> list:
-    """The samples of each vehicle's robustness section (robust.robust's own draws, its default seed); in the
-    Prefetch child, which imports no more than uncertainty.draw needs (not ajcli.robust: numba, the pipeline)."""
+def _robust_draws(vehicles: list[Vehicle], samples: int, gears: tuple[int, ...] = ()) -> tuple[list, list]:
+    """The samples of each vehicle's robustness section (robust.robust's own draws, its default seed) and each
+    vehicle's gear structures (modal analysis and three-mass identification of the chosen gears: ~0.03 s for the
+    sedan, which the gear analyses and the section's plan would compute again); in the Prefetch child, on the
+    core the command leaves idle while it imports numba, with no more than uncertainty.draw and
+    structure.gear_structure need (not numba, the pipeline or ajcli.robust)."""
+    from .structure import gear_structure
     from .uncertainty import DEFAULT_SEED, DEFAULT_UNCERTAINTY, draw
 
-    return [draw(v, v.uncertainty or DEFAULT_UNCERTAINTY, samples, DEFAULT_SEED) for v in vehicles]
+    draws = [draw(v, v.uncertainty or DEFAULT_UNCERTAINTY, samples, DEFAULT_SEED) for v in vehicles]
+    # the gears as pipeline.select_gears chooses them (which the command checks before any work)
+    return draws, [{g: gear_structure(v, g) for g in sorted(set(gears or v.gears)) if g in v.gears} for v in vehicles]
 
 
 def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, ...], gears: tuple[int, ...],
@@ -492,15 +498,17 @@ def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, .
         """The robustness section's samples, handed to the workers behind the gear analyses and before the
         scenarios (robust.queue): no worker waits for the design's last gear or scenario to start them."""
         from .robust import queue
-        queued.append(queue(vehicle, robust_samples, executor, gears=chosen,
-                            draws=prefetched[0].result()[prefetched[1]]))
+        queued.append(queue(vehicle, robust_samples, executor, gears=chosen, draws=prefetched[0].result()[0][prefetched[1]],
+                            structures=structures))
 
     early = bool(robust_samples) and prefetched is not None and executor.started
+    structures = prefetched[0].result()[1][prefetched[1]] if early else None
     with _progress(len(chosen) + len(vehicle.scenarios), Path(path).name) as bar:
         try:
             result = run_design(vehicle, chosen, progress=lambda _label: bar.update(1), executor=executor,
                                 while_gears=queue_robustness if early else None,
-                                traces="html" in formats or "pdf" in formats)      # only the reports plot them
+                                traces="html" in formats or "pdf" in formats,      # only the reports plot them
+                                structures=structures)
         except DesignError as err:
             raise DesignError(f"{path}: {err}") from err
     robustness = None
@@ -508,7 +516,7 @@ def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, .
         robustness = queued[0](result)
     elif robust_samples:
         from .robust import robust
-        draws = None if prefetched is None else prefetched[0].result()[prefetched[1]]
+        draws = None if prefetched is None else prefetched[0].result()[0][prefetched[1]]
         robustness = robust(vehicle, robust_samples, gears=chosen, executor=executor, design=result, draws=draws)
     if last and "html" not in formats and "pdf" not in formats:
         executor.finish()                          # every task is done: the workers stop while this writes

@@ -241,11 +241,13 @@ class DesignResult:
                         gears=[g.to_dict() for g in self.gears])
 
 
-def _analyse_gear(job: tuple[Vehicle, int]) -> tuple[GearControl, CompensatedSummary, LoopResponse]:
-    """Structure, P-loop and compensated analysis of one gear (one parallel work item)."""
-    vehicle, gear = job
+def _analyse_gear(job: tuple[Vehicle, int] | tuple[Vehicle, int, GearStructure | None]
+                  ) -> tuple[GearControl, CompensatedSummary, LoopResponse]:
+    """Structure, P-loop and compensated analysis of one gear (one parallel work item); the structure is the
+    job's third item where given (computed elsewhere: the same numbers)."""
+    vehicle, gear = job[:2]
     k = vehicle.controller.feedback_gain
-    structure = gear_structure(vehicle, gear)
+    structure = job[2] if len(job) > 2 and job[2] is not None else gear_structure(vehicle, gear)
     gains = (k, 10 * k, 20 * k)
     with design_step(f"gear {gear}"):
         control = gear_control(vehicle, structure, gains, curve=True, scan_gains=False)
@@ -336,7 +338,7 @@ def load_compiled_code(per_lane: bool = True) -> None:
 def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
            progress: Callable[[str], None] | None = None, jobs: int | None = None,
            executor: Executor | None = None, while_gears: Callable[[], object] | None = None,
-           traces: bool = True) -> DesignResult:
+           traces: bool = True, structures: dict[int, GearStructure] | None = None) -> DesignResult:
     """Run the whole pipeline for ``vehicle``.
 
     Per gear: modal analysis, three-mass identification, P-loop margins (file's
@@ -366,6 +368,9 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
         Keep the simulated traces (the reports' plots); False: ``traces`` is empty, for a caller that
         needs only the numbers (``ajcli design --format json``: the workers do not send back the
         scenarios' traces, 3.9 MB each for the sedan, at the very end of the design).
+    structures : dict of int to GearStructure, optional
+        Gears' structures already computed (:func:`gear_structure` of ``vehicle``; ``ajcli design`` has them
+        from the process that draws its robustness samples): not computed again.
 
     Returns
     -------
@@ -385,7 +390,8 @@ def design(vehicle: Vehicle, gears: Iterable[int] | None = None,
     with contextlib.ExitStack() as stack:
         if executor is None:
             executor = stack.enter_context(shared_pool(jobs))
-        jobs = [(vehicle, g) for g in chosen]
+        jobs = [(vehicle, g) if structures is None or g not in structures else (vehicle, g, structures[g])
+                for g in chosen]
         if while_gears is None:
             results = executor.map(_analyse_gear, jobs)
         else:

@@ -345,7 +345,7 @@ def _select_strategies(names: Iterable[str] | None) -> tuple[str, ...]:
 
 
 def make_plan(vehicle: Vehicle, gears: Iterable[int] | None = None, strategies: Iterable[str] | None = None,
-              scenarios: Iterable[str] | None = None) -> _Plan:
+              scenarios: Iterable[str] | None = None, structures: dict | None = None) -> _Plan:
     """The nominal design (three-mass model per gear) and the cases every sample simulates.
 
     Parameters
@@ -355,6 +355,8 @@ def make_plan(vehicle: Vehicle, gears: Iterable[int] | None = None, strategies: 
     gears, strategies, scenarios : iterable, optional
         As for :func:`robust`: default every gear, ``p_feedback`` and ``compensated``,
         every scenario of the file.
+    structures : dict of int to GearStructure, optional
+        Gears' :func:`~ajcli.structure.gear_structure` of ``vehicle`` already computed (not again).
 
     Returns
     -------
@@ -369,7 +371,8 @@ def make_plan(vehicle: Vehicle, gears: Iterable[int] | None = None, strategies: 
     """
     chosen = select_gears(vehicle, gears)
     ecu, k = vehicle.ecu, vehicle.controller.feedback_gain
-    models = {g: gear_structure(vehicle, g).three_mass for g in chosen}
+    known = structures or {}
+    models = {g: (known[g] if g in known else gear_structure(vehicle, g)).three_mass for g in chosen}
     cases = tuple(Case(g, s, ecu.measurement_dead_time, ecu.actuator_dead_time, k)
                   for g in chosen for s in _select_strategies(strategies))
     return _Plan(vehicle, models, cases, _select_scenarios(vehicle, scenarios))
@@ -517,8 +520,8 @@ def _percentiles(results: np.ndarray) -> list[dict[str, dict[str, float] | None]
 
 def queue(vehicle: Vehicle, samples: int, executor: Executor, seed: int = DEFAULT_SEED,
           gears: Iterable[int] | None = None, strategies: Iterable[str] | None = None,
-          scenarios: Iterable[str] | None = None, draws: Draws | None = None
-          ) -> Callable[[DesignResult | None], RobustResult]:
+          scenarios: Iterable[str] | None = None, draws: Draws | None = None,
+          structures: dict | None = None) -> Callable[[DesignResult | None], RobustResult]:
     """:func:`robust` with its samples handed to ``executor`` now (:meth:`Executor.submit`, one task per
     worker's share, as :func:`robust` cuts them for a given design); the returned function takes the
     design of ``vehicle`` (its load changes are the nominal sample, :func:`nominal_rows`; without them
@@ -533,6 +536,9 @@ def queue(vehicle: Vehicle, samples: int, executor: Executor, seed: int = DEFAUL
         As for :func:`robust`.
     executor : Executor
         An open executor; the tasks are submitted to it before this returns.
+    structures : dict of int to GearStructure, optional
+        Gears' :func:`~ajcli.structure.gear_structure` of ``vehicle`` already computed (their three-mass
+        models are the plan's).
 
     Returns
     -------
@@ -547,7 +553,7 @@ def queue(vehicle: Vehicle, samples: int, executor: Executor, seed: int = DEFAUL
     """
     if samples < 1:
         raise DesignError(f"the number of samples must be at least 1, got {samples}")
-    plan = make_plan(vehicle, gears, strategies, scenarios)
+    plan = make_plan(vehicle, gears, strategies, scenarios, structures)
     uncertainty = vehicle.uncertainty or DEFAULT_UNCERTAINTY
     draws = _checked_draws(vehicle, uncertainty, samples, seed, draws)
     size = _task_size(None, len(plan.cases), samples, executor.workers)

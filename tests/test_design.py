@@ -219,3 +219,11 @@ def test_a_design_without_traces_has_the_same_numbers(sedan):
     dropped = design(sedan, gears=(2, 6), jobs=2, traces=False)
     assert dropped.traces == {} and set(kept.traces) == {s.name for s in sedan.scenarios}
     assert dumps(dropped.to_dict()) == dumps(kept.to_dict())
+
+
+def test_a_design_with_given_structures_has_the_same_numbers(sedan):
+    """design(structures=...) (ajcli design: computed in the process that draws the robustness samples) gives the same
+    results.json as computing them in the gear analyses; a gear not given is computed there."""
+    structures = {g: gear_structure(sedan, g) for g in (2,)}
+    assert dumps(design(sedan, gears=(2, 6), jobs=1, structures=structures).to_dict()) == \
+        dumps(design(sedan, gears=(2, 6), jobs=1).to_dict())

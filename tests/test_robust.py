@@ -527,13 +527,14 @@ def test_design_s_robustness_section_is_the_same_for_any_jobs(run, tmp_path):
 
 
 def test_the_prefetched_draws_need_neither_numba_nor_the_pipeline():
-    """ajcli design's Prefetch child draws while the command imports numba: it must not import it too."""
+    """ajcli design's Prefetch child draws and computes the gear structures while the command imports numba:
+    it must not import it too."""
     import subprocess
     import sys
 
     code = ("import sys\nfrom ajcli.cli import _robust_draws\nfrom ajcli.vehicle import load_vehicle\n"
-            f"draws = _robust_draws([load_vehicle({str(COUPE)!r})], 3)[0]\n"
-            "assert draws.values.shape[0] == 3\n"
+            f"draws, structures = _robust_draws([load_vehicle({str(COUPE)!r})], 3, (2, 1, 2))\n"
+            "assert draws[0].values.shape[0] == 3 and sorted(structures[0]) == [1, 2]\n"
             "print(sorted(m for m in ('numba', 'ajcli.pipeline', 'ajcli.robust') if m in sys.modules))\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[]"
