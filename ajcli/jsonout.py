@@ -129,10 +129,13 @@ def _encode(value: Any, newline: str, parts: list[str]) -> None:
         if not value:
             parts.append("{}")
             return
+        if not all(type(key) is str for key in value):
+            # plain()'s keys: str(key), where two keys of one text are one, at the first one's place
+            value = {str(key): item for key, item in value.items()}
         inner = newline + "  "
         separator = "{" + inner
         for key, item in value.items():
-            parts.append(separator + _string(key if type(key) is str else str(key)) + ": ")
+            parts.append(separator + _string(key) + ": ")
             _encode(item, inner, parts)
             separator = "," + inner
         parts.append(newline + "}")

@@ -50,6 +50,13 @@ def test_dumps_is_json_dumps_of_plain(value):
     assert dumps(value) == reference(value)
 
 
+@pytest.mark.parametrize("value", [{"4": None, 4: 1}, {4: 1, "4": None}, {True: 1, "True": 2, None: 3, "None": 4},
+                                   {"a": {0.5: [1], "0.5": [2]}}])
+def test_dumps_of_keys_that_plain_makes_one(value):
+    """Keys of one text after str() are one key, as in plain(): hypothesis found {'4': None, 4: None} written twice."""
+    assert dumps(value) == reference(value)
+
+
 def test_dumps_of_a_design_is_json_dumps_of_plain(sedan):
     data = design(sedan, gears=(2,), jobs=1).to_dict()
     assert dumps(data) == reference(data) and len(dumps(data)) > 10_000
