@@ -1,6 +1,6 @@
 """Load changes per second: the sweep in one process, against baselines measured in the same run.
 
-Run: python benchmarks/sweep_speed.py [--loop-cases N] [--no-scaling | --scaling-only] [--scaling-runs N]
+Run: python benchmarks/sweep_speed.py [--loop-cases N] [--no-scaling | --scaling-only] [--scaling-runs N] [--scaling-gains K1,K2,...]
      [--vehicle FILE]
 
 Prints, each with wall time and CPU time of this process (on a machine shared with
@@ -130,9 +130,12 @@ def main() -> None:
     parser.add_argument("--scaling-runs", type=int, default=3, help="runs of each in the 1 vs 2 comparison")
     parser.add_argument("--vehicle", help="the vehicle of the 1 vs 2 comparison (default the sedan)")
     parser.add_argument("--scaling-only", action="store_true", help="only the 1 vs 2 processes comparison")
+    parser.add_argument("--scaling-gains", default="30,100",
+                        help="the gains of the 1 vs 2 comparison, comma-separated (default 30,100: 1,504 sedan cases)")
     args = parser.parse_args()
+    gains = [float(k) for k in args.scaling_gains.split(",")]
     if args.scaling_only:
-        scaling(load_vehicle(args.vehicle or default_vehicle_path()), args.scaling_runs)
+        scaling(load_vehicle(args.vehicle or default_vehicle_path()), args.scaling_runs, gains)
         return
     first_run()
     per_case = reference_sweep(default_vehicle_path(), "sedan reference sweep")
@@ -149,7 +152,7 @@ def main() -> None:
         print(f"4. per-case loop (solve_ivp between samples): {np.mean(loop):.2f} s CPU per case; the sedan "
               f"sweep takes {1e3 * per_case:.2f} ms per case: {np.mean(loop) / per_case:.0f} x")
     if not args.no_scaling:
-        scaling(vehicle, args.scaling_runs)
+        scaling(vehicle, args.scaling_runs, gains)
 
 
 def clear_caches() -> None:
@@ -161,9 +164,9 @@ def clear_caches() -> None:
                     value.cache_clear()
 
 
-def scaling(vehicle, runs: int) -> None:
-    """1 against 2 processes on a sweep of 31 dead times x 2 gains (1,504 cases in the sedan, 1,316 in the SUV),
-    each from the same state, alternately.
+def scaling(vehicle, runs: int, gains: list[float]) -> None:
+    """1 against 2 processes on a sweep of 31 dead times x ``gains`` (with the default 2 gains 1,504 cases in the
+    sedan, 1,316 in the SUV), each from the same state, alternately.
 
     "fresh": every per-process cache (designs, feedforward plans, propagators) emptied before each
     run, as in a new `ajcli sweep` process: each worker computes the designs of the gears it sees.
@@ -172,20 +175,20 @@ def scaling(vehicle, runs: int) -> None:
     with every design inherited: not the same work.)
     """
     taus = [i * 0.001 for i in range(31)]
-    n = len(sweep_cases(vehicle, taus, gains=[30.0, 100.0]))
+    n = len(sweep_cases(vehicle, taus, gains=gains))
     sweep(vehicle, measurement_dead_times=taus[:2], gears=[vehicle.gears[0]], jobs=1)        # the kernel loaded
     for state in ("fresh", "filled"):
         walls: dict[int, list[float]] = {1: [], 2: []}
         cpus: dict[int, list[float]] = {1: [], 2: []}
         if state == "filled":
-            sweep(vehicle, measurement_dead_times=taus, gains=[30.0, 100.0], jobs=1)          # fills them
+            sweep(vehicle, measurement_dead_times=taus, gains=gains, jobs=1)          # fills them
         for _ in range(runs):
             for jobs in (1, 2):
                 if state == "fresh":
                     clear_caches()
                 before = processes_cpu()
                 with Clock() as c:
-                    sweep(vehicle, measurement_dead_times=taus, gains=[30.0, 100.0], jobs=jobs)
+                    sweep(vehicle, measurement_dead_times=taus, gains=gains, jobs=jobs)
                 walls[jobs].append(c.wall)
                 cpus[jobs].append(processes_cpu() - before)
         ratios = sorted(one / two for one, two in zip(walls[1], walls[2]))
