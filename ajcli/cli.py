@@ -474,12 +474,12 @@ def _robust_draws(vehicles: list[Vehicle], samples: int, gears: tuple[int, ...] 
     sedan, which the gear analyses and the section's plan would compute again); in the Prefetch child, on the
     core the command leaves idle while it imports numba, with no more than uncertainty.draw and
     structure.gear_structure need (not numba, the pipeline or ajcli.robust)."""
-    from .structure import gear_structure
+    from .structure import gear_structure, select_gears
     from .uncertainty import DEFAULT_SEED, DEFAULT_UNCERTAINTY, draw
 
     draws = [draw(v, v.uncertainty or DEFAULT_UNCERTAINTY, samples, DEFAULT_SEED) for v in vehicles]
-    # the gears as pipeline.select_gears chooses them (which the command checks before any work)
-    return draws, [{g: gear_structure(v, g) for g in sorted(set(gears or v.gears)) if g in v.gears} for v in vehicles]
+    # the command has checked the gears (select_gears) before any work
+    return draws, [{g: gear_structure(v, g) for g in select_gears(v, gears)} for v in vehicles]
 
 
 def _design_one(path: str, vehicle: Vehicle, target: Path, formats: tuple[str, ...], gears: tuple[int, ...],

@@ -217,6 +217,10 @@ class ChainLaws:
     def per_lane(self) -> bool:
         return self.road.ndim == 2
 
+    def take(self, lanes: np.ndarray) -> ChainLaws:
+        """The per-lane laws of ``lanes`` (indices into the lane axis, repeats allowed)."""
+        return ChainLaws(**{f: getattr(self, f)[lanes] for f in self.__dataclass_fields__})
+
     @staticmethod
     def stack(laws: list[ChainLaws]) -> ChainLaws:
         """One lane per entry of ``laws`` (each of one plant), tables zero-padded to the longest."""

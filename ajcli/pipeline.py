@@ -11,7 +11,7 @@ import numpy as np
 
 from .comfort import ComfortMetrics, comfort_metrics, frequency_weighted, kick
 from .discretize import SampledPLoop, spectral_radius
-from .errors import DesignError, design_step
+from .errors import design_step
 from .feedback import CompensatedFeedback
 from .metrics import LoadChangeMetrics
 from .executor import Executor, shared_pool
@@ -24,40 +24,12 @@ from .ploop import (LoopResponse, MarginCurve, PLoopAnalysis, SampledVerdict, af
 from .reduction import ThreeMassModel
 from . import strategies
 from .simulation import Case, Trace, load_compiled, run_length, simulate, trace_metrics
-from .structure import GearStructure, gear_structure
+from .structure import GearStructure, gear_structure, select_gears
 from .vehicle import Scenario, Vehicle
 
 __all__ = ["GearStructure", "GearControl", "GearDesign", "DesignResult", "CompensatedSummary", "design",
            "gear_structure", "gear_control", "compensated_summary", "select_gears",
            "ecu_header", "linear_verdicts", "bode_frequencies", "scenario_header", "load_compiled_code"]
-
-
-def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ...]:
-    """The requested gears in ascending order, all of the vehicle's by default.
-
-    Parameters
-    ----------
-    vehicle : Vehicle
-    gears : iterable of int, optional
-        Gear numbers, repeats allowed; None or empty: every gear.
-
-    Returns
-    -------
-    tuple of int
-
-    Raises
-    ------
-    DesignError
-        If a gear does not exist.
-    """
-    if not gears:
-        return vehicle.gears
-    chosen = sorted(set(gears))
-    missing = [g for g in chosen if g not in vehicle.gears]
-    if missing:
-        raise DesignError(f"gear {missing[0]} does not exist: {vehicle.source or vehicle.name} "
-                          f"has gears 1 to {len(vehicle.gears)}")
-    return tuple(chosen)
 
 
 def scenario_header(vehicle: Vehicle, scenario: Scenario) -> dict:
@@ -326,12 +298,12 @@ def load_compiled_code(per_lane: bool = True) -> None:
     from . import kernel, lash_control  # noqa: F401
     # the crossover search's and the comfort filters' compiled functions, with the argument types of the
     # gear analyses and the scenarios (about 0.015 s of loading that each worker would repeat)
-    GainFamily.of(np.array([[0.0, 1.0], [-1.0, -0.1]]), np.array([0.0, 1.0]), np.array([1.0, 0.0])
-                  ).crossover_frequencies(2.0)             # a resonance: complex poles, as every driveline's
+    resonance = np.array([[0.0, 1.0], [-1.0, -0.1]]), np.array([0.0, 1.0]), np.array([1.0, 0.0])   # complex poles,
+    GainFamily.of(*resonance).crossover_frequencies(2.0)                                     # as every driveline's
     frequency_weighted(np.arange(4) * 1e-3, np.zeros(4))
     # the sampled loops' root scan (the gear analyses) and everything a load change calls compiled, both kernel
     # layouts included (about 0.09 s of loading in each worker: simulation.load_compiled)
-    SampledPLoop(np.array([[0.0, 1.0], [-1.0, -0.1]]), np.array([0.0, 1.0]), np.array([1.0, 0.0]), 1e-3).radius(5e-4, 1.0)
+    SampledPLoop(*resonance, 1e-3).radius(5e-4, 1.0)
     load_compiled(per_lane)
 
 

@@ -886,6 +886,12 @@ class _Commands:
 PLANT_LANES = 64
 
 
+def _stateful_first(stateless: np.ndarray) -> np.ndarray:
+    """The order of a group's lanes with the cases whose controllers have states first, each side in its own
+    order: the kernel skips the state work of the lanes after the last stateful one (TappedController.own_states)."""
+    return np.argsort(stateless, kind="stable")
+
+
 def _kernel_groups(part: _Part) -> list:
     """The kernel's inputs of a part: one group of its cases per gear and sub-step schedule (shared plant)."""
     from .kernel import GroupInputs
@@ -900,8 +906,7 @@ def _kernel_groups(part: _Part) -> list:
     stateless = commands.tapped_forms().case_states == 0
     for u, schedule in enumerate(prop.schedules):
         rows = np.nonzero(prop.group == u)[0]
-        # the cases whose controllers have states first: the kernel skips the state work of the rest
-        rows = np.concatenate([rows[~stateless[rows]], rows[stateless[rows]]])
+        rows = rows[_stateful_first(stateless[rows])]
         first = rows[0]
         groups.append((rows, GroupInputs(
             prop.matrices[u], np.array(schedule), after_switch[rows], record[rows], n_ms[rows], n_act[rows],
@@ -974,17 +979,15 @@ def _per_lane_group(parts: list):
                                      sizes, axis=0)
         else:
             fields[name] = getattr(first, name)
-    laws = ChainLaws.stack([g.laws for g, _ in parts])
-    fields["laws"] = ChainLaws(**{f: np.repeat(getattr(laws, f), sizes, axis=0) for f in ChainLaws.__dataclass_fields__})
+    fields["laws"] = ChainLaws.stack([g.laws for g, _ in parts]).take(np.repeat(np.arange(len(parts)), sizes))
     fields["controller"] = TappedController.concatenate([g.controller if every else g.controller.take(rows)
                                                          for (g, rows), every in zip(parts, whole)])
-    stateless = fields["controller"].case_states == 0
-    order = np.argsort(stateless, kind="stable")
+    order = _stateful_first(fields["controller"].case_states == 0)
     if (order == np.arange(order.size)).all():
         return GroupInputs(**fields), order
     for name in per_case | per_plant:
         fields[name] = fields[name][order]
-    fields["laws"] = ChainLaws(**{f: getattr(fields["laws"], f)[order] for f in ChainLaws.__dataclass_fields__})
+    fields["laws"] = fields["laws"].take(order)
     fields["controller"] = fields["controller"].take(order)
     return GroupInputs(**fields), order
 

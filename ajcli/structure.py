@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
-from .errors import design_step
+from .errors import DesignError, design_step
 from .driveline import LinearDriveline, linear_driveline
 from .modal import ModalAnalysis, modal_analysis
 from .reduction import Identification, ThreeMassModel, identify
 from .vehicle import Vehicle
 
-__all__ = ["GearStructure", "gear_structure"]
+__all__ = ["GearStructure", "gear_structure", "select_gears"]
 
 
 @dataclass(frozen=True)
@@ -65,3 +66,31 @@ def gear_structure(vehicle: Vehicle, gear: int) -> GearStructure:
         modal = modal_analysis(driveline)
         return GearStructure(gear, vehicle.gear_ratios[gear - 1], driveline, modal,
                              identify(driveline, modal, vehicle.mass * vehicle.wheel_radius ** 2))
+
+
+def select_gears(vehicle: Vehicle, gears: Iterable[int] | None) -> tuple[int, ...]:
+    """The requested gears in ascending order, all of the vehicle's by default.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    gears : iterable of int, optional
+        Gear numbers, repeats allowed; None or empty: every gear.
+
+    Returns
+    -------
+    tuple of int
+
+    Raises
+    ------
+    DesignError
+        If a gear does not exist.
+    """
+    if not gears:
+        return vehicle.gears
+    chosen = sorted(set(gears))
+    missing = [g for g in chosen if g not in vehicle.gears]
+    if missing:
+        raise DesignError(f"gear {missing[0]} does not exist: {vehicle.source or vehicle.name} "
+                          f"has gears 1 to {len(vehicle.gears)}")
+    return tuple(chosen)
