@@ -425,8 +425,6 @@ def _stationary_frequencies(poles: np.ndarray, residues: np.ndarray) -> np.ndarr
     block at p_k^2), the finite generalized eigenvalues of its (2n + 1) Rosenbrock pencil. Gain-independent:
     computed once per loop instead of a Hamiltonian eigenproblem per gain.
     """
-    import scipy.linalg
-
     n = poles.size
     at_mirror = (residues[None, :] / (-poles[:, None] - poles[None, :])).sum(axis=1)     # L0(-p_k)
     weights = 2.0 * poles * residues * at_mirror
@@ -439,16 +437,30 @@ def _stationary_frequencies(poles: np.ndarray, residues: np.ndarray) -> np.ndarr
     pencil[2 * k + 1, 2 * k] = scale
     pencil[2 * k, 2 * n] = 1.0
     pencil[2 * n, 2 * k + 1] = weights / scale
-    mass = np.eye(2 * n + 1)
-    mass[2 * n, 2 * n] = 0.0
+    x = _finite_eigenvalues(pencil)
+    return None if x is None or x.size == 0 else _on_negative_axis(x)
+
+
+def _finite_eigenvalues(pencil: np.ndarray) -> np.ndarray | None:
+    """The finite eigenvalues of the pencil (``pencil``, diag(1, ..., 1, 0)): a rational function's roots as
+    a (bordered) Rosenbrock pencil; None where the eigenproblem fails or gives a non-finite value."""
+    import scipy.linalg
+
+    mass = np.eye(pencil.shape[0])
+    mass[-1, -1] = 0.0
     try:
         alpha, beta = scipy.linalg.eig(pencil, mass, right=False, homogeneous_eigvals=True)
     except (ValueError, np.linalg.LinAlgError):
         return None
-    finite = np.abs(beta) > 1e-14 * np.abs(alpha)
-    if not np.isfinite(alpha).all() or not finite.any():
+    if not np.isfinite(alpha).all():
         return None
-    x = alpha[finite] / beta[finite]
+    finite = np.abs(beta) > 1e-14 * np.abs(alpha)
+    return alpha[finite] / beta[finite]
+
+
+def _on_negative_axis(x: np.ndarray) -> np.ndarray:
+    """The frequencies w > 0 (rad/s, ascending, distinct) of the roots x = -w^2 among ``x`` that lie on the
+    negative real axis (to STATIONARY_TOLERANCE)."""
     on_axis = (x.real < 0) & (np.abs(x.imag) <= STATIONARY_TOLERANCE * np.abs(x))
     w = np.unique(np.sqrt(-x.real[on_axis]))
     return w[w > 0]
@@ -592,27 +604,16 @@ class GainFamily:
         among L0's modal poles, all stable where the pieces apply."""
         if self._pieces is None:
             return None
-        import scipy.linalg
-
         poles, residues = self.loop._transfer.modal
         n = poles.size
         pencil = np.zeros((n + 1, n + 1), dtype=complex)
         pencil[np.arange(n), np.arange(n)] = poles * poles
         pencil[:n, n] = 1.0
         pencil[n, :n] = residues
-        mass = np.eye(n + 1)
-        mass[n, n] = 0.0
-        try:
-            alpha, beta = scipy.linalg.eig(pencil, mass, right=False, homogeneous_eigvals=True)
-        except (ValueError, np.linalg.LinAlgError):
+        x = _finite_eigenvalues(pencil)
+        if x is None:
             return None
-        finite = np.abs(beta) > 1e-14 * np.abs(alpha)
-        if not np.isfinite(alpha).all():
-            return None
-        x = alpha[finite] / beta[finite]
-        on_axis = (x.real < 0) & (np.abs(x.imag) <= STATIONARY_TOLERANCE * np.abs(x))
-        crossings = np.unique(np.sqrt(-x.real[on_axis]))
-        crossings = crossings[crossings > 0]
+        crossings = _on_negative_axis(x)
         # a check on the crossover search's grid: every sign change of Im L0 next to one of them
         imag = self.grid_response.imag
         for i in np.nonzero(np.sign(imag[:-1]) * np.sign(imag[1:]) < 0)[0]:
