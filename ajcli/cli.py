@@ -111,6 +111,7 @@ def run() -> None:
     """The ``ajcli`` command: Ctrl-C and SIGTERM end any phase with one line, never a traceback."""
     interrupts.install()
     try:                                          # not standalone: click would turn Ctrl-C into "Aborted!", exit 1
+        interrupts.check()                        # one the imports before swallowed
         code = main.main(standalone_mode=False)
     except click.Abort as err:
         if isinstance(err.__cause__, KeyboardInterrupt):

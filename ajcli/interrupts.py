@@ -55,9 +55,12 @@ def _handler(signum: int, frame: object) -> None:
 
 
 def install() -> None:
-    """Raise :class:`Interrupted` on SIGINT and SIGTERM in this (main) process."""
-    global _received
-    _received = None
+    """Raise :class:`Interrupted` on SIGINT and SIGTERM in this (main) process.
+
+    Installing again keeps a signal already received: ``ajcli.__main__`` installs the handlers before
+    it imports the command, ``cli.run`` once more, and a Ctrl-C in between that an import's callback
+    swallowed (importlib's module-lock callbacks print and drop it) must still end the run.
+    """
     signal.signal(signal.SIGINT, _handler)
     signal.signal(signal.SIGTERM, _handler)
 

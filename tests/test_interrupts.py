@@ -137,6 +137,27 @@ def test_a_swallowed_interrupt_is_raised_again():
         interrupts._received = None
 
 
+def test_installing_again_keeps_a_swallowed_interrupt():
+    """ajcli.__main__ installs the handlers, imports the command (an importlib callback may print and drop the
+    Interrupted of a Ctrl-C: seen in CI), and cli.run installs them again: the signal still ends the run."""
+    old = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        interrupts.install()
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+        except interrupts.Interrupted:
+            pass                                  # what importlib's callback swallowed
+        interrupts.install()
+        with pytest.raises(interrupts.Interrupted) as info:
+            interrupts.check()
+        assert info.value.exit_code == 130
+    finally:
+        signal.signal(signal.SIGINT, old[0])
+        signal.signal(signal.SIGTERM, old[1])
+        interrupts._received = None
+
+
 def test_ctrl_c_between_the_handlers_and_the_command_is_one_line():
     """A signal right after interrupts.install() (while the BLAS limits are set) is one line too, not a traceback:
     the environment's setdefault is made to raise KeyboardInterrupt, as the handler would at that instant."""
